@@ -1,0 +1,129 @@
+//! Single-precision GEMM: `C (m x n) = A (m x k) * B (k x n)` or `C += A * B`.
+//!
+//! Operands are strided views, so a transpose is a swap of strides and costs no copy.
+//! [`sgemm`] dispatches on [`crate::isa::active`]; [`sgemm_reference`] is the plain twin the tests
+//! compare every path against.
+
+use crate::isa::Isa;
+use crate::par::Par;
+
+/// A read-only strided matrix view: element `(i, j)` is `data[i * row_stride + j * col_stride]`.
+#[derive(Clone, Copy, Debug)]
+pub struct MatRef<'a> {
+    pub data: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+    pub row_stride: usize,
+    pub col_stride: usize,
+}
+
+/// A mutable strided matrix view with the same addressing as [`MatRef`].
+#[derive(Debug)]
+pub struct MatMut<'a> {
+    pub data: &'a mut [f32],
+    pub rows: usize,
+    pub cols: usize,
+    pub row_stride: usize,
+    pub col_stride: usize,
+}
+
+impl<'a> MatRef<'a> {
+    /// A row-major `rows x cols` view of `data`.
+    pub fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        MatRef { data, rows, cols, row_stride: cols, col_stride: 1 }
+    }
+
+    /// The transposed view (no copy).
+    pub fn t(self) -> Self {
+        MatRef {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+        }
+    }
+
+    #[inline]
+    pub fn at(&self, i: usize, j: usize) -> f32 {
+        self.data[i * self.row_stride + j * self.col_stride]
+    }
+
+    /// Panics unless every addressed element lies inside `data`.
+    pub fn check_bounds(&self) {
+        if self.rows > 0 && self.cols > 0 {
+            let last = (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride;
+            assert!(
+                last < self.data.len(),
+                "matrix view out of bounds: last index {last}, len {}",
+                self.data.len()
+            );
+        }
+    }
+}
+
+impl<'a> MatMut<'a> {
+    /// A row-major `rows x cols` view of `data`.
+    pub fn row_major(data: &'a mut [f32], rows: usize, cols: usize) -> Self {
+        MatMut { data, rows, cols, row_stride: cols, col_stride: 1 }
+    }
+
+    /// Panics unless every addressed element lies inside `data`.
+    pub fn check_bounds(&self) {
+        if self.rows > 0 && self.cols > 0 {
+            let last = (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride;
+            assert!(
+                last < self.data.len(),
+                "matrix view out of bounds: last index {last}, len {}",
+                self.data.len()
+            );
+        }
+    }
+}
+
+/// Whether the product overwrites or accumulates into `C`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Accum {
+    /// `C = A B`
+    Replace,
+    /// `C += A B`
+    Add,
+}
+
+/// `C = A B` or `C += A B` with the active instruction set.
+pub fn sgemm(accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: Par) {
+    sgemm_with(crate::isa::active(), accum, a, b, c, par)
+}
+
+/// [`sgemm`] on an explicit instruction set (tests force each path with it).
+pub fn sgemm_with(isa: Isa, accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: Par) {
+    check_dims(&a, &b, &c);
+    let _ = (isa, par);
+    sgemm_reference(accum, a, b, c)
+}
+
+fn check_dims(a: &MatRef, b: &MatRef, c: &MatMut) {
+    assert_eq!(a.cols, b.rows, "gemm: inner dimensions differ");
+    assert_eq!((c.rows, c.cols), (a.rows, b.cols), "gemm: output shape differs");
+    a.check_bounds();
+    b.check_bounds();
+    c.check_bounds();
+}
+
+/// Plain triple loop, accumulating in f32 in k order; the twin every fast path is tested against.
+pub fn sgemm_reference(accum: Accum, a: MatRef, b: MatRef, c: MatMut) {
+    check_dims(&a, &b, &c);
+    for i in 0..a.rows {
+        for j in 0..b.cols {
+            let mut sum = 0.0f32;
+            for p in 0..a.cols {
+                sum += a.at(i, p) * b.at(p, j);
+            }
+            let slot = &mut c.data[i * c.row_stride + j * c.col_stride];
+            *slot = match accum {
+                Accum::Replace => sum,
+                Accum::Add => *slot + sum,
+            };
+        }
+    }
+}

@@ -1,0 +1,15 @@
+//! Compute kernels of Rigel. Kernels see slices, dimensions and strides, never a tensor type; every
+//! `unsafe` block and `#[target_feature]` function of the project lives in this crate.
+//!
+//! Each kernel has a plain reference twin (`*_reference`) that the tests compare every SIMD path against.
+//! The instruction set is chosen once at run time ([`isa::active`]) and can be forced with the
+//! environment variable `RIGEL_ISA=scalar|avx2|avx512` so tests reach each path on one machine.
+
+pub mod attention;
+pub mod gemm;
+pub mod isa;
+pub mod norm;
+pub mod par;
+pub mod softmax;
+
+pub use par::Par;

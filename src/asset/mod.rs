@@ -1,0 +1,132 @@
+//! The rigged-asset data model every part of Rigel reads and writes.
+//!
+//! Frame: glTF's right-handed, +Y-up frame. Importers return assets in the file's own units with node
+//! transforms baked into the bind pose; [`RiggedAsset::normalize`] moves an asset into the TRELLIS frame
+//! (longest bounding-box side = 1, centred in [-0.5, 0.5]^3) and keeps the inverse in `to_source`, so
+//! results are written back in the user's units and placement.
+
+use glam::{Mat4, Quat, Vec2, Vec3, Vec4};
+
+/// A triangle mesh. Optional attributes are empty vectors when absent, else one entry per vertex.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    pub positions: Vec<Vec3>,
+    pub normals: Vec<Vec3>,
+    pub uvs: Vec<Vec2>,
+    /// Linear RGBA vertex colours.
+    pub colors: Vec<Vec4>,
+    /// Counter-clockwise front faces, indices into `positions`.
+    pub triangles: Vec<[u32; 3]>,
+    pub base_color_texture: Option<image::RgbaImage>,
+}
+
+/// One joint of a skeleton, in the asset's (model) space at rest.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Joint {
+    pub name: String,
+    /// Index of the parent joint; `None` for a root. Parents need not precede children.
+    pub parent: Option<usize>,
+    /// Joint head position in model space.
+    pub rest_position: Vec3,
+    /// Model-space rest orientation, when the source defines one (glTF node rotations do).
+    pub rest_rotation: Option<Quat>,
+    /// Bone tail in model space, when the source defines one (leaf joints have no child to point to).
+    pub tail: Option<Vec3>,
+}
+
+/// A joint hierarchy: a forest in general, a single tree for exportable rigs.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Skeleton {
+    pub joints: Vec<Joint>,
+}
+
+/// One joint's weight on a vertex.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Influence {
+    pub joint: u32,
+    pub weight: f32,
+}
+
+/// Per-vertex sparse skinning weights: `influences[v]` lists the joints moving vertex `v`.
+/// A valid skin has non-negative weights summing to 1 for every vertex.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Skin {
+    pub influences: Vec<Vec<Influence>>,
+}
+
+/// A mesh with its optional rig, plus the transform from the asset's current space to the source file's.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RiggedAsset {
+    pub mesh: Mesh,
+    pub skeleton: Option<Skeleton>,
+    pub skin: Option<Skin>,
+    /// Maps positions of this asset to the space of the file it came from (identity right after import).
+    pub to_source: Mat4,
+}
+
+impl Skeleton {
+    /// Indices of joints without a parent.
+    pub fn roots(&self) -> Vec<usize> {
+        (0..self.joints.len()).filter(|&j| self.joints[j].parent.is_none()).collect()
+    }
+
+    /// `children[j]` lists the joints whose parent is `j`, in index order.
+    pub fn children(&self) -> Vec<Vec<usize>> {
+        let mut children = vec![Vec::new(); self.joints.len()];
+        for (j, joint) in self.joints.iter().enumerate() {
+            if let Some(p) = joint.parent {
+                if p < children.len() {
+                    children[p].push(j);
+                }
+            }
+        }
+        children
+    }
+}
+
+impl RiggedAsset {
+    /// An unrigged asset in its source space.
+    pub fn from_mesh(mesh: Mesh) -> Self {
+        RiggedAsset { mesh, skeleton: None, skin: None, to_source: Mat4::IDENTITY }
+    }
+
+    /// Axis-aligned bounds of the mesh positions, or `None` for an empty mesh.
+    pub fn bounds(&self) -> Option<(Vec3, Vec3)> {
+        let first = *self.mesh.positions.first()?;
+        Some(self.mesh.positions.iter().fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p))))
+    }
+
+    /// Applies an affine map to every position, normal, joint and tail, and updates `to_source`
+    /// so that `to_source` still maps this asset's space to the source file's.
+    pub fn transform(&mut self, m: Mat4) {
+        let normal_m = m.inverse().transpose();
+        let (_, rot, _) = m.to_scale_rotation_translation();
+        for p in &mut self.mesh.positions {
+            *p = m.transform_point3(*p);
+        }
+        for n in &mut self.mesh.normals {
+            *n = normal_m.transform_vector3(*n).normalize_or_zero();
+        }
+        if let Some(skeleton) = &mut self.skeleton {
+            for joint in &mut skeleton.joints {
+                joint.rest_position = m.transform_point3(joint.rest_position);
+                joint.tail = joint.tail.map(|t| m.transform_point3(t));
+                joint.rest_rotation = joint.rest_rotation.map(|r| (rot * r).normalize());
+            }
+        }
+        self.to_source *= m.inverse();
+    }
+
+    /// Moves the asset into the TRELLIS frame: longest bounding-box side 1, box centred at the origin.
+    /// Returns the map that was applied. Does nothing (identity) for an empty or zero-size mesh.
+    pub fn normalize(&mut self) -> Mat4 {
+        let Some((lo, hi)) = self.bounds() else { return Mat4::IDENTITY };
+        let extent = (hi - lo).max_element();
+        if !(extent > 0.0 && extent.is_finite()) {
+            return Mat4::IDENTITY;
+        }
+        let m = Mat4::from_scale(Vec3::splat(1.0 / extent)) * Mat4::from_translation(-(lo + hi) * 0.5);
+        self.transform(m);
+        m
+    }
+}

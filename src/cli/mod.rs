@@ -1,0 +1,47 @@
+//! Command-line front end: one module per subcommand, each with an `Args` struct and a `run` function.
+//! Errors are printed as `error: ...` and give exit code 1; output files are written atomically.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod info;
+
+/// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
+#[derive(Parser, Debug)]
+#[command(name = "rigel", version, about)]
+struct Cli {
+    /// Worker threads for parallel kernels (default: all cores). Results do not depend on it.
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print the version, the instruction set in use and the thread count.
+    Info(info::Args),
+}
+
+/// Error type of every subcommand: a message for the user.
+pub type CliResult = Result<(), Box<dyn std::error::Error>>;
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    if let Some(threads) = cli.threads {
+        if let Err(err) = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build_global() {
+            eprintln!("error: cannot set up {threads} threads: {err}");
+            return ExitCode::FAILURE;
+        }
+    }
+    let result = match cli.command {
+        Command::Info(args) => info::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,3 @@
+//! The crate's one integration-test binary; each area of Rigel adds a module here.
+
+mod cli;
