@@ -6,3 +6,5 @@
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
+pub mod rng;
+pub mod tensor;

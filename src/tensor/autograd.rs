@@ -1,0 +1,363 @@
+//! Reverse-mode autodiff: graph nodes, the grad-mode switch, and the one backward `match` over the
+//! primitive op set.
+//!
+//! Node ids increase with creation, and an op's inputs always exist before it, so walking the nodes
+//! reachable from the loss in decreasing id order is a reverse topological order: that ordered set is the
+//! tape. Backward rules are written with forward tensor ops (run under [`no_grad`]).
+
+use std::cell::Cell;
+use std::cmp::Reverse;
+use std::collections::{HashMap, HashSet};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use rigel_kernels::attention::attention_backward;
+use rigel_kernels::{norm, Par};
+
+use super::ops::{split_at_axis, AttentionSpec, UnaryOp};
+use super::{IndexTensor, Result, Tensor, TensorError};
+
+thread_local! {
+    static GRAD_ENABLED: Cell<bool> = const { Cell::new(true) };
+}
+
+/// Whether ops on this thread record graph nodes.
+pub fn is_grad_enabled() -> bool {
+    GRAD_ENABLED.with(Cell::get)
+}
+
+/// Runs `f` with recording switched off on this thread (inference, optimiser updates), then restores
+/// the previous mode even if `f` panics.
+pub fn no_grad<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            GRAD_ENABLED.with(|g| g.set(self.0));
+        }
+    }
+    let _restore = Restore(GRAD_ENABLED.with(|g| g.replace(false)));
+    f()
+}
+
+static NEXT_NODE_ID: AtomicU64 = AtomicU64::new(0);
+
+pub(crate) struct Node {
+    id: u64,
+    kind: NodeKind,
+}
+
+enum NodeKind {
+    /// A tensor whose gradient is accumulated (parameters, differentiated inputs).
+    Leaf(Mutex<Option<Tensor>>),
+    Op {
+        op: Op,
+        inputs: Vec<Tensor>,
+    },
+}
+
+impl Node {
+    fn new(kind: NodeKind) -> Arc<Node> {
+        Arc::new(Node { id: NEXT_NODE_ID.fetch_add(1, Ordering::Relaxed), kind })
+    }
+
+    pub(crate) fn leaf() -> Arc<Node> {
+        Node::new(NodeKind::Leaf(Mutex::new(None)))
+    }
+
+    pub(crate) fn op(op: Op, inputs: Vec<Tensor>) -> Arc<Node> {
+        Node::new(NodeKind::Op { op, inputs })
+    }
+
+    fn slot(&self) -> Option<std::sync::MutexGuard<'_, Option<Tensor>>> {
+        match &self.kind {
+            NodeKind::Leaf(slot) => Some(slot.lock().unwrap_or_else(|e| e.into_inner())),
+            NodeKind::Op { .. } => None,
+        }
+    }
+
+    pub(crate) fn leaf_grad(&self) -> Option<Tensor> {
+        self.slot().and_then(|g| g.clone())
+    }
+
+    pub(crate) fn clear_grad(&self) {
+        if let Some(mut g) = self.slot() {
+            *g = None;
+        }
+    }
+}
+
+/// The primitive ops; each variant holds what its backward needs beyond the inputs.
+pub(crate) enum Op {
+    Reshape,
+    Permute(Vec<usize>),
+    Narrow {
+        axis: usize,
+        start: usize,
+    },
+    /// Broadcast view; the backward sums over the repeated axes.
+    Expand,
+    Contiguous,
+    Add,
+    Sub,
+    Mul,
+    Div,
+    Where {
+        mask: Vec<bool>,
+    },
+    Unary(UnaryOp),
+    /// Sum over some axes, kept as size-1 axes (the input shape says which).
+    Sum,
+    /// Max or min along `axis` (kept); `arg` is the winning index per output element.
+    Extremum {
+        axis: usize,
+        arg: Vec<usize>,
+    },
+    Matmul,
+    Softmax {
+        out: Tensor,
+    },
+    LogSoftmax {
+        out: Tensor,
+    },
+    LayerNorm {
+        mean: Vec<f32>,
+        rstd: Vec<f32>,
+        gamma: bool,
+        beta: bool,
+    },
+    Attention {
+        spec: AttentionSpec,
+        out: Vec<f32>,
+        lse: Vec<f32>,
+    },
+    Concat {
+        axis: usize,
+    },
+    IndexSelect {
+        axis: usize,
+        indices: Vec<usize>,
+    },
+    Gather {
+        axis: usize,
+        index: IndexTensor,
+    },
+    ScatterAdd {
+        axis: usize,
+        index: IndexTensor,
+    },
+}
+
+/// A zero tensor of `shape` with `g` added at entries `[o, start + j, i]` of the `[outer, size, inner]`
+/// view: the common backward of narrow, index-select and extremum.
+fn add_along_axis(shape: &[usize], axis: usize, g: &Tensor, target: impl Fn(usize) -> usize) -> Tensor {
+    let (outer, size, inner) = split_at_axis(shape, axis);
+    let g_size = g.shape()[axis];
+    let gv = g.values();
+    let mut out = vec![0.0; outer * size * inner];
+    for o in 0..outer {
+        for j in 0..g_size {
+            let src = &gv[(o * g_size + j) * inner..][..inner];
+            let dst = &mut out[(o * size + target(j)) * inner..][..inner];
+            dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+        }
+    }
+    Tensor::from_parts(out, shape.to_vec())
+}
+
+/// Sums a broadcast gradient back to the shape of the tensor that was expanded.
+fn reduce_to_shape(g: &Tensor, shape: &[usize]) -> Result<Tensor> {
+    let lead = g.rank() - shape.len();
+    let axes: Vec<isize> = (0..g.rank())
+        .filter(|&i| i < lead || (shape[i - lead] == 1 && g.shape()[i] != 1))
+        .map(|i| i as isize)
+        .collect();
+    if axes.is_empty() {
+        return g.reshape(shape);
+    }
+    g.sum_axes(&axes, true)?.reshape(shape)
+}
+
+impl Op {
+    /// Gradients of the inputs given the gradient `g` of the output (`None` for inputs that need none).
+    fn backward(&self, inputs: &[Tensor], g: &Tensor) -> Result<Vec<Option<Tensor>>> {
+        let need = |i: usize| inputs[i].tracks_grad();
+        let x = &inputs[0];
+        let one = |t: Tensor| Ok(vec![Some(t)]);
+        match self {
+            Op::Reshape => one(g.reshape(x.shape())?),
+            Op::Permute(perm) => {
+                let mut inverse = vec![0; perm.len()];
+                perm.iter().enumerate().for_each(|(i, &p)| inverse[p] = i);
+                one(g.permute(&inverse)?)
+            }
+            Op::Narrow { axis, start } => one(add_along_axis(x.shape(), *axis, g, |j| start + j)),
+            Op::Expand => one(reduce_to_shape(g, x.shape())?),
+            Op::Contiguous => one(g.clone()),
+            Op::Add => Ok(vec![Some(g.clone()), Some(g.clone())]),
+            Op::Sub => Ok(vec![Some(g.clone()), Some(g.neg())]),
+            Op::Mul => {
+                let (a, b) = (&inputs[0], &inputs[1]);
+                Ok(vec![need(0).then(|| g.mul(b)).transpose()?, need(1).then(|| g.mul(a)).transpose()?])
+            }
+            Op::Div => {
+                let (a, b) = (&inputs[0], &inputs[1]);
+                let ga = need(0).then(|| g.div(b)).transpose()?;
+                let gb = need(1).then(|| g.mul(a)?.div(&b.mul(b)?).map(|t| t.neg())).transpose()?;
+                Ok(vec![ga, gb])
+            }
+            Op::Where { mask } => {
+                let gv = g.values();
+                let pick = |keep: bool| {
+                    let data = gv.iter().zip(mask).map(|(&v, &m)| if m == keep { v } else { 0.0 }).collect();
+                    Tensor::from_parts(data, g.shape().to_vec())
+                };
+                Ok(vec![Some(pick(true)), Some(pick(false))])
+            }
+            Op::Unary(u) => {
+                let (xv, gv) = (x.values(), g.values());
+                let data =
+                    xv.iter().zip(gv.iter()).map(|(&xi, &gi)| gi * u.derivative(xi, u.apply(xi))).collect();
+                one(Tensor::from_parts(data, x.shape().to_vec()))
+            }
+            Op::Sum => one(g.expand(x.shape())?.contiguous()),
+            Op::Extremum { axis, arg } => {
+                let (outer, size, inner) = split_at_axis(x.shape(), *axis);
+                let gv = g.values();
+                let mut out = vec![0.0; outer * size * inner];
+                for (p, (&j, &gi)) in arg.iter().zip(gv.iter()).enumerate() {
+                    out[((p / inner) * size + j) * inner + p % inner] += gi;
+                }
+                one(Tensor::from_parts(out, x.shape().to_vec()))
+            }
+            Op::Matmul => {
+                let (a, b) = (&inputs[0], &inputs[1]);
+                let ga = need(0).then(|| g.matmul(&b.t()?)).transpose()?;
+                let gb = need(1).then(|| a.t()?.matmul(g)).transpose()?;
+                Ok(vec![ga, gb])
+            }
+            Op::Softmax { out } => {
+                let gy = g.mul(out)?;
+                one(gy.sub(&out.mul(&gy.sum(-1, true)?)?)?)
+            }
+            Op::LogSoftmax { out } => one(g.sub(&out.exp().mul(&g.sum(-1, true)?)?)?),
+            Op::LayerNorm { mean, rstd, gamma, beta } => {
+                let cols = *x.shape().last().unwrap_or(&1);
+                let gamma_values = gamma.then(|| inputs[1].values());
+                let (xv, gv) = (x.values(), g.values());
+                let mut dx = vec![0.0; xv.len()];
+                let mut dgamma = gamma.then(|| vec![0.0; cols]);
+                let mut dbeta = beta.then(|| vec![0.0; cols]);
+                norm::layer_norm_backward(
+                    &xv,
+                    &gv,
+                    cols,
+                    gamma_values.as_deref(),
+                    mean,
+                    rstd,
+                    &mut dx,
+                    dgamma.as_deref_mut(),
+                    dbeta.as_deref_mut(),
+                );
+                let mut grads = vec![Some(Tensor::from_parts(dx, x.shape().to_vec()))];
+                grads.extend(dgamma.map(|d| Some(Tensor::from_parts(d, vec![cols]))));
+                grads.extend(dbeta.map(|d| Some(Tensor::from_parts(d, vec![cols]))));
+                Ok(grads)
+            }
+            Op::Attention { spec, out, lse } => {
+                let (q, k, v) = (&inputs[0], &inputs[1], &inputs[2]);
+                let shape = spec.kernel_shape(q.shape()[1], q.shape()[2], v.shape()[2]);
+                let (qv, kv, vv) = (q.values(), k.values(), v.values());
+                let (mut dq, mut dk, mut dv) =
+                    (vec![0.0; qv.len()], vec![0.0; kv.len()], vec![0.0; vv.len()]);
+                attention_backward(
+                    &shape,
+                    &qv,
+                    &kv,
+                    &vv,
+                    out,
+                    lse,
+                    &g.values(),
+                    &mut dq,
+                    &mut dk,
+                    &mut dv,
+                    Par::Rayon,
+                );
+                let wrap = |d: Vec<f32>, t: &Tensor| Some(Tensor::from_parts(d, t.shape().to_vec()));
+                Ok(vec![wrap(dq, q), wrap(dk, k), wrap(dv, v)])
+            }
+            Op::Concat { axis } => {
+                let mut start = 0;
+                inputs
+                    .iter()
+                    .map(|t| {
+                        let len = t.shape()[*axis];
+                        start += len;
+                        g.narrow(*axis as isize, start - len, len).map(Some)
+                    })
+                    .collect()
+            }
+            Op::IndexSelect { axis, indices } => one(add_along_axis(x.shape(), *axis, g, |j| indices[j])),
+            Op::Gather { axis, index } => {
+                one(Tensor::zeros(x.shape()).scatter_add(*axis as isize, index, g)?)
+            }
+            Op::ScatterAdd { axis, index } => {
+                let src_grad = need(1).then(|| g.gather(*axis as isize, index)).transpose()?;
+                Ok(vec![Some(g.clone()), src_grad])
+            }
+        }
+    }
+}
+
+fn accumulate(existing: Option<Tensor>, g: Tensor) -> Result<Tensor> {
+    match existing {
+        Some(e) => e.add(&g),
+        None => Ok(g),
+    }
+}
+
+impl Tensor {
+    /// Backpropagates from this one-element tensor, adding `d self / d leaf` to every leaf's gradient.
+    /// A tensor that tracks no gradient has nothing to propagate.
+    pub fn backward(&self) -> Result<()> {
+        if self.numel() != 1 {
+            return Err(TensorError::NotScalar(self.shape().to_vec()));
+        }
+        let Some(root) = self.node.clone() else { return Ok(()) };
+        let mut tape = Vec::new();
+        let mut seen = HashSet::new();
+        let mut stack = vec![root.clone()];
+        while let Some(node) = stack.pop() {
+            if !seen.insert(node.id) {
+                continue;
+            }
+            if let NodeKind::Op { inputs, .. } = &node.kind {
+                stack.extend(inputs.iter().filter_map(|t| t.node.clone()));
+            }
+            tape.push(node);
+        }
+        tape.sort_by_key(|n| Reverse(n.id));
+        no_grad(|| {
+            let mut grads: HashMap<u64, Tensor> = HashMap::new();
+            grads.insert(root.id, Tensor::ones(self.shape()));
+            for node in &tape {
+                let Some(g) = grads.remove(&node.id) else { continue };
+                match &node.kind {
+                    NodeKind::Leaf(slot) => {
+                        let mut slot = slot.lock().unwrap_or_else(|e| e.into_inner());
+                        let total = accumulate(slot.take(), g)?;
+                        *slot = Some(total.contiguous());
+                    }
+                    NodeKind::Op { op, inputs } => {
+                        for (input, gi) in inputs.iter().zip(op.backward(inputs, &g)?) {
+                            if let (Some(n), Some(gi)) = (&input.node, gi) {
+                                let total = accumulate(grads.remove(&n.id), gi)?;
+                                grads.insert(n.id, total);
+                            }
+                        }
+                    }
+                }
+            }
+            Ok(())
+        })
+    }
+}
