@@ -6,5 +6,6 @@
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
+pub mod nn;
 pub mod rng;
 pub mod tensor;

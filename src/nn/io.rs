@@ -1,0 +1,160 @@
+//! Safetensors files of named f32 tensors: whole-model save and a checked load, plus the atomic write
+//! (temp file in the same directory, then rename) every file writer of Rigel uses.
+//!
+//! Loading checks every name, dtype and shape against the model and reports every mismatch in one
+//! error; nothing is assigned unless all of them match.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use super::Module;
+use crate::tensor::Tensor;
+
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: not a valid safetensors file: {detail}")]
+    Format { path: PathBuf, detail: String },
+    #[error("{path}: {} problem(s) loading into the model:\n  {}", problems.len(), problems.join("\n  "))]
+    Mismatch { path: PathBuf, problems: Vec<String> },
+    #[error("two tensors are both named `{0}`")]
+    DuplicateName(String),
+}
+
+/// Writes `bytes` to `path` through a temporary sibling file and a rename, so readers never see a
+/// partial file and a failed write leaves any old file in place.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    let io = |source| IoError::Io { path: path.to_path_buf(), source };
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().ok_or_else(|| io(std::io::Error::other("path has no file name")))?;
+    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
+    let result = (|| {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
+}
+
+/// A tensor read from a file: row-major f32 values and their shape.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoredTensor {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+/// Serialises named tensors (as F32) with string metadata and writes them atomically.
+pub fn save_tensors(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    metadata: HashMap<String, String>,
+) -> Result<(), IoError> {
+    let mut bytes: BTreeMap<&str, (Vec<usize>, Vec<u8>)> = BTreeMap::new();
+    for (name, t) in tensors {
+        let data: Vec<u8> = t.values().iter().flat_map(|v| v.to_le_bytes()).collect();
+        if bytes.insert(name, (t.shape().to_vec(), data)).is_some() {
+            return Err(IoError::DuplicateName(name.clone()));
+        }
+    }
+    let format =
+        |e: safetensors::SafeTensorError| IoError::Format { path: path.to_path_buf(), detail: e.to_string() };
+    let views: Vec<(&str, TensorView)> = bytes
+        .iter()
+        .map(|(name, (shape, data))| {
+            Ok((*name, TensorView::new(Dtype::F32, shape.clone(), data).map_err(format)?))
+        })
+        .collect::<Result<_, IoError>>()?;
+    let meta = (!metadata.is_empty()).then_some(metadata);
+    let serialized = safetensors::serialize(views, meta).map_err(format)?;
+    write_atomic(path, &serialized)
+}
+
+/// Reads every tensor of a safetensors file (F32 only) and its metadata.
+pub fn load_tensors(
+    path: &Path,
+) -> Result<(BTreeMap<String, StoredTensor>, HashMap<String, String>), IoError> {
+    let bytes = std::fs::read(path).map_err(|source| IoError::Io { path: path.to_path_buf(), source })?;
+    let format = |detail: String| IoError::Format { path: path.to_path_buf(), detail };
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
+    let mut out = BTreeMap::new();
+    let mut problems = Vec::new();
+    for (name, view) in file.tensors() {
+        if view.dtype() != Dtype::F32 {
+            problems.push(format!("`{name}`: dtype {:?} in file, expected F32", view.dtype()));
+            continue;
+        }
+        let data =
+            view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        out.insert(name, StoredTensor { shape: view.shape().to_vec(), data });
+    }
+    if !problems.is_empty() {
+        return Err(IoError::Mismatch { path: path.to_path_buf(), problems });
+    }
+    Ok((out, header.metadata().clone().unwrap_or_default()))
+}
+
+/// Saves every parameter of `model` under its hierarchical name.
+pub fn save_model(model: &dyn Module, path: &Path) -> Result<(), IoError> {
+    let named: Vec<(String, Tensor)> = model.named_params().into_iter().map(|(n, p)| (n, p.get())).collect();
+    save_tensors(path, &named, HashMap::new())
+}
+
+/// Assigns `stored` tensors named `prefix + parameter name` to `model`'s parameters after checking
+/// every name and shape; with `strict`, tensors under `prefix` that the model lacks are errors too.
+pub fn assign_checked(
+    model: &dyn Module,
+    stored: &BTreeMap<String, StoredTensor>,
+    prefix: &str,
+    strict: bool,
+    path: &Path,
+) -> Result<(), IoError> {
+    let params = model.named_params();
+    let mut problems = Vec::new();
+    for (name, param) in &params {
+        let key = format!("{prefix}{name}");
+        match stored.get(&key) {
+            None => {
+                problems.push(format!("missing tensor `{key}` (model expects shape {:?})", param.shape()))
+            }
+            Some(t) if t.shape != param.shape() => problems.push(format!(
+                "`{key}`: shape {:?} in file, model expects {:?}",
+                t.shape,
+                param.shape()
+            )),
+            Some(_) => {}
+        }
+    }
+    if strict {
+        let known: std::collections::HashSet<String> =
+            params.iter().map(|(n, _)| format!("{prefix}{n}")).collect();
+        for (key, t) in stored.range(prefix.to_string()..).take_while(|(k, _)| k.starts_with(prefix)) {
+            if !known.contains(key) {
+                problems.push(format!("unexpected tensor `{key}` (shape {:?}) is not in the model", t.shape));
+            }
+        }
+    }
+    if !problems.is_empty() {
+        return Err(IoError::Mismatch { path: path.to_path_buf(), problems });
+    }
+    for (name, param) in params {
+        let values = stored[&format!("{prefix}{name}")].data.clone();
+        param.set(values).expect("shape checked above");
+    }
+    Ok(())
+}
+
+/// Loads a file written by [`save_model`] into `model`, failing (and changing nothing) unless the
+/// file holds exactly the model's names with the model's shapes, as F32.
+pub fn load_model(model: &dyn Module, path: &Path) -> Result<(), IoError> {
+    let (stored, _) = load_tensors(path)?;
+    assign_checked(model, &stored, "", true, path)
+}
