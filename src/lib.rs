@@ -7,5 +7,6 @@
 
 pub mod asset;
 pub mod nn;
+pub mod optim;
 pub mod rng;
 pub mod tensor;

@@ -49,6 +49,10 @@ impl Param {
         self.get().zero_grad()
     }
 
+    pub fn scale_grad(&self, factor: f32) {
+        self.get().scale_grad(factor)
+    }
+
     /// Replaces the values (same shape), keeping the gradient slot.
     pub fn set(&self, values: Vec<f32>) -> Result<()> {
         self.0.write().unwrap_or_else(|e| e.into_inner()).assign(values)

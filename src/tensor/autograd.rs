@@ -79,6 +79,13 @@ impl Node {
         self.slot().and_then(|g| g.clone())
     }
 
+    /// Replaces a leaf's accumulated gradient by `f(gradient)`.
+    pub(crate) fn map_grad(&self, f: impl FnOnce(Tensor) -> Tensor) {
+        if let Some(mut g) = self.slot() {
+            *g = g.take().map(|t| no_grad(|| f(t)));
+        }
+    }
+
     pub(crate) fn clear_grad(&self) {
         if let Some(mut g) = self.slot() {
             *g = None;

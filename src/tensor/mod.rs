@@ -228,6 +228,13 @@ impl Tensor {
         self.node.as_ref().and_then(|n| n.leaf_grad())
     }
 
+    /// Multiplies a leaf's accumulated gradient by `factor` (gradient clipping, accumulation averaging).
+    pub fn scale_grad(&self, factor: f32) {
+        if let Some(n) = &self.node {
+            n.map_grad(|g| g.scale(factor));
+        }
+    }
+
     pub fn zero_grad(&self) {
         if let Some(n) = &self.node {
             n.clear_grad();

@@ -1,0 +1,273 @@
+//! Engine core end to end: a small causal transformer learns to reverse token sequences, its KV-cache
+//! decoder reproduces full recomputation, training is bit-identical across runs, thread counts and a
+//! checkpoint resume, and model files round-trip and reject wrong shapes precisely.
+
+use rigel::nn::io::{load_model, save_model, IoError};
+use rigel::nn::{Embedding, KvCache, LayerNorm, Linear, Module, Param, TransformerBlock};
+use rigel::optim::checkpoint::{load_checkpoint, save_checkpoint};
+use rigel::optim::{clip_grad_norm, AdamW, AdamWConfig, CosineSchedule, Ema};
+use rigel::rng::Rng;
+use rigel::tensor::{no_grad, AttentionSpec, IndexTensor, Tensor};
+
+/// Digits `0..DIGITS`, then a separator; a sample is `a_1 .. a_n SEP a_n .. a_1`.
+const DIGITS: usize = 8;
+const SEP: usize = DIGITS;
+const N: usize = 5;
+const LEN: usize = 2 * N + 1;
+
+struct Reverser {
+    tokens: Embedding,
+    positions: Embedding,
+    blocks: Vec<TransformerBlock>,
+    norm: LayerNorm,
+    head: Linear,
+}
+
+impl Module for Reverser {
+    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
+        let child = |n: &str| rigel::nn::child(prefix, n);
+        self.tokens.visit_params(&child("tokens"), f);
+        self.positions.visit_params(&child("positions"), f);
+        self.blocks.visit_params(&child("blocks"), f);
+        self.norm.visit_params(&child("norm"), f);
+        self.head.visit_params(&child("head"), f);
+    }
+}
+
+impl Reverser {
+    fn new(channels: usize, seed: u64) -> Reverser {
+        let mut rng = Rng::new(seed);
+        let small = |n, d, rng: &mut Rng| {
+            let e = Embedding::new(n, d, rng);
+            e.weight.set(e.weight.get().scale(0.1).to_vec()).unwrap();
+            e
+        };
+        Reverser {
+            tokens: small(DIGITS + 1, channels, &mut rng),
+            positions: small(LEN, channels, &mut rng),
+            blocks: (0..2).map(|_| TransformerBlock::new(channels, 4, true, &mut rng).unwrap()).collect(),
+            norm: LayerNorm::new(channels, true, 1e-5),
+            head: Linear::new(channels, DIGITS + 1, &mut rng),
+        }
+    }
+
+    fn embed(&self, tokens: &[usize], first_position: usize) -> Tensor {
+        let positions: Vec<usize> = (first_position..first_position + tokens.len()).collect();
+        let t = self.tokens.forward(&IndexTensor::from_slice(tokens)).unwrap();
+        t.add(&self.positions.forward(&IndexTensor::from_slice(&positions)).unwrap()).unwrap()
+    }
+
+    /// Logits `[B*L, V]` of `batch` sequences of equal length laid end to end in `tokens`.
+    fn forward(&self, tokens: &[usize], batch: usize) -> Tensor {
+        let len = tokens.len() / batch;
+        let mut x =
+            Tensor::concat(&tokens.chunks(len).map(|s| self.embed(s, 0)).collect::<Vec<_>>(), 0).unwrap();
+        let spec = AttentionSpec::batched(batch, len, len, true);
+        for block in &self.blocks {
+            x = block.forward(&x, &spec).unwrap();
+        }
+        self.head.forward(&self.norm.forward(&x).unwrap()).unwrap()
+    }
+
+    /// Logits of new tokens of one sequence, continuing from `caches`.
+    fn forward_step(&self, tokens: &[usize], caches: &mut [KvCache]) -> Tensor {
+        let mut x = self.embed(tokens, caches[0].len());
+        for (block, cache) in self.blocks.iter().zip(caches.iter_mut()) {
+            x = block.forward_step(&x, cache).unwrap();
+        }
+        self.head.forward(&self.norm.forward(&x).unwrap()).unwrap()
+    }
+
+    fn last_argmax(logits: &Tensor) -> usize {
+        let rows = logits.shape()[0];
+        *logits.narrow(0, rows - 1, 1).unwrap().argmax(1).unwrap().data.first().unwrap()
+    }
+
+    /// Greedy answer to `prompt` (digits + SEP) by recomputing the whole prefix each token.
+    fn decode_full(&self, prompt: &[usize]) -> Vec<usize> {
+        let mut seq = prompt.to_vec();
+        while seq.len() < LEN {
+            let next = Reverser::last_argmax(&self.forward(&seq, 1));
+            seq.push(next);
+        }
+        seq[prompt.len()..].to_vec()
+    }
+
+    /// Greedy answer with the KV cache: the prompt in one step, then one token per step.
+    fn decode_cached(&self, prompt: &[usize]) -> Vec<usize> {
+        let mut caches: Vec<KvCache> = self.blocks.iter().map(|_| KvCache::new()).collect();
+        let mut next = Reverser::last_argmax(&self.forward_step(prompt, &mut caches));
+        let mut answer = vec![next];
+        while prompt.len() + answer.len() < LEN {
+            next = Reverser::last_argmax(&self.forward_step(&[next], &mut caches));
+            answer.push(next);
+        }
+        answer
+    }
+}
+
+fn sample(rng: &mut Rng) -> Vec<usize> {
+    let digits: Vec<usize> = (0..N).map(|_| rng.below(DIGITS as u64) as usize).collect();
+    let mut seq = digits.clone();
+    seq.push(SEP);
+    seq.extend(digits.iter().rev());
+    seq
+}
+
+/// One training step on a fresh batch: next-token cross-entropy on the answer half.
+fn train_step(
+    model: &Reverser,
+    opt: &mut AdamW,
+    schedule: &CosineSchedule,
+    step: u64,
+    rng: &mut Rng,
+    batch: usize,
+) -> f32 {
+    let seqs: Vec<Vec<usize>> = (0..batch).map(|_| sample(rng)).collect();
+    let inputs: Vec<usize> = seqs.iter().flat_map(|s| s[..LEN - 1].iter().copied()).collect();
+    let logits = model.forward(&inputs, batch);
+    // Rows predicting answer tokens: positions N..LEN-1 of each input predict tokens N+1..LEN.
+    let rows: Vec<usize> = (0..batch).flat_map(|b| (N..LEN - 1).map(move |p| b * (LEN - 1) + p)).collect();
+    let targets: Vec<usize> = seqs.iter().flat_map(|s| s[N + 1..].iter().copied()).collect();
+    let picked = logits.index_select(0, &IndexTensor::from_slice(&rows)).unwrap();
+    let loss = picked.cross_entropy(&IndexTensor::from_slice(&targets)).unwrap();
+    model.zero_grad();
+    loss.backward().unwrap();
+    clip_grad_norm(model, 1.0);
+    opt.step(model, schedule.lr(step));
+    loss.item().unwrap()
+}
+
+fn optimiser() -> AdamW {
+    AdamW::new(AdamWConfig { weight_decay: 0.01, ..Default::default() })
+}
+
+fn weights(model: &dyn Module) -> Vec<(String, Tensor)> {
+    model.named_params().into_iter().map(|(n, p)| (n, p.get())).collect()
+}
+
+fn bit_identical(a: &[(String, Tensor)], b: &[(String, Tensor)]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|((na, ta), (nb, tb))| na == nb && ta.bit_eq(tb))
+}
+
+/// A short run used by the determinism tests.
+fn short_run(steps: u64) -> Vec<(String, Tensor)> {
+    let model = Reverser::new(16, 1);
+    let mut opt = optimiser();
+    let schedule = CosineSchedule { base_lr: 3e-3, min_lr: 3e-4, warmup: 3, total: steps };
+    let mut rng = Rng::new(2);
+    for step in 0..steps {
+        train_step(&model, &mut opt, &schedule, step, &mut rng, 8);
+    }
+    weights(&model)
+}
+
+#[test]
+fn transformer_learns_to_reverse_and_kv_cache_decodes_identically() {
+    let model = Reverser::new(32, 7);
+    let mut opt = optimiser();
+    let steps = 200;
+    let started = std::time::Instant::now();
+    let schedule = CosineSchedule { base_lr: 3e-3, min_lr: 1e-4, warmup: 20, total: steps };
+    let mut rng = Rng::new(3);
+    let mut ema = Ema::new(&model, 0.9);
+    let mut last = f32::NAN;
+    for step in 0..steps {
+        last = train_step(&model, &mut opt, &schedule, step, &mut rng, 16);
+        ema.update(&model);
+    }
+    let trained = started.elapsed();
+    let mut test_rng = Rng::new(99);
+    let (mut correct_tokens, mut correct_sequences, trials) = (0, 0, 100);
+    no_grad(|| {
+        for _ in 0..trials {
+            let seq = sample(&mut test_rng);
+            let prompt = &seq[..=N];
+            let full = model.decode_full(prompt);
+            let cached = model.decode_cached(prompt);
+            assert_eq!(full, cached, "KV-cache decode differs from recomputation for {prompt:?}");
+            let hits = full.iter().zip(&seq[N + 1..]).filter(|(a, b)| a == b).count();
+            correct_tokens += hits;
+            correct_sequences += (hits == N) as usize;
+        }
+    });
+    let token_accuracy = correct_tokens as f32 / (trials * N) as f32;
+    eprintln!(
+        "reverse: {steps} steps in {trained:.1?}, final loss {last:.4}, token accuracy {token_accuracy:.3}, \
+         sequences {correct_sequences}/{trials}"
+    );
+    assert!(token_accuracy >= 0.95, "token accuracy {token_accuracy} (loss {last})");
+}
+
+#[test]
+fn training_is_bit_identical_across_runs_and_thread_counts() {
+    let reference = short_run(6);
+    assert!(bit_identical(&reference, &short_run(6)));
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        assert!(bit_identical(&reference, &pool.install(|| short_run(6))), "{threads} threads");
+    }
+}
+
+#[test]
+fn checkpoint_resume_continues_bit_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.safetensors");
+    let schedule = CosineSchedule { base_lr: 3e-3, min_lr: 3e-4, warmup: 2, total: 8 };
+
+    let straight = Reverser::new(16, 1);
+    let (mut opt, mut rng) = (optimiser(), Rng::new(2));
+    let mut ema = Ema::new(&straight, 0.8);
+    for step in 0..8 {
+        train_step(&straight, &mut opt, &schedule, step, &mut rng, 4);
+        ema.update(&straight);
+        if step == 3 {
+            save_checkpoint(&path, &straight, &opt, Some(&ema), step + 1, &rng).unwrap();
+        }
+    }
+
+    let resumed = Reverser::new(16, 42);
+    let state = load_checkpoint(&path, &resumed).unwrap();
+    assert_eq!(state.step, 4);
+    let (mut opt2, mut rng2, mut ema2) = (state.optimizer, state.rng, state.ema.unwrap());
+    for step in state.step..8 {
+        train_step(&resumed, &mut opt2, &schedule, step, &mut rng2, 4);
+        ema2.update(&resumed);
+    }
+    assert!(bit_identical(&weights(&straight), &weights(&resumed)));
+    assert_eq!(opt, opt2);
+    assert_eq!(ema, ema2);
+    assert_eq!(rng, rng2);
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(leftovers, vec![std::ffi::OsString::from("run.safetensors")], "temp files left behind");
+    assert!(load_checkpoint(&path, &Reverser::new(8, 0)).is_err());
+}
+
+#[test]
+fn safetensors_round_trip_and_precise_shape_mismatch() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.safetensors");
+    let model = Reverser::new(16, 5);
+    save_model(&model, &path).unwrap();
+    let copy = Reverser::new(16, 6);
+    assert!(!bit_identical(&weights(&model), &weights(&copy)));
+    load_model(&copy, &path).unwrap();
+    assert!(bit_identical(&weights(&model), &weights(&copy)));
+
+    let wider = Reverser::new(32, 6);
+    let before = weights(&wider);
+    let err = load_model(&wider, &path).unwrap_err();
+    let message = err.to_string();
+    assert!(matches!(err, IoError::Mismatch { .. }));
+    assert!(
+        message.contains("`blocks.0.attn.to_qkv.weight`: shape [48, 16] in file, model expects [96, 32]"),
+        "{message}"
+    );
+    assert!(message.contains("`head.weight`: shape [9, 16] in file, model expects [9, 32]"), "{message}");
+    assert!(bit_identical(&before, &weights(&wider)), "a failed load must not change the model");
+
+    let missing = load_model(&copy, &dir.path().join("absent.safetensors")).unwrap_err();
+    assert!(missing.to_string().contains("absent.safetensors"));
+    std::fs::write(dir.path().join("junk.safetensors"), b"not a safetensors file").unwrap();
+    assert!(matches!(load_model(&copy, &dir.path().join("junk.safetensors")), Err(IoError::Format { .. })));
+}
