@@ -56,7 +56,7 @@ impl KvCache {
 
 impl MultiHeadAttention {
     fn check_heads(channels: usize, heads: usize) -> Result<usize> {
-        if heads == 0 || channels % heads != 0 {
+        if heads == 0 || !channels.is_multiple_of(heads) {
             return shape_err("MultiHeadAttention", format!("{channels} channels into {heads} heads"));
         }
         Ok(channels / heads)

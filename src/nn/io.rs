@@ -77,14 +77,20 @@ pub fn save_tensors(
     write_atomic(path, &serialized)
 }
 
+/// Named tensors and string metadata of one file.
+pub type TensorFile = (BTreeMap<String, StoredTensor>, HashMap<String, String>);
+
 /// Reads every tensor of a safetensors file (F32 only) and its metadata.
-pub fn load_tensors(
-    path: &Path,
-) -> Result<(BTreeMap<String, StoredTensor>, HashMap<String, String>), IoError> {
+pub fn load_tensors(path: &Path) -> Result<TensorFile, IoError> {
     let bytes = std::fs::read(path).map_err(|source| IoError::Io { path: path.to_path_buf(), source })?;
+    parse_tensors(&bytes, path)
+}
+
+/// Parses safetensors bytes (F32 tensors only); `path` only names the source in errors.
+pub fn parse_tensors(bytes: &[u8], path: &Path) -> Result<TensorFile, IoError> {
     let format = |detail: String| IoError::Format { path: path.to_path_buf(), detail };
-    let file = SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
+    let file = SafeTensors::deserialize(bytes).map_err(|e| format(e.to_string()))?;
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| format(e.to_string()))?;
     let mut out = BTreeMap::new();
     let mut problems = Vec::new();
     for (name, view) in file.tensors() {

@@ -275,7 +275,7 @@ impl<'a> OpCase<'a> {
             }
             let grad = t.grad().map(|g| g.to_vec()).unwrap_or_else(|| vec![0.0; t.numel()]);
             assert_eq!(grad.len(), t.numel(), "{name}: gradient size of input {i}");
-            for j in 0..t.numel() {
+            for (j, &autodiff) in grad.iter().enumerate() {
                 let h = 1e-6 * (1.0 + refs[i].data[j].abs());
                 let mut shifted = refs.clone();
                 shifted[i].data[j] += h;
@@ -284,9 +284,8 @@ impl<'a> OpCase<'a> {
                 let down = loss(&shifted);
                 let numeric = (up - down) / (2.0 * h);
                 assert!(
-                    self.grad_tol.accepts(grad[j] as f64, numeric),
-                    "{name} {shapes:?}: d/d input {i} element {j}: autodiff {}, finite difference {numeric}",
-                    grad[j]
+                    self.grad_tol.accepts(autodiff as f64, numeric),
+                    "{name} {shapes:?}: d/d input {i} element {j}: autodiff {autodiff}, finite difference {numeric}"
                 );
             }
         }

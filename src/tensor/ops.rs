@@ -295,7 +295,7 @@ impl Tensor {
     /// Splits `axis` into `n` equal pieces.
     pub fn chunk(&self, n: usize, axis: isize) -> Result<Vec<Tensor>> {
         let size = self.dim(axis)?;
-        if n == 0 || size % n != 0 {
+        if n == 0 || !size.is_multiple_of(n) {
             return shape_err("chunk", format!("axis of size {size} into {n} equal pieces"));
         }
         self.split(axis, &vec![size / n; n])
@@ -695,7 +695,7 @@ impl Tensor {
         beta: Option<&Tensor>,
         eps: f32,
     ) -> Result<Tensor> {
-        if self.rank() < 2 || groups == 0 || self.shape[1] % groups != 0 {
+        if self.rank() < 2 || groups == 0 || !self.shape[1].is_multiple_of(groups) {
             return shape_err("group_norm", format!("{groups} groups for shape {:?}", self.shape));
         }
         let (b, c) = (self.shape[0], self.shape[1]);

@@ -271,3 +271,44 @@ fn safetensors_round_trip_and_precise_shape_mismatch() {
     std::fs::write(dir.path().join("junk.safetensors"), b"not a safetensors file").unwrap();
     assert!(matches!(load_model(&copy, &dir.path().join("junk.safetensors")), Err(IoError::Format { .. })));
 }
+
+/// Replays the `safetensors_load` fuzz corpus (`fuzz/corpus/safetensors_load/`): each input must parse
+/// or fail with an error, and a parse must load or fail with an error, without panicking.
+#[test]
+fn safetensors_fuzz_corpus_replays_without_panics() {
+    let corpus = concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/corpus/safetensors_load");
+    let mut entries: Vec<_> = std::fs::read_dir(corpus).unwrap().map(|e| e.unwrap().path()).collect();
+    entries.sort();
+    assert!(entries.len() >= 4, "corpus missing");
+    let mut loaded = 0;
+    for path in entries {
+        let bytes = std::fs::read(&path).unwrap();
+        if let Ok((stored, _)) = rigel::nn::io::parse_tensors(&bytes, &path) {
+            let model = Linear::new(2, 3, &mut Rng::new(0));
+            loaded += rigel::nn::io::assign_checked(&model, &stored, "", true, &path).is_ok() as usize;
+        }
+    }
+    assert_eq!(loaded, 1, "exactly the seed file of the right shapes loads");
+}
+
+/// Writes the seed files of the fuzz corpus (run with `--ignored` after changing the format).
+#[test]
+#[ignore]
+fn write_safetensors_fuzz_seeds() {
+    let corpus = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/corpus/safetensors_load"));
+    std::fs::create_dir_all(corpus).unwrap();
+    let model = Linear::new(2, 3, &mut Rng::new(0));
+    save_model(&model, &corpus.join("linear_2x3")).unwrap();
+    save_model(&Linear::new(3, 3, &mut Rng::new(0)), &corpus.join("linear_wrong_shape")).unwrap();
+    let good = std::fs::read(corpus.join("linear_2x3")).unwrap();
+    std::fs::write(corpus.join("truncated"), &good[..good.len() / 2]).unwrap();
+    let mut bad_header = good.clone();
+    bad_header[0] = 0xff;
+    std::fs::write(corpus.join("bad_header_length"), bad_header).unwrap();
+    std::fs::write(corpus.join("empty"), b"").unwrap();
+    let f16 = br#"{"weight":{"dtype":"F16","shape":[3,2],"data_offsets":[0,12]}}"#;
+    let mut file = (f16.len() as u64).to_le_bytes().to_vec();
+    file.extend_from_slice(f16);
+    file.extend_from_slice(&[0; 12]);
+    std::fs::write(corpus.join("f16_dtype"), file).unwrap();
+}
