@@ -239,3 +239,117 @@ impl Module for TransformerBlock {
         self.mlp.visit_params(&child(prefix, "mlp"), f);
     }
 }
+
+/// Self-attention, cross-attention to a context, then MLP, each residual (TRELLIS
+/// `SparseTransformerCrossBlock`); with adaLN (`modulated`) it is `ModulatedTransformerCrossBlock`:
+/// `h = LN1(x)(1 + scale_msa) + shift_msa; x += gate_msa SelfAttn(h); x += CrossAttn(LN2(x), ctx);
+/// h = LN3(x)(1 + scale_mlp) + shift_mlp; x += gate_mlp MLP(h)`. LN1/LN3 have no affine, LN2 has one,
+/// all eps 1e-6; qk RMS norm only on self-attention (§3.6).
+pub struct TransformerCrossBlock {
+    pub norm1: LayerNorm,
+    pub self_attn: MultiHeadAttention,
+    pub norm2: LayerNorm,
+    pub cross_attn: MultiHeadAttention,
+    pub norm3: LayerNorm,
+    pub mlp: Mlp,
+    pub modulation: Option<AdaLnModulation>,
+}
+
+/// The batch item of every row, for rows split into items by `offsets` (from 0, non-decreasing,
+/// ending at `rows`).
+fn item_of_rows(offsets: &[usize], rows: usize) -> Result<crate::tensor::IndexTensor> {
+    let valid = offsets.first() == Some(&0)
+        && offsets.last() == Some(&rows)
+        && offsets.windows(2).all(|w| w[0] <= w[1]);
+    if !valid {
+        return shape_err("TransformerCrossBlock", format!("offsets {offsets:?} do not split {rows} rows"));
+    }
+    let items: Vec<usize> =
+        offsets.windows(2).enumerate().flat_map(|(b, w)| std::iter::repeat_n(b, w[1] - w[0])).collect();
+    Ok(crate::tensor::IndexTensor::from_slice(&items))
+}
+
+impl TransformerCrossBlock {
+    pub fn new(
+        channels: usize,
+        context_channels: usize,
+        heads: usize,
+        qk_rms_norm: bool,
+        modulated: bool,
+        rng: &mut Rng,
+    ) -> Result<TransformerCrossBlock> {
+        Ok(TransformerCrossBlock {
+            norm1: LayerNorm::new(channels, false, 1e-6),
+            self_attn: MultiHeadAttention::self_attention(channels, heads, qk_rms_norm, rng)?,
+            norm2: LayerNorm::new(channels, true, 1e-6),
+            cross_attn: MultiHeadAttention::cross_attention(channels, context_channels, heads, rng)?,
+            norm3: LayerNorm::new(channels, false, 1e-6),
+            mlp: Mlp::new(channels, 4 * channels, rng),
+            modulation: modulated.then(|| AdaLnModulation::new(channels, 6, rng)),
+        })
+    }
+
+    /// `x: [N, C]` rows of items split by `offsets`, `context: [M, C_ctx]` split by `context_offsets`
+    /// (item `b` attends to its own rows and its own context), `cond: [B, C]` the adaLN input
+    /// (required exactly when the block is modulated).
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        offsets: &[usize],
+        context: &Tensor,
+        context_offsets: &[usize],
+        cond: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let self_spec = AttentionSpec {
+            q_offsets: offsets.to_vec(),
+            kv_offsets: offsets.to_vec(),
+            causal: false,
+            scale: None,
+        };
+        let cross_spec = AttentionSpec { kv_offsets: context_offsets.to_vec(), ..self_spec.clone() };
+        let mods = match (&self.modulation, cond) {
+            (Some(m), Some(c)) => {
+                let rows = item_of_rows(offsets, x.shape()[0])?;
+                Some(m.forward(c)?.iter().map(|t| t.index_select(0, &rows)).collect::<Result<Vec<_>>>()?)
+            }
+            (None, None) => None,
+            _ => {
+                return shape_err(
+                    "TransformerCrossBlock",
+                    "adaLN condition given to an unmodulated block or missing",
+                )
+            }
+        };
+        let mut h = self.norm1.forward(x)?;
+        if let Some(m) = &mods {
+            h = modulate(&h, &m[0], &m[1])?;
+        }
+        let mut branch = self.self_attn.forward(&h, None, &self_spec)?;
+        if let Some(m) = &mods {
+            branch = branch.mul(&m[2])?;
+        }
+        let x = x.add(&branch)?;
+        let x = x.add(&self.cross_attn.forward(&self.norm2.forward(&x)?, Some(context), &cross_spec)?)?;
+        let mut h = self.norm3.forward(&x)?;
+        if let Some(m) = &mods {
+            h = modulate(&h, &m[3], &m[4])?;
+        }
+        let mut branch = self.mlp.forward(&h)?;
+        if let Some(m) = &mods {
+            branch = branch.mul(&m[5])?;
+        }
+        x.add(&branch)
+    }
+}
+
+impl Module for TransformerCrossBlock {
+    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
+        self.norm1.visit_params(&child(prefix, "norm1"), f);
+        self.self_attn.visit_params(&child(prefix, "self_attn"), f);
+        self.norm2.visit_params(&child(prefix, "norm2"), f);
+        self.cross_attn.visit_params(&child(prefix, "cross_attn"), f);
+        self.norm3.visit_params(&child(prefix, "norm3"), f);
+        self.mlp.visit_params(&child(prefix, "mlp"), f);
+        self.modulation.visit_params(prefix, f);
+    }
+}

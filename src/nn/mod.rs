@@ -15,6 +15,7 @@ pub use attention::{KvCache, MultiHeadAttention};
 pub use embed::{timestep_sinusoid, AbsolutePositionEmbedder, Embedding, TimestepEmbedder};
 pub use layers::{
     modulate, AdaLnModulation, GroupNorm, LayerNorm, Linear, Mlp, MultiHeadRmsNorm, TransformerBlock,
+    TransformerCrossBlock,
 };
 
 use std::sync::{Arc, RwLock};

@@ -170,3 +170,35 @@ fn linear_gradients_flow_to_weight_bias_and_input() {
     lin.zero_grad();
     assert!(lin.weight.grad().is_none());
 }
+
+#[test]
+fn modulated_cross_block_starts_as_cross_attention_only_and_names_match_trellis() {
+    let mut rng = Rng::new(21);
+    let block = TransformerCrossBlock::new(8, 6, 2, true, true, &mut rng).unwrap();
+    let x = Tensor::randn(&[5, 8], 1.0, &mut rng);
+    let context = Tensor::randn(&[7, 6], 1.0, &mut rng);
+    let cond = Tensor::randn(&[2, 8], 1.0, &mut rng);
+    let (offsets, context_offsets) = ([0, 2, 5], [0, 3, 7]);
+    let out = block.forward(&x, &offsets, &context, &context_offsets, Some(&cond)).unwrap();
+    // Zero-initialised adaLN: every gate is 0, so only the cross-attention branch acts.
+    let cross_spec = AttentionSpec {
+        q_offsets: offsets.to_vec(),
+        kv_offsets: context_offsets.to_vec(),
+        causal: false,
+        scale: None,
+    };
+    let h = block.norm2.forward(&x).unwrap();
+    let want = x.add(&block.cross_attn.forward(&h, Some(&context), &cross_spec).unwrap()).unwrap();
+    assert!(max_abs_diff(&out, &want) < 1e-6);
+    assert!(block.forward(&x, &offsets, &context, &context_offsets, None).is_err());
+    let names: Vec<String> = block.named_params().into_iter().map(|(n, _)| n).collect();
+    for name in
+        ["norm2.weight", "self_attn.q_rms_norm.gamma", "cross_attn.to_kv.weight", "adaLN_modulation.1.bias"]
+    {
+        assert!(names.contains(&name.to_string()), "{name} missing from {names:?}");
+    }
+    assert!(!names.iter().any(|n| n.starts_with("norm1") || n.starts_with("norm3")));
+    // Gradients reach the adaLN weights even though they start at zero.
+    out.sum_all().backward().unwrap();
+    assert!(block.modulation.as_ref().unwrap().linear.weight.grad().is_some());
+}
