@@ -309,7 +309,7 @@ impl TransformerCrossBlock {
         let cross_spec = AttentionSpec { kv_offsets: context_offsets.to_vec(), ..self_spec.clone() };
         let mods = match (&self.modulation, cond) {
             (Some(m), Some(c)) => {
-                let rows = item_of_rows(offsets, x.shape()[0])?;
+                let rows = item_of_rows(offsets, x.dim(0)?)?;
                 Some(m.forward(c)?.iter().map(|t| t.index_select(0, &rows)).collect::<Result<Vec<_>>>()?)
             }
             (None, None) => None,

@@ -312,3 +312,32 @@ fn write_safetensors_fuzz_seeds() {
     file.extend_from_slice(&[0; 12]);
     std::fs::write(corpus.join("f16_dtype"), file).unwrap();
 }
+
+/// Forward and backward of a wide Linear and a long attention (sizes where parallel kernels split
+/// work) give bit-identical outputs and gradients on 1 and 2 threads.
+#[test]
+fn large_kernels_are_bit_identical_on_one_and_two_threads() {
+    let run = || {
+        let mut rng = Rng::new(17);
+        let lin = Linear::new(192, 192, &mut rng);
+        let x = Tensor::randn(&[256, 192], 1.0, &mut rng).requires_grad();
+        let qkv = lin.forward(&x).unwrap().reshape(&[256, 3, 64]).unwrap();
+        let part = |i| qkv.narrow(1, i, 1).unwrap().reshape(&[256, 1, 64]).unwrap();
+        let spec = AttentionSpec {
+            q_offsets: vec![0, 100, 256],
+            kv_offsets: vec![0, 100, 256],
+            causal: true,
+            scale: None,
+        };
+        let out = Tensor::attention(&part(0), &part(1), &part(2), &spec).unwrap();
+        out.powf(2.0).mean_all().backward().unwrap();
+        vec![
+            ("out".to_string(), out.detach()),
+            ("dx".to_string(), x.grad().unwrap()),
+            ("dw".to_string(), lin.weight.grad().unwrap()),
+        ]
+    };
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(run);
+    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap().install(run);
+    assert!(bit_identical(&one, &two));
+}
