@@ -3,6 +3,17 @@
 //! Operands are strided views, so a transpose is a swap of strides and costs no copy.
 //! [`sgemm`] dispatches on [`crate::isa::active`]; [`sgemm_reference`] is the plain twin the tests
 //! compare every path against.
+//!
+//! The fast path is BLIS-structured: `gemm/driver.rs` holds the five cache-blocking loops, `gemm/pack.rs`
+//! the panel packing, and `gemm/{avx512,avx2,scalar}.rs` one register micro-kernel per instruction set
+//! (AVX-512 14 x 32, AVX2+FMA 6 x 16, portable 4 x 8), each with its `MR, NR, KC, MC, NC`.
+
+mod avx2;
+mod avx512;
+mod driver;
+mod kernel;
+mod pack;
+mod scalar;
 
 use crate::isa::Isa;
 use crate::par::Par;
@@ -98,8 +109,24 @@ pub fn sgemm(accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: Par) {
 /// [`sgemm`] on an explicit instruction set (tests force each path with it).
 pub fn sgemm_with(isa: Isa, accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: Par) {
     check_dims(&a, &b, &c);
-    let _ = (isa, par);
-    sgemm_reference(accum, a, b, c)
+    check_no_overlap(&c);
+    assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
+    match isa {
+        Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, a, b, c, par),
+        Isa::Avx2 => driver::gemm::<avx2::Avx2Kernel>(accum, a, b, c, par),
+        Isa::Avx512 => driver::gemm::<avx512::Avx512Kernel>(accum, a, b, c, par),
+    }
+}
+
+/// Panics unless distinct `(i, j)` of `c` address distinct floats (tiles are written concurrently).
+fn check_no_overlap(c: &MatMut) {
+    let (r, cs, rs) = (c.rows, c.col_stride, c.row_stride);
+    let row_span = c.cols.saturating_sub(1) * cs;
+    let col_span = r.saturating_sub(1) * rs;
+    let rows_apart = (c.cols <= 1 || cs > 0) && (r <= 1 || rs > row_span);
+    let cols_apart = (r <= 1 || rs > 0) && (c.cols <= 1 || cs > col_span);
+    let empty = r == 0 || c.cols == 0;
+    assert!(empty || rows_apart || cols_apart, "gemm: output view has overlapping elements");
 }
 
 fn check_dims(a: &MatRef, b: &MatRef, c: &MatMut) {

@@ -1,0 +1,142 @@
+//! The five BLIS loops around a micro-kernel, generic over [`MicroKernel`].
+//!
+//! ```text
+//! jc: columns of C in steps of NC          B panel (KC x NC) packed once per (jc, pc): lives in L3
+//!  pc: depth in steps of KC                 A (m x KC) packed once per (jc, pc), MR-panel by MR-panel
+//!   ic: rows of C in steps of MC  ─┐        the MC x KC block of packed A stays in L2
+//!    jr: columns in steps of NR    ├ tasks  one KC x NR micro-panel of B stays in L1
+//!     ir: rows in steps of MR     ─┘        micro-kernel: MR x NR of C in registers
+//! ```
+//!
+//! Parallelism splits the (ic, jr) iteration space of each (jc, pc) step into tasks over disjoint tiles
+//! of C. The depth loop pc stays sequential and outermost of the reduction, so every C element sums its
+//! KC blocks in the same order whatever the number of threads: results are bit-identical for any pool.
+
+use super::kernel::{CTile, MicroKernel};
+use super::pack::{pack_a_panel, pack_b_panel};
+use crate::gemm::{Accum, MatMut, MatRef};
+use crate::par::Par;
+use rayon::prelude::*;
+use std::cell::Cell;
+
+/// A raw pointer to C shared among tasks that write disjoint tiles.
+#[derive(Clone, Copy)]
+struct SharedC(*mut f32);
+// SAFETY: tasks write disjoint elements of C (checked non-overlapping view), so sharing is race-free.
+unsafe impl Send for SharedC {}
+unsafe impl Sync for SharedC {}
+
+impl SharedC {
+    /// # Safety
+    /// `offset` lies inside C.
+    unsafe fn at(self, offset: usize) -> *mut f32 {
+        self.0.add(offset)
+    }
+}
+
+/// Below this many multiply-adds a call runs on the calling thread (thread hand-off would dominate).
+const PARALLEL_MIN_FLOPS: usize = 1 << 18;
+
+thread_local! {
+    /// Packing buffers reused across calls on one thread (taken out during a call, so a nested call on
+    /// the same thread simply allocates its own).
+    static PACK_BUFFERS: Cell<(Vec<f32>, Vec<f32>)> = const { Cell::new((Vec::new(), Vec::new())) };
+}
+
+/// Returns a 64-byte aligned slice of `len` floats inside `buf`.
+fn aligned(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    buf.resize(len + 16, 0.0);
+    let offset = buf.as_ptr().align_offset(64).min(16);
+    &mut buf[offset..offset + len]
+}
+
+/// `C = A B` or `C += A B` with kernel `K`. Dimensions and bounds are checked by the caller.
+pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: Par) {
+    let (m, n, k) = (a.rows, b.cols, a.cols);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if accum == Accum::Replace {
+            for i in 0..m {
+                for j in 0..n {
+                    c.data[i * c.row_stride + j * c.col_stride] = 0.0;
+                }
+            }
+        }
+        return;
+    }
+    let par = if m * n * k < PARALLEL_MIN_FLOPS { Par::Seq } else { par };
+    let threads = match par {
+        Par::Seq => 1,
+        Par::Rayon => rayon::current_num_threads(),
+    };
+    let c_ptr = SharedC(c.data.as_mut_ptr());
+    let (rs_c, cs_c) = (c.row_stride, c.col_stride);
+    let (mut buf_a, mut buf_b) = PACK_BUFFERS.take();
+
+    // Loop 5 (jc): NC-wide column panels of B and C.
+    for jc in (0..n).step_by(K::NC) {
+        let nc = K::NC.min(n - jc);
+        let b_panels = nc.div_ceil(K::NR);
+        // Loop 4 (pc): KC-deep slices of the reduction, in increasing order (fixed rounding).
+        for pc in (0..k).step_by(K::KC) {
+            let kc = K::KC.min(k - pc);
+            let overwrite = pc == 0 && accum == Accum::Replace;
+            let packed_b = aligned(&mut buf_b, b_panels * K::NR * kc);
+            let pack_b = |(q, out): (usize, &mut [f32])| pack_b_panel(&b, pc, jc + q * K::NR, kc, K::NR, out);
+            let a_panels = m.div_ceil(K::MR);
+            let packed_a = aligned(&mut buf_a, a_panels * K::MR * kc);
+            let pack_a = |(q, out): (usize, &mut [f32])| pack_a_panel(&a, q * K::MR, pc, kc, K::MR, out);
+            match par {
+                Par::Seq => {
+                    packed_b.chunks_mut(K::NR * kc).enumerate().for_each(pack_b);
+                    packed_a.chunks_mut(K::MR * kc).enumerate().for_each(pack_a);
+                }
+                Par::Rayon => {
+                    packed_b.par_chunks_mut(K::NR * kc).enumerate().for_each(pack_b);
+                    packed_a.par_chunks_mut(K::MR * kc).enumerate().for_each(pack_a);
+                }
+            }
+            let (packed_a, packed_b) = (&*packed_a, &*packed_b);
+
+            // Tasks: MC-row blocks (loop 3, ic) x column chunks of whole NR panels. Enough tasks to keep
+            // every thread busy; their shape never changes a result.
+            let row_blocks = m.div_ceil(K::MC);
+            let col_chunks = (4 * threads).div_ceil(row_blocks).min(b_panels).max(1);
+            let panels_per_chunk = b_panels.div_ceil(col_chunks);
+            let col_chunks = b_panels.div_ceil(panels_per_chunk);
+            let task = |t: usize| {
+                let (ic, chunk) = (t / col_chunks * K::MC, t % col_chunks);
+                let mc = K::MC.min(m - ic);
+                let q_end = ((chunk + 1) * panels_per_chunk).min(b_panels);
+                // Loop 2 (jr): NR-wide micro-panels of packed B (one stays in L1 during loop 1).
+                for q in chunk * panels_per_chunk..q_end {
+                    let j0 = q * K::NR;
+                    let b_panel = &packed_b[q * K::NR * kc..][..K::NR * kc];
+                    // Loop 1 (ir): MR-tall micro-panels of packed A, streamed from L2.
+                    for i0 in (ic..ic + mc).step_by(K::MR) {
+                        let a_panel = &packed_a[i0 / K::MR * K::MR * kc..][..K::MR * kc];
+                        let tile = CTile {
+                            // SAFETY: (i0, jc + j0) is inside C; the kernel writes only the valid corner.
+                            ptr: unsafe { c_ptr.at(i0 * rs_c + (jc + j0) * cs_c) },
+                            row_stride: rs_c,
+                            col_stride: cs_c,
+                            rows: K::MR.min(m - i0),
+                            cols: K::NR.min(nc - j0),
+                            overwrite,
+                        };
+                        // SAFETY: panels hold MR*kc and NR*kc floats; the ISA was checked by the dispatcher.
+                        unsafe { K::run(kc, a_panel.as_ptr(), b_panel.as_ptr(), tile) };
+                    }
+                }
+            };
+            let tasks = row_blocks * col_chunks;
+            match par {
+                Par::Seq => (0..tasks).for_each(task),
+                Par::Rayon => (0..tasks).into_par_iter().for_each(task),
+            }
+        }
+    }
+    PACK_BUFFERS.set((buf_a, buf_b));
+}

@@ -1,0 +1,5 @@
+//! The kernels crate's one test binary: every fast path the CPU supports against its reference twin.
+
+mod support;
+
+mod gemm;
