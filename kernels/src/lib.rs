@@ -10,6 +10,8 @@ pub mod gemm;
 pub mod isa;
 pub mod norm;
 pub mod par;
+mod simd;
 pub mod softmax;
+pub mod vecmath;
 
 pub use par::Par;

@@ -1,13 +1,83 @@
 //! Row-wise softmax and log-softmax over contiguous rows of length `cols`.
+//!
+//! The fast path makes three vector passes per row: the max, then `exp(x - max)` (stored for softmax,
+//! only summed for log-softmax), then the normalisation. `exp` is [`crate::vecmath`]'s (<= 2 ulp).
+
+use crate::isa::{self, Isa};
+use crate::simd::{dispatch, Simd, SimdOp};
+use crate::vecmath::exp_v;
 
 /// `out[r] = softmax(x[r])` for each row; max-subtracted, so large inputs do not overflow.
 pub fn softmax_rows(x: &[f32], out: &mut [f32], cols: usize) {
-    softmax_rows_reference(x, out, cols)
+    softmax_rows_with(isa::active(), x, out, cols)
 }
 
 /// `out[r] = log_softmax(x[r])` for each row.
 pub fn log_softmax_rows(x: &[f32], out: &mut [f32], cols: usize) {
-    log_softmax_rows_reference(x, out, cols)
+    log_softmax_rows_with(isa::active(), x, out, cols)
+}
+
+/// [`softmax_rows`] on an explicit instruction set.
+pub fn softmax_rows_with(isa: Isa, x: &[f32], out: &mut [f32], cols: usize) {
+    assert_eq!(x.len(), out.len());
+    if cols > 0 {
+        dispatch(isa, SoftmaxRows { x, out, cols, log: false })
+    }
+}
+
+/// [`log_softmax_rows`] on an explicit instruction set.
+pub fn log_softmax_rows_with(isa: Isa, x: &[f32], out: &mut [f32], cols: usize) {
+    assert_eq!(x.len(), out.len());
+    if cols > 0 {
+        dispatch(isa, SoftmaxRows { x, out, cols, log: true })
+    }
+}
+
+struct SoftmaxRows<'a> {
+    x: &'a [f32],
+    out: &'a mut [f32],
+    cols: usize,
+    log: bool,
+}
+
+impl SimdOp for SoftmaxRows<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let n = self.cols;
+        for (row, dst) in self.x.chunks_exact(n).zip(self.out.chunks_exact_mut(n)) {
+            let (src, dst) = (row.as_ptr(), dst.as_mut_ptr());
+            let mut max = S::splat(f32::NEG_INFINITY);
+            for i in (0..n).step_by(S::LANES) {
+                max = S::max(max, S::load_n(src.add(i), S::LANES.min(n - i), f32::NEG_INFINITY));
+            }
+            let max = S::splat(S::reduce_max(max));
+            let mut sum = S::splat(0.0);
+            for i in (0..n).step_by(S::LANES) {
+                let lanes = S::LANES.min(n - i);
+                let e = exp_v::<S>(S::sub(S::load_n(src.add(i), lanes, f32::NEG_INFINITY), max));
+                if !self.log {
+                    S::store_n(dst.add(i), lanes, e);
+                }
+                sum = S::add(sum, e);
+            }
+            let sum = S::reduce_add(sum);
+            if self.log {
+                let log_norm = S::add(max, S::splat(sum.ln()));
+                for i in (0..n).step_by(S::LANES) {
+                    let lanes = S::LANES.min(n - i);
+                    S::store_n(dst.add(i), lanes, S::sub(S::load_n(src.add(i), lanes, 0.0), log_norm));
+                }
+            } else {
+                let inv = S::splat(1.0 / sum);
+                for i in (0..n).step_by(S::LANES) {
+                    let lanes = S::LANES.min(n - i);
+                    S::store_n(dst.add(i), lanes, S::mul(S::load_n(dst.add(i), lanes, 0.0), inv));
+                }
+            }
+        }
+    }
 }
 
 /// Plain twin of [`softmax_rows`].

@@ -3,3 +3,6 @@
 mod support;
 
 mod gemm;
+mod norm;
+mod softmax;
+mod vecmath;

@@ -59,3 +59,31 @@ pub fn with_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R 
 pub fn bits(x: &[f32]) -> Vec<u32> {
     x.iter().map(|v| v.to_bits()).collect()
 }
+
+/// An absolute bound for an elementary function: `|fast - exact| <= abs + rel * |exact|`.
+#[derive(Clone, Copy, Debug)]
+pub struct ErrorBound {
+    pub abs: f64,
+    pub rel: f64,
+}
+
+impl ErrorBound {
+    /// Panics at the worst violating element; returns the worst `error / bound` ratio seen.
+    pub fn check(&self, what: &str, x: &[f32], exact: &[f64], fast: &[f32]) -> f64 {
+        let mut worst = 0.0f64;
+        for i in 0..x.len() {
+            let err = (fast[i] as f64 - exact[i]).abs();
+            let bound = self.abs + self.rel * exact[i].abs();
+            let ok = err <= bound || (fast[i] as f64 == exact[i]);
+            assert!(
+                ok,
+                "{what}: x = {:e}: fast {:e}, exact {:e}, error {err:e} > {bound:e}",
+                x[i], fast[i], exact[i]
+            );
+            if bound > 0.0 {
+                worst = worst.max(err / bound);
+            }
+        }
+        worst
+    }
+}

@@ -1,0 +1,408 @@
+//! A minimal vector abstraction so each elementwise/row kernel is written once and compiled per ISA.
+//!
+//! A kernel is a [`SimdOp`] whose `run::<S>()` is generic over a [`Simd`] token; [`dispatch`] calls it
+//! inside a `#[target_feature]` wrapper, where every `#[inline(always)]` vector method inlines to the
+//! ISA's instructions. `max`/`min` follow x86 `maxps` semantics (`a > b ? a : b`), so a NaN in `b`
+//! propagates identically on every path.
+
+use crate::isa::Isa;
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+/// Vector operations on `LANES` f32 lanes. All methods are `unsafe`: the caller guarantees the ISA.
+pub(crate) trait Simd: Copy {
+    const LANES: usize;
+    type V: Copy;
+    type M: Copy;
+
+    unsafe fn splat(x: f32) -> Self::V;
+    unsafe fn load(ptr: *const f32) -> Self::V;
+    unsafe fn store(ptr: *mut f32, v: Self::V);
+    unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
+    unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
+    unsafe fn div(a: Self::V, b: Self::V) -> Self::V;
+    /// `a * b + c` with one rounding.
+    unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    unsafe fn max(a: Self::V, b: Self::V) -> Self::V;
+    unsafe fn min(a: Self::V, b: Self::V) -> Self::V;
+    unsafe fn abs(a: Self::V) -> Self::V;
+    /// `|magnitude|` with the sign of `sign`.
+    unsafe fn copysign(magnitude: Self::V, sign: Self::V) -> Self::V;
+    unsafe fn round(a: Self::V) -> Self::V;
+    unsafe fn floor(a: Self::V) -> Self::V;
+    /// `2^n` for integral `n` in `[-126, 127]`.
+    unsafe fn pow2i(n: Self::V) -> Self::V;
+    unsafe fn lt(a: Self::V, b: Self::V) -> Self::M;
+    /// Lanes of `a` where `mask`, else of `b`.
+    unsafe fn select(mask: Self::M, a: Self::V, b: Self::V) -> Self::V;
+    unsafe fn reduce_add(v: Self::V) -> f32;
+    unsafe fn reduce_max(v: Self::V) -> f32;
+
+    /// Loads `n <= LANES` floats (a full vector or a masked tail whose other lanes are `fill`).
+    #[inline(always)]
+    unsafe fn load_n(ptr: *const f32, n: usize, fill: f32) -> Self::V {
+        if n == Self::LANES {
+            Self::load(ptr)
+        } else {
+            Self::load_partial(ptr, n, fill)
+        }
+    }
+
+    /// Stores the first `n <= LANES` lanes.
+    #[inline(always)]
+    unsafe fn store_n(ptr: *mut f32, n: usize, v: Self::V) {
+        if n == Self::LANES {
+            Self::store(ptr, v)
+        } else {
+            Self::store_partial(ptr, n, v)
+        }
+    }
+
+    /// Loads `n < LANES` floats, the other lanes set to `fill` (the masked tail of a row).
+    #[inline(always)]
+    unsafe fn load_partial(ptr: *const f32, n: usize, fill: f32) -> Self::V {
+        let mut lanes = [fill; 16];
+        std::ptr::copy_nonoverlapping(ptr, lanes.as_mut_ptr(), n);
+        Self::load(lanes.as_ptr())
+    }
+
+    /// Stores the first `n < LANES` lanes.
+    #[inline(always)]
+    unsafe fn store_partial(ptr: *mut f32, n: usize, v: Self::V) {
+        let mut lanes = [0.0f32; 16];
+        Self::store(lanes.as_mut_ptr(), v);
+        std::ptr::copy_nonoverlapping(lanes.as_ptr(), ptr, n);
+    }
+}
+
+/// A kernel body generic over the vector type.
+pub(crate) trait SimdOp {
+    type Output;
+    /// # Safety
+    /// `S` is supported by the running CPU.
+    unsafe fn run<S: Simd>(self) -> Self::Output;
+}
+
+/// Runs `op` compiled for `isa`. Panics if the CPU lacks `isa` (callers pass a checked level).
+pub(crate) fn dispatch<O: SimdOp>(isa: Isa, op: O) -> O::Output {
+    assert!(isa.is_supported(), "{} is not supported on this CPU", isa.name());
+    // SAFETY: the level was just checked.
+    unsafe {
+        match isa {
+            Isa::Scalar => op.run::<Scalar>(),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => run_avx2(op),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => run_avx512(op),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!(),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_avx2<O: SimdOp>(op: O) -> O::Output {
+    op.run::<Avx2>()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512<O: SimdOp>(op: O) -> O::Output {
+    op.run::<Avx512>()
+}
+
+/// One lane, plain Rust.
+#[derive(Clone, Copy)]
+pub(crate) struct Scalar;
+
+impl Simd for Scalar {
+    const LANES: usize = 1;
+    type V = f32;
+    type M = bool;
+
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    unsafe fn load(ptr: *const f32) -> f32 {
+        *ptr
+    }
+    #[inline(always)]
+    unsafe fn store(ptr: *mut f32, v: f32) {
+        *ptr = v
+    }
+    #[inline(always)]
+    unsafe fn add(a: f32, b: f32) -> f32 {
+        a + b
+    }
+    #[inline(always)]
+    unsafe fn sub(a: f32, b: f32) -> f32 {
+        a - b
+    }
+    #[inline(always)]
+    unsafe fn mul(a: f32, b: f32) -> f32 {
+        a * b
+    }
+    #[inline(always)]
+    unsafe fn div(a: f32, b: f32) -> f32 {
+        a / b
+    }
+    #[inline(always)]
+    unsafe fn fma(a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+    #[inline(always)]
+    unsafe fn max(a: f32, b: f32) -> f32 {
+        if a > b {
+            a
+        } else {
+            b
+        }
+    }
+    #[inline(always)]
+    unsafe fn min(a: f32, b: f32) -> f32 {
+        if a < b {
+            a
+        } else {
+            b
+        }
+    }
+    #[inline(always)]
+    unsafe fn abs(a: f32) -> f32 {
+        a.abs()
+    }
+    #[inline(always)]
+    unsafe fn copysign(magnitude: f32, sign: f32) -> f32 {
+        magnitude.copysign(sign)
+    }
+    #[inline(always)]
+    unsafe fn round(a: f32) -> f32 {
+        a.round_ties_even()
+    }
+    #[inline(always)]
+    unsafe fn floor(a: f32) -> f32 {
+        a.floor()
+    }
+    #[inline(always)]
+    unsafe fn pow2i(n: f32) -> f32 {
+        f32::from_bits(((n as i32 + 127) as u32) << 23)
+    }
+    #[inline(always)]
+    unsafe fn lt(a: f32, b: f32) -> bool {
+        a < b
+    }
+    #[inline(always)]
+    unsafe fn select(mask: bool, a: f32, b: f32) -> f32 {
+        if mask {
+            a
+        } else {
+            b
+        }
+    }
+    #[inline(always)]
+    unsafe fn reduce_add(v: f32) -> f32 {
+        v
+    }
+    #[inline(always)]
+    unsafe fn reduce_max(v: f32) -> f32 {
+        v
+    }
+}
+
+/// Eight lanes of AVX2 + FMA.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+pub(crate) struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl Simd for Avx2 {
+    const LANES: usize = 8;
+    type V = __m256;
+    type M = __m256;
+
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> __m256 {
+        _mm256_set1_ps(x)
+    }
+    #[inline(always)]
+    unsafe fn load(ptr: *const f32) -> __m256 {
+        _mm256_loadu_ps(ptr)
+    }
+    #[inline(always)]
+    unsafe fn store(ptr: *mut f32, v: __m256) {
+        _mm256_storeu_ps(ptr, v)
+    }
+    #[inline(always)]
+    unsafe fn add(a: __m256, b: __m256) -> __m256 {
+        _mm256_add_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn sub(a: __m256, b: __m256) -> __m256 {
+        _mm256_sub_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn mul(a: __m256, b: __m256) -> __m256 {
+        _mm256_mul_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn div(a: __m256, b: __m256) -> __m256 {
+        _mm256_div_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn fma(a: __m256, b: __m256, c: __m256) -> __m256 {
+        _mm256_fmadd_ps(a, b, c)
+    }
+    #[inline(always)]
+    unsafe fn max(a: __m256, b: __m256) -> __m256 {
+        _mm256_max_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn min(a: __m256, b: __m256) -> __m256 {
+        _mm256_min_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn abs(a: __m256) -> __m256 {
+        _mm256_andnot_ps(_mm256_set1_ps(-0.0), a)
+    }
+    #[inline(always)]
+    unsafe fn copysign(magnitude: __m256, sign: __m256) -> __m256 {
+        let sign_bit = _mm256_set1_ps(-0.0);
+        _mm256_or_ps(_mm256_andnot_ps(sign_bit, magnitude), _mm256_and_ps(sign_bit, sign))
+    }
+    #[inline(always)]
+    unsafe fn round(a: __m256) -> __m256 {
+        _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(a)
+    }
+    #[inline(always)]
+    unsafe fn floor(a: __m256) -> __m256 {
+        _mm256_floor_ps(a)
+    }
+    #[inline(always)]
+    unsafe fn pow2i(n: __m256) -> __m256 {
+        let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)));
+        _mm256_castsi256_ps(bits)
+    }
+    #[inline(always)]
+    unsafe fn lt(a: __m256, b: __m256) -> __m256 {
+        _mm256_cmp_ps::<_CMP_LT_OQ>(a, b)
+    }
+    #[inline(always)]
+    unsafe fn select(mask: __m256, a: __m256, b: __m256) -> __m256 {
+        _mm256_blendv_ps(b, a, mask)
+    }
+    #[inline(always)]
+    unsafe fn reduce_add(v: __m256) -> f32 {
+        let half = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let quarter = _mm_add_ps(half, _mm_movehl_ps(half, half));
+        _mm_cvtss_f32(_mm_add_ss(quarter, _mm_shuffle_ps::<1>(quarter, quarter)))
+    }
+    #[inline(always)]
+    unsafe fn reduce_max(v: __m256) -> f32 {
+        let half = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let quarter = _mm_max_ps(half, _mm_movehl_ps(half, half));
+        _mm_cvtss_f32(_mm_max_ss(quarter, _mm_shuffle_ps::<1>(quarter, quarter)))
+    }
+}
+
+/// Sixteen lanes of AVX-512 F.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+pub(crate) struct Avx512;
+
+#[cfg(target_arch = "x86_64")]
+impl Simd for Avx512 {
+    const LANES: usize = 16;
+    type V = __m512;
+    type M = __mmask16;
+
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> __m512 {
+        _mm512_set1_ps(x)
+    }
+    #[inline(always)]
+    unsafe fn load(ptr: *const f32) -> __m512 {
+        _mm512_loadu_ps(ptr)
+    }
+    #[inline(always)]
+    unsafe fn store(ptr: *mut f32, v: __m512) {
+        _mm512_storeu_ps(ptr, v)
+    }
+    #[inline(always)]
+    unsafe fn add(a: __m512, b: __m512) -> __m512 {
+        _mm512_add_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn sub(a: __m512, b: __m512) -> __m512 {
+        _mm512_sub_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn mul(a: __m512, b: __m512) -> __m512 {
+        _mm512_mul_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn div(a: __m512, b: __m512) -> __m512 {
+        _mm512_div_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn fma(a: __m512, b: __m512, c: __m512) -> __m512 {
+        _mm512_fmadd_ps(a, b, c)
+    }
+    #[inline(always)]
+    unsafe fn max(a: __m512, b: __m512) -> __m512 {
+        _mm512_max_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn min(a: __m512, b: __m512) -> __m512 {
+        _mm512_min_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn abs(a: __m512) -> __m512 {
+        _mm512_abs_ps(a)
+    }
+    #[inline(always)]
+    unsafe fn copysign(magnitude: __m512, sign: __m512) -> __m512 {
+        let sign_bit = _mm512_set1_epi32(i32::MIN);
+        let mag = _mm512_andnot_si512(sign_bit, _mm512_castps_si512(magnitude));
+        _mm512_castsi512_ps(_mm512_or_si512(mag, _mm512_and_si512(sign_bit, _mm512_castps_si512(sign))))
+    }
+    #[inline(always)]
+    unsafe fn round(a: __m512) -> __m512 {
+        _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(a)
+    }
+    #[inline(always)]
+    unsafe fn floor(a: __m512) -> __m512 {
+        _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(a)
+    }
+    #[inline(always)]
+    unsafe fn pow2i(n: __m512) -> __m512 {
+        let bits = _mm512_slli_epi32::<23>(_mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127)));
+        _mm512_castsi512_ps(bits)
+    }
+    #[inline(always)]
+    unsafe fn lt(a: __m512, b: __m512) -> __mmask16 {
+        _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b)
+    }
+    #[inline(always)]
+    unsafe fn select(mask: __mmask16, a: __m512, b: __m512) -> __m512 {
+        _mm512_mask_blend_ps(mask, b, a)
+    }
+    #[inline(always)]
+    unsafe fn reduce_add(v: __m512) -> f32 {
+        _mm512_reduce_add_ps(v)
+    }
+    #[inline(always)]
+    unsafe fn reduce_max(v: __m512) -> f32 {
+        _mm512_reduce_max_ps(v)
+    }
+    #[inline(always)]
+    unsafe fn load_partial(ptr: *const f32, n: usize, fill: f32) -> __m512 {
+        _mm512_mask_loadu_ps(_mm512_set1_ps(fill), ((1u32 << n) - 1) as __mmask16, ptr)
+    }
+    #[inline(always)]
+    unsafe fn store_partial(ptr: *mut f32, n: usize, v: __m512) {
+        _mm512_mask_storeu_ps(ptr, ((1u32 << n) - 1) as __mmask16, v)
+    }
+}

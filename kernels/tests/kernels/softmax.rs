@@ -1,0 +1,61 @@
+//! Softmax and log-softmax rows: every ISA against the reference and an f64 computation.
+
+use crate::support::{values, Tolerance};
+use rigel_kernels::isa;
+use rigel_kernels::softmax::*;
+
+fn exact_rows(x: &[f32], cols: usize, log: bool) -> Vec<f64> {
+    let mut out = Vec::with_capacity(x.len());
+    for row in x.chunks_exact(cols) {
+        let max = row.iter().fold(f64::NEG_INFINITY, |m, &v| m.max(v as f64));
+        let sum: f64 = row.iter().map(|&v| (v as f64 - max).exp()).sum();
+        out.extend(row.iter().map(|&v| {
+            if log {
+                v as f64 - max - sum.ln()
+            } else {
+                (v as f64 - max).exp() / sum
+            }
+        }));
+    }
+    out
+}
+
+#[test]
+fn rows_match_reference_on_every_isa() {
+    for isa in isa::supported() {
+        for cols in (1..=40).chain([63, 64, 65, 257, 1000]) {
+            for (rows, magnitude) in [(3, 1.0), (2, 30.0)] {
+                let x: Vec<f32> = values(cols as u64, rows * cols).iter().map(|v| v * magnitude).collect();
+                for log in [false, true] {
+                    let (mut fast, mut reference) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+                    if log {
+                        log_softmax_rows_with(isa, &x, &mut fast, cols);
+                        log_softmax_rows_reference(&x, &mut reference, cols);
+                    } else {
+                        softmax_rows_with(isa, &x, &mut fast, cols);
+                        softmax_rows_reference(&x, &mut reference, cols);
+                    }
+                    let exact = exact_rows(&x, cols, log);
+                    // Probabilities: relative error; log-probabilities: absolute beyond magnitude 1.
+                    let scale: Vec<f64> =
+                        exact.iter().map(|e| if log { e.abs().max(1.0) } else { e.abs() }).collect();
+                    let what = format!("{isa:?} cols {cols} x{magnitude} log {log}");
+                    Tolerance::APPROX_EXP.check(&what, &exact, &reference, &fast, &scale);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn large_inputs_do_not_overflow() {
+    for isa in isa::supported() {
+        let x = [1000.0, 999.0, -1000.0, 0.0, 1000.0];
+        let mut out = [0.0; 5];
+        softmax_rows_with(isa, &x, &mut out, 5);
+        assert!(out.iter().all(|v| v.is_finite()), "{isa:?} {out:?}");
+        assert!((out.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        log_softmax_rows_with(isa, &x, &mut out, 5);
+        assert!(out.iter().all(|v| v.is_finite()) && (out[0] - out[4]).abs() == 0.0);
+    }
+}
