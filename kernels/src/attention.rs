@@ -6,8 +6,35 @@
 //! length `segments + 1`, starting at 0): queries of segment `s` attend only to keys of segment `s`, which
 //! gives block-diagonal (windowed, batched varlen) attention. With `causal`, query `i` of a segment attends
 //! to keys `j <= i + (kv_len - q_len)` of it, so a KV-cache step (one query, all past keys) sees every key.
+//!
+//! # Fast path (flash-style)
+//! Work is split into tasks of one (segment, head, tile of `BR` queries); each task streams the keys of
+//! its segment in tiles of `BC`: `S = Q K^T` (a `BR x BC` SGEMM on strided views, no copies), an online
+//! softmax update (running max `m`, running sum `l`, rescale of the output accumulator), then `O += P V`.
+//! The forward saves `lse = m + ln l`. Tiles: `BR = 84` (a multiple of every micro-kernel's MR: 14, 6, 4)
+//! and `BC = 128`. For D = 64 one step touches Q (21 KiB), K and V tiles (32 KiB each), S (42 KiB) and O
+//! (21 KiB): about 150 KiB, well inside the 2 MiB L2 of a core, with the S tile and one B micro-panel
+//! (8 KiB) within reach of the 48 KiB L1; D = 128 doubles Q/K/V/O and still fits L2. Larger BC would
+//! spill S out of L1; smaller BR would re-stream K and V from L3 more often.
+//!
+//! The backward starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile.
+//! It runs two deterministic passes instead of atomics: tasks over (segment, head, key tile) accumulate
+//! `dV += P^T dO` and `dK += scale dS^T Q` over the query tiles in order; tasks over (segment, head, query
+//! tile) accumulate `dQ += scale dS K` over the key tiles in order, with `dS = P * (dO V^T - D)`.
+//! Every output element is owned by one task and summed in a fixed order: any thread count gives the
+//! same bits.
 
+use crate::gemm::{sgemm_with, Accum, MatMut, MatRef};
+use crate::isa::{self, Isa};
 use crate::par::Par;
+use crate::simd::{dispatch, Simd, SimdOp};
+use crate::vecmath::exp_v;
+use rayon::prelude::*;
+
+/// Queries per task tile.
+const BR: usize = 84;
+/// Keys per streamed tile.
+const BC: usize = 128;
 
 /// Geometry of one attention call.
 #[derive(Clone, Copy, Debug)]
@@ -46,6 +73,30 @@ impl AttentionShape<'_> {
         assert_eq!(lse, lq * h, "attention: lse size");
     }
 
+    /// Number of keys of segment `s` visible to its local query `i`.
+    fn visible(&self, s: usize, i: usize) -> usize {
+        let (q_len, k_len) =
+            (self.q_offsets[s + 1] - self.q_offsets[s], self.kv_offsets[s + 1] - self.kv_offsets[s]);
+        if self.causal {
+            (i + 1 + k_len.saturating_sub(q_len)).min(k_len)
+        } else {
+            k_len
+        }
+    }
+
+    /// Tiles `(segment, head, first local row, rows)` over the query (or, with `keys`, key) axis.
+    fn tiles(&self, keys: bool, size: usize) -> Vec<(usize, usize, usize, usize)> {
+        let offsets = if keys { self.kv_offsets } else { self.q_offsets };
+        let mut tiles = Vec::new();
+        for s in 0..offsets.len() - 1 {
+            let len = offsets[s + 1] - offsets[s];
+            for head in 0..self.heads {
+                tiles.extend((0..len).step_by(size).map(|r0| (s, head, r0, size.min(len - r0))));
+            }
+        }
+        tiles
+    }
+
     /// Key range of query `i` (global index) in segment `s`.
     fn key_range(&self, s: usize, i: usize) -> std::ops::Range<usize> {
         let (q0, q1) = (self.q_offsets[s], self.q_offsets[s + 1]);
@@ -69,8 +120,170 @@ pub fn attention_forward(
     lse: &mut [f32],
     par: Par,
 ) {
-    let _ = par;
-    attention_forward_reference(shape, q, k, v, out, lse)
+    attention_forward_with(isa::active(), shape, q, k, v, out, lse, par)
+}
+
+/// [`attention_forward`] on an explicit instruction set.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_forward_with(
+    isa: Isa,
+    shape: &AttentionShape,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    lse: &mut [f32],
+    par: Par,
+) {
+    shape.check(q.len(), k.len(), v.len(), out.len(), lse.len());
+    let (h, dv) = (shape.heads, shape.value_dim);
+    let (out_ptr, lse_ptr) = (Shared(out.as_mut_ptr()), Shared(lse.as_mut_ptr()));
+    let task = |&(s, head, r0, rows): &(usize, usize, usize, usize)| {
+        let (o, l) = forward_tile(isa, shape, q, k, v, s, head, r0, rows);
+        let i0 = shape.q_offsets[s] + r0;
+        for r in 0..rows {
+            let row = (i0 + r) * h + head;
+            // SAFETY: each (query, head) row belongs to exactly one task; indices are in bounds by check().
+            unsafe {
+                std::ptr::copy_nonoverlapping(o[r * dv..].as_ptr(), out_ptr.at(row * dv), dv);
+                *lse_ptr.at(row) = l[r];
+            }
+        }
+    };
+    let tiles = shape.tiles(false, BR);
+    match par {
+        Par::Seq => tiles.iter().for_each(task),
+        Par::Rayon => tiles.par_iter().for_each(task),
+    }
+}
+
+/// A raw pointer to an output shared by tasks that write disjoint elements.
+#[derive(Clone, Copy)]
+struct Shared(*mut f32);
+// SAFETY: every task writes only the elements it owns.
+unsafe impl Send for Shared {}
+unsafe impl Sync for Shared {}
+
+impl Shared {
+    /// # Safety
+    /// `offset` is inside the output and owned by the calling task.
+    unsafe fn at(self, offset: usize) -> *mut f32 {
+        self.0.add(offset)
+    }
+}
+
+/// `rows x dim` view of rows `first..first + rows` of head `head` in a `[tokens, heads, dim]` array.
+fn head_rows(data: &[f32], first: usize, rows: usize, heads: usize, head: usize, dim: usize) -> MatRef<'_> {
+    let start = (first * heads + head) * dim;
+    let end = if rows == 0 { start } else { start + (rows - 1) * heads * dim + dim };
+    MatRef { data: &data[start..end], rows, cols: dim, row_stride: heads * dim, col_stride: 1 }
+}
+
+/// One query tile of the forward: returns its output rows (`rows x Dv`, normalised) and lse.
+#[allow(clippy::too_many_arguments)]
+fn forward_tile(
+    isa: Isa,
+    shape: &AttentionShape,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    s: usize,
+    head: usize,
+    r0: usize,
+    rows: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+    let (i0, k0) = (shape.q_offsets[s] + r0, shape.kv_offsets[s]);
+    let q_tile = head_rows(q, i0, rows, h, head, d);
+    let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
+    let keys = visible.iter().copied().max().unwrap_or(0);
+    let mut o = vec![0.0f32; rows * dv];
+    let mut m = vec![f32::NEG_INFINITY; rows];
+    let mut l = vec![0.0f32; rows];
+    let mut scores = vec![0.0f32; rows * BC];
+    for j0 in (0..keys).step_by(BC) {
+        let bc = BC.min(keys - j0);
+        let k_tile = head_rows(k, k0 + j0, bc, h, head, d);
+        let v_tile = head_rows(v, k0 + j0, bc, h, head, dv);
+        let scores = &mut scores[..rows * bc];
+        sgemm_with(isa, Accum::Replace, q_tile, k_tile.t(), MatMut::row_major(scores, rows, bc), Par::Seq);
+        let cols: Vec<usize> = visible.iter().map(|&n| n.saturating_sub(j0).min(bc)).collect();
+        dispatch(
+            isa,
+            OnlineSoftmax {
+                scores,
+                bc,
+                cols: &cols,
+                scale: shape.scale,
+                m: &mut m,
+                l: &mut l,
+                o: &mut o,
+                dv,
+            },
+        );
+        let p = MatRef::row_major(scores, rows, bc);
+        sgemm_with(isa, Accum::Add, p, v_tile, MatMut::row_major(&mut o, rows, dv), Par::Seq);
+    }
+    let lse = (0..rows)
+        .map(|r| {
+            let norm = if l[r] > 0.0 { 1.0 / l[r] } else { 0.0 };
+            o[r * dv..][..dv].iter_mut().for_each(|x| *x *= norm);
+            if l[r] > 0.0 {
+                m[r] + l[r].ln()
+            } else {
+                f32::NEG_INFINITY
+            }
+        })
+        .collect();
+    (o, lse)
+}
+
+/// Online-softmax update of one `rows x bc` score tile, in place: scores become `exp(scale s - m_new)`
+/// (0 past each row's `cols` visible keys), `l` and the output rows are rescaled to the new max.
+struct OnlineSoftmax<'a> {
+    scores: &'a mut [f32],
+    bc: usize,
+    cols: &'a [usize],
+    scale: f32,
+    m: &'a mut [f32],
+    l: &'a mut [f32],
+    o: &'a mut [f32],
+    dv: usize,
+}
+
+impl SimdOp for OnlineSoftmax<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let scale = S::splat(self.scale);
+        for (r, &n) in self.cols.iter().enumerate() {
+            let row = self.scores.as_mut_ptr().add(r * self.bc);
+            let mut max = S::splat(f32::NEG_INFINITY);
+            for j in (0..n).step_by(S::LANES) {
+                let x = S::load_n(row.add(j), S::LANES.min(n - j), f32::NEG_INFINITY);
+                max = S::max(max, S::mul(x, scale));
+            }
+            let m_new = self.m[r].max(S::reduce_max(max));
+            // A row with nothing visible yet keeps m = -inf; subtract 0 then so exp gives 0, not NaN.
+            let base = if m_new == f32::NEG_INFINITY { 0.0 } else { m_new };
+            let mut sum = S::splat(0.0);
+            for j in (0..n).step_by(S::LANES) {
+                let lanes = S::LANES.min(n - j);
+                let x = S::load_n(row.add(j), lanes, f32::NEG_INFINITY);
+                let p = exp_v::<S>(S::sub(S::mul(x, scale), S::splat(base)));
+                S::store_n(row.add(j), lanes, p);
+                sum = S::add(sum, p);
+            }
+            std::slice::from_raw_parts_mut(row.add(n), self.bc - n).fill(0.0);
+            let correction = (self.m[r] - base).exp();
+            self.l[r] = self.l[r] * correction + S::reduce_add(sum);
+            self.m[r] = m_new;
+            if correction != 1.0 {
+                self.o[r * self.dv..][..self.dv].iter_mut().for_each(|x| *x *= correction);
+            }
+        }
+    }
 }
 
 /// Backward attention: writes `dq`, `dk`, `dv` (overwritten, not accumulated).
@@ -88,8 +301,204 @@ pub fn attention_backward(
     dv: &mut [f32],
     par: Par,
 ) {
-    let _ = par;
-    attention_backward_reference(shape, q, k, v, out, lse, dout, dq, dk, dv)
+    attention_backward_with(isa::active(), shape, q, k, v, out, lse, dout, dq, dk, dv, par)
+}
+
+/// Inputs of the backward shared by its tasks.
+struct BackwardInputs<'a> {
+    isa: Isa,
+    shape: &'a AttentionShape<'a>,
+    q: &'a [f32],
+    k: &'a [f32],
+    v: &'a [f32],
+    lse: &'a [f32],
+    dout: &'a [f32],
+    /// `D_i = rowsum(dO_i * O_i)`, `[Lq, H]`.
+    delta: Vec<f32>,
+}
+
+impl BackwardInputs<'_> {
+    /// For query rows `r0..r0 + rows` and keys `j0..j0 + bc` of (segment, head): `P` (returned) and
+    /// `dS * scale` (in `ds`), both `rows x bc` row-major.
+    #[allow(clippy::too_many_arguments)]
+    fn score_grads(
+        &self,
+        s: usize,
+        head: usize,
+        r0: usize,
+        rows: usize,
+        j0: usize,
+        bc: usize,
+        p: &mut Vec<f32>,
+        ds: &mut Vec<f32>,
+    ) {
+        let shape = self.shape;
+        let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+        let (i0, k0) = (shape.q_offsets[s] + r0, shape.kv_offsets[s] + j0);
+        p.resize(rows * bc, 0.0);
+        ds.resize(rows * bc, 0.0);
+        let q_tile = head_rows(self.q, i0, rows, h, head, d);
+        let k_tile = head_rows(self.k, k0, bc, h, head, d);
+        let do_tile = head_rows(self.dout, i0, rows, h, head, dv);
+        let v_tile = head_rows(self.v, k0, bc, h, head, dv);
+        sgemm_with(self.isa, Accum::Replace, q_tile, k_tile.t(), MatMut::row_major(p, rows, bc), Par::Seq);
+        sgemm_with(self.isa, Accum::Replace, do_tile, v_tile.t(), MatMut::row_major(ds, rows, bc), Par::Seq);
+        let cols: Vec<usize> =
+            (r0..r0 + rows).map(|i| shape.visible(s, i).saturating_sub(j0).min(bc)).collect();
+        let rows_lse: Vec<f32> = (i0..i0 + rows).map(|i| self.lse[i * h + head]).collect();
+        let rows_delta: Vec<f32> = (i0..i0 + rows).map(|i| self.delta[i * h + head]).collect();
+        dispatch(
+            self.isa,
+            ScoreGrads { p, ds, bc, cols: &cols, lse: &rows_lse, delta: &rows_delta, scale: shape.scale },
+        );
+    }
+}
+
+/// `P = exp(scale S - lse)` and `dS = scale P (dP - D)` per row, zero past each row's visible keys.
+struct ScoreGrads<'a> {
+    p: &'a mut [f32],
+    ds: &'a mut [f32],
+    bc: usize,
+    cols: &'a [usize],
+    lse: &'a [f32],
+    delta: &'a [f32],
+    scale: f32,
+}
+
+impl SimdOp for ScoreGrads<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let scale = S::splat(self.scale);
+        for (r, &n) in self.cols.iter().enumerate() {
+            let (p, ds) = (self.p.as_mut_ptr().add(r * self.bc), self.ds.as_mut_ptr().add(r * self.bc));
+            let (lse, delta) = (S::splat(self.lse[r]), S::splat(self.delta[r]));
+            for j in (0..n).step_by(S::LANES) {
+                let lanes = S::LANES.min(n - j);
+                let prob = exp_v::<S>(S::sub(S::mul(S::load_n(p.add(j), lanes, 0.0), scale), lse));
+                let grad = S::mul(S::mul(prob, S::sub(S::load_n(ds.add(j), lanes, 0.0), delta)), scale);
+                S::store_n(p.add(j), lanes, prob);
+                S::store_n(ds.add(j), lanes, grad);
+            }
+            std::slice::from_raw_parts_mut(p.add(n), self.bc - n).fill(0.0);
+            std::slice::from_raw_parts_mut(ds.add(n), self.bc - n).fill(0.0);
+        }
+    }
+}
+
+/// [`attention_backward`] on an explicit instruction set.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_backward_with(
+    isa: Isa,
+    shape: &AttentionShape,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    out: &[f32],
+    lse: &[f32],
+    dout: &[f32],
+    dq: &mut [f32],
+    dk: &mut [f32],
+    dv: &mut [f32],
+    par: Par,
+) {
+    shape.check(q.len(), k.len(), v.len(), out.len(), lse.len());
+    assert_eq!(dout.len(), out.len());
+    assert_eq!((dq.len(), dk.len(), dv.len()), (q.len(), k.len(), v.len()));
+    let (h, d, vd) = (shape.heads, shape.head_dim, shape.value_dim);
+    let delta = out
+        .chunks_exact(vd.max(1))
+        .zip(dout.chunks_exact(vd.max(1)))
+        .map(|(o, g)| o.iter().zip(g).map(|(a, b)| a * b).sum())
+        .collect();
+    let delta = if vd == 0 { vec![0.0; lse.len()] } else { delta };
+    let inputs = BackwardInputs { isa, shape, q, k, v, lse, dout, delta };
+    let (dq_ptr, dk_ptr, dv_ptr) =
+        (Shared(dq.as_mut_ptr()), Shared(dk.as_mut_ptr()), Shared(dv.as_mut_ptr()));
+
+    // Pass 1: per key tile, dV and dK summed over query tiles in order.
+    let key_task = |&(s, head, j0, bc): &(usize, usize, usize, usize)| {
+        let (mut p, mut ds) = (Vec::new(), Vec::new());
+        let (mut dk_tile, mut dv_tile) = (vec![0.0f32; bc * d], vec![0.0f32; bc * vd]);
+        let (q_len, k_len) =
+            (shape.q_offsets[s + 1] - shape.q_offsets[s], shape.kv_offsets[s + 1] - shape.kv_offsets[s]);
+        // Queries before `first` see none of these keys (causal).
+        let first = if shape.causal { j0.saturating_sub(k_len.saturating_sub(q_len)) } else { 0 };
+        for r0 in (first..q_len).step_by(BR) {
+            let rows = BR.min(q_len - r0);
+            inputs.score_grads(s, head, r0, rows, j0, bc, &mut p, &mut ds);
+            let i0 = shape.q_offsets[s] + r0;
+            let p_t = MatRef::row_major(&p, rows, bc).t();
+            let ds_t = MatRef::row_major(&ds, rows, bc).t();
+            sgemm_with(
+                isa,
+                Accum::Add,
+                p_t,
+                head_rows(dout, i0, rows, h, head, vd),
+                MatMut::row_major(&mut dv_tile, bc, vd),
+                Par::Seq,
+            );
+            sgemm_with(
+                isa,
+                Accum::Add,
+                ds_t,
+                head_rows(q, i0, rows, h, head, d),
+                MatMut::row_major(&mut dk_tile, bc, d),
+                Par::Seq,
+            );
+        }
+        let j_first = shape.kv_offsets[s] + j0;
+        for j in 0..bc {
+            let col = (j_first + j) * h + head;
+            // SAFETY: each (key, head) row belongs to exactly one task.
+            unsafe {
+                std::ptr::copy_nonoverlapping(dk_tile[j * d..].as_ptr(), dk_ptr.at(col * d), d);
+                std::ptr::copy_nonoverlapping(dv_tile[j * vd..].as_ptr(), dv_ptr.at(col * vd), vd);
+            }
+        }
+    };
+    // Pass 2: per query tile, dQ summed over key tiles in order.
+    let query_task = |&(s, head, r0, rows): &(usize, usize, usize, usize)| {
+        let (mut p, mut ds) = (Vec::new(), Vec::new());
+        let mut dq_tile = vec![0.0f32; rows * d];
+        let keys = (r0..r0 + rows).map(|i| shape.visible(s, i)).max().unwrap_or(0);
+        for j0 in (0..keys).step_by(BC) {
+            let bc = BC.min(keys - j0);
+            inputs.score_grads(s, head, r0, rows, j0, bc, &mut p, &mut ds);
+            let k_tile = head_rows(k, shape.kv_offsets[s] + j0, bc, h, head, d);
+            sgemm_with(
+                isa,
+                Accum::Add,
+                MatRef::row_major(&ds, rows, bc),
+                k_tile,
+                MatMut::row_major(&mut dq_tile, rows, d),
+                Par::Seq,
+            );
+        }
+        let i0 = shape.q_offsets[s] + r0;
+        for r in 0..rows {
+            // SAFETY: each (query, head) row belongs to exactly one task.
+            unsafe {
+                std::ptr::copy_nonoverlapping(
+                    dq_tile[r * d..].as_ptr(),
+                    dq_ptr.at(((i0 + r) * h + head) * d),
+                    d,
+                )
+            };
+        }
+    };
+    let (key_tiles, query_tiles) = (shape.tiles(true, BC), shape.tiles(false, BR));
+    match par {
+        Par::Seq => {
+            key_tiles.iter().for_each(key_task);
+            query_tiles.iter().for_each(query_task);
+        }
+        Par::Rayon => {
+            key_tiles.par_iter().for_each(key_task);
+            query_tiles.par_iter().for_each(query_task);
+        }
+    }
 }
 
 /// Plain twin of [`attention_forward`]: materialises each score row, two-pass softmax.

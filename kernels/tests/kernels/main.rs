@@ -2,6 +2,7 @@
 
 mod support;
 
+mod attention;
 mod gemm;
 mod norm;
 mod softmax;

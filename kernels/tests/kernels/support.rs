@@ -32,7 +32,13 @@ impl Tolerance {
         assert_eq!(exact.len(), fast.len(), "{what}: length");
         assert_eq!(reference.len(), fast.len(), "{what}: length");
         let eps = f32::EPSILON as f64;
-        let norm = |x: f32, e: f64, s: f64| (x as f64 - e).abs() / s.max(f64::MIN_POSITIVE);
+        let norm = |x: f32, e: f64, s: f64| {
+            if x as f64 == e {
+                0.0
+            } else {
+                (x as f64 - e).abs() / s.max(f64::MIN_POSITIVE)
+            }
+        };
         let ref_worst =
             (0..exact.len()).map(|i| norm(reference[i], exact[i], scale[i])).fold(0.0f64, f64::max);
         let bound = self.ratio * ref_worst + self.ulps * eps;
