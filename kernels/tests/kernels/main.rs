@@ -3,6 +3,7 @@
 mod support;
 
 mod attention;
+mod gathered;
 mod gemm;
 mod norm;
 mod softmax;
