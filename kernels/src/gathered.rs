@@ -32,7 +32,10 @@ pub fn gathered_gemm(
 fn check(x: &[f32], c_in: usize, w: &[f32], c_out: usize, pairs: &[(u32, u32)], y: &[f32]) {
     assert_eq!(w.len(), c_in * c_out, "gathered gemm: weight is not c_in x c_out");
     assert!(c_in > 0 && x.len().is_multiple_of(c_in), "gathered gemm: input is not a whole number of rows");
-    assert!(c_out > 0 && y.len().is_multiple_of(c_out), "gathered gemm: output is not a whole number of rows");
+    assert!(
+        c_out > 0 && y.len().is_multiple_of(c_out),
+        "gathered gemm: output is not a whole number of rows"
+    );
     let (n_in, n_out) = (x.len() / c_in, y.len() / c_out);
     assert!(
         pairs.iter().all(|&(i, o)| (i as usize) < n_in && (o as usize) < n_out),

@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod bench;
 mod info;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
@@ -21,6 +22,8 @@ struct Cli {
 enum Command {
     /// Print the version, the instruction set in use and the thread count.
     Info(info::Args),
+    /// Time a kernel (gemm, attention, gathered-gemm, ...) on representative shapes: median and GFLOP/s.
+    Bench(bench::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -36,6 +39,7 @@ pub fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Info(args) => info::run(args),
+        Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,259 @@
+//! `rigel bench <kernel>`: times one kernel on representative shapes and prints the median time and
+//! GFLOP/s (`--json`: one object per shape with `name`, `shape`, `threads`, `median_ms`, `gflops`).
+//!
+//! Kernels live in a small registry ([`KERNELS`]): each entry names itself, lists its default shapes
+//! and prepares inputs for a shape string. Adding a benchmark means adding one entry. Threads come from
+//! the global `--threads` option.
+
+use super::CliResult;
+use rigel_kernels::attention::{attention_backward, attention_forward, AttentionShape};
+use rigel_kernels::gathered::gathered_gemm;
+use rigel_kernels::gemm::{sgemm, Accum, MatMut, MatRef};
+use rigel_kernels::{isa, Par};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Kernel to run: gemm, attention, attention-backward, gathered-gemm.
+    kernel: String,
+    /// Shapes (repeatable or comma-separated); the kernel's representative shapes when absent.
+    /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC.
+    #[arg(long, value_delimiter = ',')]
+    size: Vec<String>,
+    /// Timed runs per shape (after warm-up); the median is reported.
+    #[arg(long, default_value_t = 7)]
+    repeats: usize,
+    /// Print one JSON object per shape.
+    #[arg(long)]
+    json: bool,
+}
+
+/// A prepared benchmark for one shape: its label, work, and a closure that runs it once.
+struct Prepared {
+    shape: String,
+    flops: f64,
+    run: Box<dyn FnMut()>,
+}
+
+/// One entry of the registry.
+struct BenchKernel {
+    name: &'static str,
+    default_sizes: &'static [&'static str],
+    prepare: fn(&str) -> Result<Prepared, String>,
+}
+
+const KERNELS: &[BenchKernel] = &[
+    BenchKernel {
+        name: "gemm",
+        default_sizes: &["256", "512", "1024", "2048", "20000x64x64", "4096x1024x1024"],
+        prepare: prepare_gemm,
+    },
+    BenchKernel { name: "attention", default_sizes: &["1024", "4096"], prepare: prepare_attention_forward },
+    BenchKernel {
+        name: "attention-backward",
+        default_sizes: &["1024", "4096"],
+        prepare: prepare_attention_backward,
+    },
+    BenchKernel { name: "gathered-gemm", default_sizes: &["20000x64"], prepare: prepare_gathered },
+];
+
+/// Parses `AxBx...` into exactly one of the accepted arities, filling missing dimensions by `expand`.
+fn dims(size: &str, expand: fn(&[usize]) -> Option<Vec<usize>>) -> Result<Vec<usize>, String> {
+    let parsed: Result<Vec<usize>, _> = size.split('x').map(|d| d.trim().parse::<usize>()).collect();
+    let parsed = parsed.map_err(|_| format!("size {size:?} is not of the form N or NxMx..."))?;
+    if parsed.contains(&0) {
+        return Err(format!("size {size:?} has a zero dimension"));
+    }
+    expand(&parsed).ok_or_else(|| format!("size {size:?} has the wrong number of dimensions"))
+}
+
+/// Deterministic inputs in [-1, 1).
+fn inputs(len: usize, seed: u32) -> Vec<f32> {
+    (0..len)
+        .map(|i| ((i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 8) as f32 / 8_388_608.0 - 1.0)
+        .collect()
+}
+
+fn prepare_gemm(size: &str) -> Result<Prepared, String> {
+    let d = dims(size, |d| match d {
+        [n] => Some(vec![*n, *n, *n]),
+        [m, n, k] => Some(vec![*m, *n, *k]),
+        _ => None,
+    })?;
+    let (m, n, k) = (d[0], d[1], d[2]);
+    let (a, b, mut c) = (inputs(m * k, 1), inputs(k * n, 2), vec![0.0f32; m * n]);
+    Ok(Prepared {
+        shape: format!("{m}x{n}x{k}"),
+        flops: 2.0 * (m * n * k) as f64,
+        run: Box::new(move || {
+            let (a, b) = (MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n));
+            sgemm(Accum::Replace, a, b, MatMut::row_major(&mut c, m, n), Par::Rayon)
+        }),
+    })
+}
+
+/// B = 1, H = 8, non-causal self-attention of `L` tokens at head dim `D` (default 64).
+fn attention_dims(size: &str) -> Result<(usize, usize, usize), String> {
+    let d = dims(size, |d| match d {
+        [l] => Some(vec![*l, 64]),
+        [l, d] => Some(vec![*l, *d]),
+        _ => None,
+    })?;
+    Ok((8, d[0], d[1]))
+}
+
+/// Attention inputs shared by the forward and backward benchmarks.
+struct AttentionData {
+    heads: usize,
+    dim: usize,
+    offsets: [usize; 2],
+    q: Vec<f32>,
+    k: Vec<f32>,
+    v: Vec<f32>,
+}
+
+impl AttentionData {
+    fn new(heads: usize, len: usize, dim: usize) -> Self {
+        let n = len * heads * dim;
+        AttentionData { heads, dim, offsets: [0, len], q: inputs(n, 3), k: inputs(n, 4), v: inputs(n, 5) }
+    }
+
+    fn shape(&self) -> AttentionShape<'_> {
+        AttentionShape {
+            heads: self.heads,
+            head_dim: self.dim,
+            value_dim: self.dim,
+            q_offsets: &self.offsets,
+            kv_offsets: &self.offsets,
+            causal: false,
+            scale: 1.0 / (self.dim as f32).sqrt(),
+        }
+    }
+}
+
+fn prepare_attention_forward(size: &str) -> Result<Prepared, String> {
+    let (h, l, d) = attention_dims(size)?;
+    let data = AttentionData::new(h, l, d);
+    let (mut out, mut lse) = (vec![0.0f32; l * h * d], vec![0.0f32; l * h]);
+    Ok(Prepared {
+        shape: format!("B1xH{h}xL{l}xD{d}"),
+        // QK^T and PV: 2 L^2 D multiply-adds per head.
+        flops: 4.0 * (h * l * l * d) as f64,
+        run: Box::new(move || {
+            attention_forward(&data.shape(), &data.q, &data.k, &data.v, &mut out, &mut lse, Par::Rayon)
+        }),
+    })
+}
+
+fn prepare_attention_backward(size: &str) -> Result<Prepared, String> {
+    let (h, l, d) = attention_dims(size)?;
+    let data = AttentionData::new(h, l, d);
+    let (mut out, mut lse) = (vec![0.0f32; l * h * d], vec![0.0f32; l * h]);
+    attention_forward(&data.shape(), &data.q, &data.k, &data.v, &mut out, &mut lse, Par::Rayon);
+    let dout = inputs(out.len(), 6);
+    let (mut dq, mut dk, mut dv) =
+        (vec![0.0f32; out.len()], vec![0.0f32; out.len()], vec![0.0f32; out.len()]);
+    Ok(Prepared {
+        shape: format!("B1xH{h}xL{l}xD{d}"),
+        // Five L^2 D GEMMs per pass over the scores, S and dP recomputed once per pass: 2 x 2 + 3 = 7.
+        flops: 14.0 * (h * l * l * d) as f64,
+        run: Box::new(move || {
+            let shape = data.shape();
+            attention_backward(
+                &shape,
+                &data.q,
+                &data.k,
+                &data.v,
+                &out,
+                &lse,
+                &dout,
+                &mut dq,
+                &mut dk,
+                &mut dv,
+                Par::Rayon,
+            )
+        }),
+    })
+}
+
+/// A sparse-convolution tap: every one of `ROWS` input rows feeds one distinct output row.
+fn prepare_gathered(size: &str) -> Result<Prepared, String> {
+    let d = dims(size, |d| match d {
+        [rows] => Some(vec![*rows, 64]),
+        [rows, c] => Some(vec![*rows, *c]),
+        _ => None,
+    })?;
+    let (rows, c) = (d[0], d[1]);
+    let (x, w, mut y) = (inputs(rows * c, 7), inputs(c * c, 8), vec![0.0f32; rows * c]);
+    // A fixed scrambled one-to-one map, sorted by output row as a kernel map would be.
+    let stride = (rows / 2 + 1..).find(|s| gcd(*s, rows) == 1).unwrap_or(1);
+    let pairs: Vec<(u32, u32)> = (0..rows).map(|o| (((o * stride) % rows) as u32, o as u32)).collect();
+    Ok(Prepared {
+        shape: format!("{rows}x{c}x{c}"),
+        flops: 2.0 * (rows * c * c) as f64,
+        run: Box::new(move || gathered_gemm(&x, c, &w, c, &pairs, &mut y, Par::Rayon)),
+    })
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
+/// Runs `prepared` until warm (at least one run and 0.2 s), then `repeats` timed runs; the median.
+fn median_time(prepared: &mut Prepared, repeats: usize) -> Duration {
+    let warm_start = Instant::now();
+    while {
+        (prepared.run)();
+        warm_start.elapsed() < Duration::from_millis(200)
+    } {}
+    let mut times: Vec<Duration> = (0..repeats.max(1))
+        .map(|_| {
+            let start = Instant::now();
+            (prepared.run)();
+            start.elapsed()
+        })
+        .collect();
+    times.sort();
+    times[times.len() / 2]
+}
+
+pub fn run(args: Args) -> CliResult {
+    let kernel = KERNELS.iter().find(|k| k.name == args.kernel).ok_or_else(|| {
+        let names: Vec<&str> = KERNELS.iter().map(|k| k.name).collect();
+        format!("unknown benchmark kernel {:?}; known: {}", args.kernel, names.join(", "))
+    })?;
+    let sizes: Vec<String> = if args.size.is_empty() {
+        kernel.default_sizes.iter().map(|s| s.to_string()).collect()
+    } else {
+        args.size.clone()
+    };
+    let prepared: Vec<Prepared> = sizes.iter().map(|s| (kernel.prepare)(s)).collect::<Result<_, _>>()?;
+    let threads = rayon::current_num_threads();
+    let isa = isa::active().name();
+    if !args.json {
+        println!("{} ({isa}, {threads} thread{})", kernel.name, if threads == 1 { "" } else { "s" });
+    }
+    for mut p in prepared {
+        let median = median_time(&mut p, args.repeats);
+        let median_ms = median.as_secs_f64() * 1e3;
+        let gflops = p.flops / median.as_secs_f64() / 1e9;
+        if args.json {
+            let report = serde_json::json!({
+                "name": kernel.name,
+                "shape": p.shape,
+                "threads": threads,
+                "median_ms": median_ms,
+                "gflops": gflops,
+                "isa": isa,
+            });
+            println!("{report}");
+        } else {
+            println!("  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s", p.shape);
+        }
+    }
+    Ok(())
+}

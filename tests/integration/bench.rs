@@ -1,0 +1,35 @@
+//! `rigel bench`: the JSON report of a tiny run has every documented key; bad input fails cleanly.
+
+use crate::cli::rigel;
+
+#[test]
+fn bench_gemm_prints_one_json_object_per_shape() {
+    let out = rigel()
+        .args(["--threads", "1", "bench", "gemm", "--size", "64,8x16x24", "--repeats", "3", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let lines: Vec<serde_json::Value> =
+        String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 2);
+    for (line, shape) in lines.iter().zip(["64x64x64", "8x16x24"]) {
+        assert_eq!(line["name"], "gemm");
+        assert_eq!(line["shape"], shape);
+        assert_eq!(line["threads"], 1);
+        assert!(line["median_ms"].as_f64().unwrap() > 0.0);
+        assert!(line["gflops"].as_f64().unwrap() > 0.0);
+    }
+}
+
+#[test]
+fn bench_rejects_unknown_kernels_and_bad_sizes() {
+    for args in [
+        &["bench", "no-such-kernel"][..],
+        &["bench", "gemm", "--size", "12x"],
+        &["bench", "gemm", "--size", "0"],
+    ] {
+        let out = rigel().args(args).output().unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        assert!(String::from_utf8_lossy(&out.stderr).starts_with("error: "), "{args:?}");
+    }
+}
