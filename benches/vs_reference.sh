@@ -1,0 +1,109 @@
+#!/usr/bin/env bash
+# Rigel's kernels against the reference libraries, interleaved in one run:
+#   SGEMM vs numpy (OpenBLAS) at n = 512/1024/2048 on 1 and 2 threads, ratio Rigel/OpenBLAS;
+#   gathered GEMM (20000 rows, 64 channels) vs Rigel's plain SGEMM on the same shape;
+#   attention B=1, H=8, L=4096, D=64 vs torch scaled_dot_product_attention when torch is importable.
+# Each figure is the median over ROUNDS rounds, each round itself a median of timed runs after warm-up.
+# numpy comes from PyPI into a venv under target/; OpenBLAS runs with OPENBLAS_CORETYPE and
+# OPENBLAS_L2_SIZE unset (for its process only) so it picks its own kernel, which is printed.
+# Usage: benches/vs_reference.sh [ROUNDS]   (default 3)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROUNDS="${1:-3}"
+VENV=target/bench-venv
+if [ ! -x "$VENV/bin/python" ]; then
+    python3 -m venv "$VENV"
+    "$VENV/bin/pip" install --quiet numpy threadpoolctl
+fi
+cargo build --release --quiet --bin rigel
+RIGEL=target/release/rigel
+PY="env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE $VENV/bin/python"
+
+# One numpy measurement: args n threads -> GFLOP/s (median of 7 after warm-up).
+NUMPY_GEMM='
+import sys, time
+import numpy as np
+from threadpoolctl import threadpool_limits
+n, t = int(sys.argv[1]), int(sys.argv[2])
+a = np.random.default_rng(0).random((n, n), dtype=np.float32)
+b = np.random.default_rng(1).random((n, n), dtype=np.float32)
+with threadpool_limits(limits=t):
+    start = time.perf_counter()
+    while time.perf_counter() - start < 0.2:
+        a @ b
+    times = []
+    for _ in range(7):
+        s = time.perf_counter(); a @ b; times.append(time.perf_counter() - s)
+times.sort()
+print(2 * n**3 / times[3] / 1e9)
+'
+TORCH_SDPA='
+import sys, time
+import torch
+torch.set_num_threads(int(sys.argv[1]))
+q, k, v = (torch.randn(1, 8, 4096, 64) for _ in range(3))
+f = torch.nn.functional.scaled_dot_product_attention
+with torch.no_grad():
+    f(q, k, v)
+    times = []
+    for _ in range(5):
+        s = time.perf_counter(); f(q, k, v); times.append(time.perf_counter() - s)
+times.sort()
+print(times[2] * 1e3)
+'
+
+echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores (shared, noisy)"
+$PY -c 'import numpy, threadpoolctl
+for info in threadpoolctl.threadpool_info():
+    print("numpy", numpy.__version__, "->", info["internal_api"], info.get("version"), "kernel:", info.get("architecture"))'
+echo "rigel: $($RIGEL info | tr '\n' ' ')"
+
+rigel_field() { # kernel size threads field
+    $RIGEL --threads "$3" bench "$1" --size "$2" --json | "$VENV/bin/python" -c "import json,sys; print(json.loads(sys.stdin.readline())['$4'])"
+}
+median() { tr ' ' '\n' | grep -v '^$' | sort -g | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
+
+declare -A R O G P
+for round in $(seq 1 "$ROUNDS"); do
+    for t in 1 2; do
+        for n in 512 1024 2048; do
+            R[$t,$n]+=" $(rigel_field gemm "$n" "$t" gflops)"
+            O[$t,$n]+=" $($PY -c "$NUMPY_GEMM" "$n" "$t")"
+        done
+        G[$t]+=" $(rigel_field gathered-gemm 20000x64 "$t" gflops)"
+        P[$t]+=" $(rigel_field gemm 20000x64x64 "$t" gflops)"
+    done
+done
+
+echo
+echo "SGEMM (GFLOP/s, median of $ROUNDS rounds)"
+printf '%-8s %-6s %10s %10s %8s\n' threads n rigel openblas ratio
+for t in 1 2; do
+    for n in 512 1024 2048; do
+        r=$(echo "${R[$t,$n]}" | median); o=$(echo "${O[$t,$n]}" | median)
+        printf '%-8s %-6s %10.1f %10.1f %7.2fx\n' "$t" "$n" "$r" "$o" "$(echo "$r / $o" | bc -l)"
+    done
+done
+
+echo
+echo "gathered GEMM 20000 rows x 64 -> 64 vs plain SGEMM 20000x64x64 (GFLOP/s)"
+for t in 1 2; do
+    g=$(echo "${G[$t]}" | median); p=$(echo "${P[$t]}" | median)
+    printf 'threads %s: gathered %.1f, plain %.1f, ratio %.2f\n' "$t" "$g" "$p" "$(echo "$g / $p" | bc -l)"
+done
+
+echo
+echo "attention B=1 H=8 L=4096 D=64, non-causal forward (ms)"
+have_torch=0
+for candidate in "$PY" python3; do
+    if $candidate -c 'import torch' 2>/dev/null; then have_torch=1; TORCH_PY=$candidate; break; fi
+done
+for t in 1 2; do
+    ms=$(rigel_field attention 4096 "$t" median_ms)
+    if [ "$have_torch" = 1 ]; then
+        torch_ms=$($TORCH_PY -c "$TORCH_SDPA" "$t")
+        printf 'threads %s: rigel %.1f ms, torch sdpa %.1f ms, speed-up %.2fx\n' "$t" "$ms" "$torch_ms" "$(echo "$torch_ms / $ms" | bc -l)"
+    else
+        printf 'threads %s: rigel %.1f ms (torch not importable: SDPA comparison skipped)\n' "$t" "$ms"
+    fi
+done
