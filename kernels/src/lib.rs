@@ -6,10 +6,13 @@
 //! environment variable `RIGEL_ISA=scalar|avx2|avx512` so tests reach each path on one machine.
 
 pub mod attention;
+pub mod gathered;
 pub mod gemm;
 pub mod isa;
 pub mod norm;
 pub mod par;
+mod simd;
 pub mod softmax;
+pub mod vecmath;
 
 pub use par::Par;

@@ -1,0 +1,10 @@
+//! The kernels crate's one test binary: every fast path the CPU supports against its reference twin.
+
+mod support;
+
+mod attention;
+mod gathered;
+mod gemm;
+mod norm;
+mod softmax;
+mod vecmath;
