@@ -7,6 +7,25 @@
 
 use glam::{Mat4, Quat, Vec2, Vec3, Vec4};
 
+mod accessor;
+pub mod container;
+mod deform;
+mod error;
+mod gltf_export;
+mod gltf_import;
+mod io;
+pub mod obj;
+pub mod rignet;
+pub mod sanity;
+
+pub use error::AssetError;
+pub use gltf_export::{to_glb, to_gltf_json};
+pub use io::{
+    load, load_glb_bytes, load_gltf_bytes, load_with, save, write_atomic, ExportOptions, Format,
+    ImportOptions, Imported,
+};
+pub use sanity::Limits;
+
 /// A triangle mesh. Optional attributes are empty vectors when absent, else one entry per vertex.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {

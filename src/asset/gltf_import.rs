@@ -1,0 +1,564 @@
+//! glTF 2.0 / GLB import into a [`RiggedAsset`].
+//!
+//! The gltf crate parses and validates the JSON document (indices in range); the GLB container, buffers and
+//! accessor data are read by this crate's bounds-checked code ([`super::container`], [`super::accessor`]).
+//!
+//! What comes out, for the default scene (else the first, else every parentless node):
+//! - every triangle primitive of every mesh node, merged into one mesh. Static meshes have their node's
+//!   global transform baked in; skinned meshes are already in bind space (the glTF rules say the skinned
+//!   mesh node's transform is ignored).
+//! - the skeleton of the skins those meshes use: skins sharing a node tree are merged, otherwise the skin
+//!   with the most joints wins (with a warning) and meshes bound to the others are left out. Joint `k`'s rest
+//!   frame is the inverse of its inverse bind matrix (its global node transform when the skin has none);
+//!   its parent is the nearest ancestor node that is also a joint.
+//! - the skin from JOINTS_n / WEIGHTS_n (all sets). Static meshes in a rigged scene are bound rigidly to
+//!   their nearest ancestor joint, or to the first root joint (with a warning).
+
+use super::accessor::Buffers;
+use super::container::{decode_data_uri, is_glb, parse_glb, percent_decode};
+use super::sanity::{check_asset, find_cycle, Limits};
+use super::{AssetError, Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
+use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
+use gltf::accessor::Dimensions;
+use gltf::mesh::{Mode, Semantic};
+use gltf::Document;
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Imports glTF JSON or GLB bytes; `base_dir` resolves external buffer URIs (none: they are an error).
+pub fn import(
+    bytes: &[u8],
+    base_dir: Option<&Path>,
+    limits: &Limits,
+    warnings: &mut Vec<String>,
+) -> Result<RiggedAsset, AssetError> {
+    let (json, bin) = if is_glb(bytes) {
+        let glb = parse_glb(bytes)?;
+        (glb.json, glb.bin)
+    } else {
+        (bytes, None)
+    };
+    let root: gltf::json::Root = gltf::json::deserialize::from_slice(json)
+        .map_err(|e| AssetError::InvalidGltf(format!("JSON: {e}")))?;
+    let document = Document::from_json(root).map_err(|e| AssetError::InvalidGltf(describe_gltf_error(e)))?;
+    if let Some(ext) = document.extensions_required().next() {
+        return Err(AssetError::InvalidGltf(format!("requires the unsupported extension {ext}")));
+    }
+    let buffers = load_buffers(&document, bin, base_dir)?;
+    let nodes = NodeGraph::new(&document)?;
+    let scene_nodes = nodes.scene_nodes(&document)?;
+    let rig = Rig::build(&document, &nodes, &scene_nodes, &buffers, warnings)?;
+    let mut builder = MeshBuilder::default();
+    for &node_index in &scene_nodes {
+        let Some(node) = document.nodes().nth(node_index) else { continue };
+        let Some(mesh) = node.mesh() else { continue };
+        let skin = node.skin().map(|s| s.index());
+        if let Some(s) = skin.filter(|s| !rig.as_ref().is_some_and(|r| r.skins.contains(s))) {
+            warnings
+                .push(format!("left out mesh node {node_index}: its skin {s} is not the selected skeleton"));
+            continue;
+        }
+        for primitive in mesh.primitives() {
+            builder.add_primitive(
+                &primitive,
+                node_index,
+                skin,
+                &nodes,
+                rig.as_ref(),
+                &buffers,
+                limits,
+                warnings,
+            )?;
+        }
+    }
+    let mut asset = builder.finish(rig, warnings);
+    check_asset(&mut asset, limits, warnings)?;
+    Ok(asset)
+}
+
+fn describe_gltf_error(error: gltf::Error) -> String {
+    match error {
+        gltf::Error::Validation(errors) => {
+            let list: Vec<String> = errors.iter().take(5).map(|(path, e)| format!("{path}: {e}")).collect();
+            format!("{} validation error(s): {}", errors.len(), list.join("; "))
+        }
+        other => other.to_string(),
+    }
+}
+
+fn load_buffers(
+    document: &Document,
+    bin: Option<&[u8]>,
+    base_dir: Option<&Path>,
+) -> Result<Buffers, AssetError> {
+    let mut data = Vec::new();
+    for buffer in document.buffers() {
+        let index = buffer.index();
+        let missing = |reason: String| AssetError::MissingBuffer { index, reason };
+        let bytes = match buffer.source() {
+            gltf::buffer::Source::Bin => {
+                bin.ok_or_else(|| missing("the file has no GLB BIN chunk".into()))?.to_vec()
+            }
+            gltf::buffer::Source::Uri(uri) => match decode_data_uri(uri) {
+                Some(decoded) => decoded.map_err(missing)?,
+                None => {
+                    if uri.contains("://") {
+                        return Err(missing(format!("remote URI {uri} is not fetched")));
+                    }
+                    let Some(dir) = base_dir else {
+                        return Err(missing(format!(
+                            "external file {uri} cannot be resolved from bytes alone"
+                        )));
+                    };
+                    let relative =
+                        percent_decode(uri).ok_or_else(|| missing(format!("malformed URI {uri}")))?;
+                    let path = dir.join(relative);
+                    std::fs::read(&path)
+                        .map_err(|e| missing(format!("cannot read {}: {e}", path.display())))?
+                }
+            },
+        };
+        if bytes.len() < buffer.length() {
+            return Err(missing(format!(
+                "it has {} bytes but byteLength is {}",
+                bytes.len(),
+                buffer.length()
+            )));
+        }
+        data.push(bytes);
+    }
+    Ok(Buffers { data })
+}
+
+/// The node forest: parents and global (scene-space) transforms, checked to be acyclic strict trees.
+struct NodeGraph {
+    parent: Vec<Option<usize>>,
+    global: Vec<Mat4>,
+}
+
+impl NodeGraph {
+    fn new(document: &Document) -> Result<Self, AssetError> {
+        let count = document.nodes().len();
+        let mut parent = vec![None; count];
+        let mut local = Vec::with_capacity(count);
+        for node in document.nodes() {
+            let matrix = Mat4::from_cols_array_2d(&node.transform().matrix());
+            if !matrix.is_finite() {
+                return Err(AssetError::InvalidGltf(format!(
+                    "node {} has a non-finite transform",
+                    node.index()
+                )));
+            }
+            local.push(matrix);
+            for child in node.children() {
+                if parent[child.index()].replace(node.index()).is_some() {
+                    return Err(AssetError::InvalidGltf(format!(
+                        "node {} has more than one parent",
+                        child.index()
+                    )));
+                }
+            }
+        }
+        if let Some(node) = find_cycle(&parent) {
+            return Err(AssetError::InvalidGltf(format!(
+                "node {node} is its own ancestor (cyclic node hierarchy)"
+            )));
+        }
+        // Globals by walking each chain up to the first node already done; chains are finite (acyclic).
+        let mut global: Vec<Option<Mat4>> = vec![None; count];
+        for start in 0..count {
+            let mut chain = vec![start];
+            while let Some(p) = parent[*chain.last().unwrap_or(&start)].filter(|&p| global[p].is_none()) {
+                chain.push(p);
+            }
+            for &n in chain.iter().rev() {
+                if global[n].is_none() {
+                    let above = parent[n].and_then(|p| global[p]).unwrap_or(Mat4::IDENTITY);
+                    global[n] = Some(above * local[n]);
+                }
+            }
+        }
+        Ok(NodeGraph { parent, global: global.into_iter().map(|m| m.unwrap_or(Mat4::IDENTITY)).collect() })
+    }
+
+    fn tree_root(&self, mut node: usize) -> usize {
+        while let Some(p) = self.parent[node] {
+            node = p;
+        }
+        node
+    }
+
+    /// Nodes of the default scene in depth-first order.
+    fn scene_nodes(&self, document: &Document) -> Result<Vec<usize>, AssetError> {
+        let roots: Vec<usize> = match document.default_scene().or_else(|| document.scenes().next()) {
+            Some(scene) => scene.nodes().map(|n| n.index()).collect(),
+            None => (0..self.parent.len()).filter(|&n| self.parent[n].is_none()).collect(),
+        };
+        if let Some(&n) = roots.iter().find(|&&n| self.parent[n].is_some()) {
+            return Err(AssetError::InvalidGltf(format!("scene root node {n} has a parent")));
+        }
+        let children: Vec<Vec<usize>> =
+            document.nodes().map(|node| node.children().map(|c| c.index()).collect()).collect();
+        let mut order = Vec::new();
+        let mut stack: Vec<usize> = roots.into_iter().rev().collect();
+        while let Some(n) = stack.pop() {
+            order.push(n);
+            stack.extend(children[n].iter().rev());
+        }
+        Ok(order)
+    }
+}
+
+/// The selected skeleton: the merged joints of the skins that share one node tree.
+struct Rig {
+    skins: Vec<usize>,
+    /// Joint index of each node that is a joint.
+    joint_of_node: HashMap<usize, usize>,
+    /// For each selected skin, the joint index of each of its `joints` entries.
+    skin_joints: HashMap<usize, Vec<usize>>,
+    skeleton: Skeleton,
+}
+
+impl Rig {
+    fn build(
+        document: &Document,
+        nodes: &NodeGraph,
+        scene_nodes: &[usize],
+        buffers: &Buffers,
+        warnings: &mut Vec<String>,
+    ) -> Result<Option<Rig>, AssetError> {
+        // Skins used by mesh nodes of the scene, grouped by the node tree holding their joints.
+        let mut used: Vec<usize> = Vec::new();
+        for &n in scene_nodes {
+            if let Some(node) = document.nodes().nth(n) {
+                if let (Some(_), Some(skin)) = (node.mesh(), node.skin()) {
+                    if !used.contains(&skin.index()) {
+                        used.push(skin.index());
+                    }
+                }
+            }
+        }
+        let mut groups: Vec<(usize, Vec<usize>)> = Vec::new(); // (tree root, skins)
+        for &s in &used {
+            let Some(skin) = document.skins().nth(s) else { continue };
+            let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+            let Some(&first) = joints.first() else {
+                return Err(AssetError::InvalidGltf(format!("skin {s} has no joints")));
+            };
+            let root = nodes.tree_root(first);
+            if let Some(&j) = joints.iter().find(|&&j| nodes.tree_root(j) != root) {
+                return Err(AssetError::DisconnectedHierarchy(format!(
+                    "skin {s} has joints in separate node trees (nodes {first} and {j} share no root)"
+                )));
+            }
+            match groups.iter_mut().find(|(r, _)| *r == root) {
+                Some((_, skins)) => skins.push(s),
+                None => groups.push((root, vec![s])),
+            }
+        }
+        let joint_count = |skins: &[usize]| {
+            let mut all: Vec<usize> = skins
+                .iter()
+                .filter_map(|&s| document.skins().nth(s))
+                .flat_map(|s| s.joints().map(|j| j.index()))
+                .collect();
+            all.sort_unstable();
+            all.dedup();
+            all.len()
+        };
+        let Some(best) = (0..groups.len()).max_by_key(|&g| (joint_count(&groups[g].1), std::cmp::Reverse(g)))
+        else {
+            return Ok(None);
+        };
+        if groups.len() > 1 {
+            warnings.push(format!(
+                "{} skins with unrelated hierarchies; kept the largest (skins {:?}, {} joints)",
+                used.len(),
+                groups[best].1,
+                joint_count(&groups[best].1)
+            ));
+        }
+        let skins = groups.swap_remove(best).1;
+
+        let mut joint_nodes: Vec<usize> = Vec::new();
+        let mut bind: Vec<Mat4> = Vec::new();
+        let mut joint_of_node = HashMap::new();
+        let mut skin_joints = HashMap::new();
+        for &s in &skins {
+            let Some(skin) = document.skins().nth(s) else { continue };
+            let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+            let inverse_binds = match skin.inverse_bind_matrices() {
+                Some(accessor) => {
+                    if accessor.count() < joints.len() {
+                        return Err(AssetError::InvalidAccessor {
+                            index: accessor.index(),
+                            reason: format!(
+                                "{} inverse bind matrices for {} joints",
+                                accessor.count(),
+                                joints.len()
+                            ),
+                        });
+                    }
+                    let values = buffers.floats(&accessor, &[Dimensions::Mat4])?;
+                    let mut matrices = Vec::with_capacity(joints.len());
+                    for k in 0..joints.len() {
+                        let m = Mat4::from_cols_slice(&values[16 * k..16 * k + 16]);
+                        if !m.is_finite() || m.determinant().abs() < 1e-12 {
+                            return Err(AssetError::InvalidAccessor {
+                                index: accessor.index(),
+                                reason: format!("inverse bind matrix {k} is not finite and invertible"),
+                            });
+                        }
+                        matrices.push(Some(m));
+                    }
+                    matrices
+                }
+                None => vec![None; joints.len()],
+            };
+            let mut mapping = Vec::with_capacity(joints.len());
+            for (k, &node) in joints.iter().enumerate() {
+                let joint = *joint_of_node.entry(node).or_insert_with(|| {
+                    joint_nodes.push(node);
+                    bind.push(inverse_binds[k].map_or(nodes.global[node], |m| m.inverse()));
+                    joint_nodes.len() - 1
+                });
+                mapping.push(joint);
+            }
+            skin_joints.insert(s, mapping);
+        }
+        let mut skeleton = Skeleton::default();
+        for (k, &node) in joint_nodes.iter().enumerate() {
+            let mut parent = None;
+            let mut up = nodes.parent[node];
+            while let Some(p) = up {
+                if let Some(&j) = joint_of_node.get(&p) {
+                    parent = Some(j);
+                    break;
+                }
+                up = nodes.parent[p];
+            }
+            let (_, rotation, translation) = bind[k].to_scale_rotation_translation();
+            let name = document.nodes().nth(node).and_then(|n| n.name()).unwrap_or_default();
+            skeleton.joints.push(Joint {
+                name: if name.is_empty() { format!("joint_{k}") } else { name.to_string() },
+                parent,
+                rest_position: translation,
+                rest_rotation: rotation.is_finite().then(|| rotation.normalize()),
+                tail: None,
+            });
+        }
+        Ok(Some(Rig { skins, joint_of_node, skin_joints, skeleton }))
+    }
+
+    /// The joint a static mesh node is carried by: its nearest ancestor joint (itself included).
+    fn carrier_joint(&self, nodes: &NodeGraph, mut node: usize) -> Option<usize> {
+        loop {
+            if let Some(&j) = self.joint_of_node.get(&node) {
+                return Some(j);
+            }
+            node = nodes.parent[node]?;
+        }
+    }
+}
+
+/// Accumulates primitives into one mesh and skin.
+#[derive(Default)]
+struct MeshBuilder {
+    mesh: Mesh,
+    influences: Vec<Vec<Influence>>,
+    /// Primitives lacking normals / uvs / colours (the attribute is dropped for all when any lacks it).
+    missing: [usize; 3],
+    primitives: usize,
+}
+
+impl MeshBuilder {
+    #[allow(clippy::too_many_arguments)]
+    fn add_primitive(
+        &mut self,
+        primitive: &gltf::Primitive,
+        node: usize,
+        skin: Option<usize>,
+        nodes: &NodeGraph,
+        rig: Option<&Rig>,
+        buffers: &Buffers,
+        limits: &Limits,
+        warnings: &mut Vec<String>,
+    ) -> Result<(), AssetError> {
+        let mode = primitive.mode();
+        if !matches!(mode, Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+            warnings.push(format!("skipped a {mode:?} primitive of node {node} (not triangles)"));
+            return Ok(());
+        }
+        let positions_accessor = primitive.get(&Semantic::Positions).ok_or_else(|| {
+            AssetError::InvalidGltf(format!("a primitive of node {node} has no POSITION attribute"))
+        })?;
+        let count = positions_accessor.count();
+        let base = self.mesh.positions.len();
+        let index_count = primitive.indices().map_or(count, |a| a.count());
+        limits.check(base + count, self.mesh.triangles.len() + index_count / 3)?;
+        let attribute = |semantic: Semantic, dims: &[Dimensions]| -> Result<Option<Vec<f32>>, AssetError> {
+            let Some(accessor) = primitive.get(&semantic) else { return Ok(None) };
+            if accessor.count() != count {
+                return Err(AssetError::InvalidAccessor {
+                    index: accessor.index(),
+                    reason: format!("{semantic:?} has {} entries for {count} vertices", accessor.count()),
+                });
+            }
+            buffers.floats(&accessor, dims).map(Some)
+        };
+        let positions = attribute(Semantic::Positions, &[Dimensions::Vec3])?.unwrap_or_default();
+        let normals = attribute(Semantic::Normals, &[Dimensions::Vec3])?;
+        let uvs = attribute(Semantic::TexCoords(0), &[Dimensions::Vec2])?;
+        let colors = match primitive.get(&Semantic::Colors(0)) {
+            Some(accessor) => {
+                let width = accessor.dimensions().multiplicity();
+                attribute(Semantic::Colors(0), &[Dimensions::Vec3, Dimensions::Vec4])?.map(|values| {
+                    values
+                        .chunks_exact(width)
+                        .map(|c| Vec4::new(c[0], c[1], c[2], if width == 4 { c[3] } else { 1.0 }))
+                        .collect::<Vec<_>>()
+                })
+            }
+            None => None,
+        };
+
+        let skinned = skin.is_some() && primitive.get(&Semantic::Joints(0)).is_some();
+        let (point_map, normal_map, flip) = if skinned {
+            (Mat4::IDENTITY, Mat3::IDENTITY, false)
+        } else {
+            let m = nodes.global[node];
+            let linear = Mat3::from_mat4(m);
+            (m, linear.inverse().transpose(), linear.determinant() < 0.0)
+        };
+        self.mesh
+            .positions
+            .extend(positions.chunks_exact(3).map(|p| point_map.transform_point3(Vec3::from_slice(p))));
+        self.primitives += 1;
+        match normals {
+            Some(n) => self
+                .mesh
+                .normals
+                .extend(n.chunks_exact(3).map(|n| (normal_map * Vec3::from_slice(n)).normalize_or_zero())),
+            None => self.missing[0] += 1,
+        }
+        match uvs {
+            Some(t) => self.mesh.uvs.extend(t.chunks_exact(2).map(Vec2::from_slice)),
+            None => self.missing[1] += 1,
+        }
+        match colors {
+            Some(c) => self.mesh.colors.extend(c),
+            None => self.missing[2] += 1,
+        }
+
+        let indices: Vec<u32> = match primitive.indices() {
+            Some(accessor) => buffers.uints(&accessor, &[Dimensions::Scalar])?,
+            None => (0..count as u32).collect(),
+        };
+        let corners: Vec<[u32; 3]> = match mode {
+            Mode::TriangleStrip => (2..indices.len())
+                .map(|i| {
+                    if i % 2 == 0 {
+                        [indices[i - 2], indices[i - 1], indices[i]]
+                    } else {
+                        [indices[i - 1], indices[i - 2], indices[i]]
+                    }
+                })
+                .collect(),
+            Mode::TriangleFan => {
+                (2..indices.len()).map(|i| [indices[0], indices[i - 1], indices[i]]).collect()
+            }
+            _ => indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+        };
+        for tri in corners {
+            if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
+                return Err(AssetError::TriangleIndexOutOfRange {
+                    triangle: self.mesh.triangles.len(),
+                    index: index as u64,
+                    vertices: count,
+                });
+            }
+            let [a, b, c] = tri.map(|i| i + base as u32);
+            self.mesh.triangles.push(if flip { [a, c, b] } else { [a, b, c] });
+        }
+
+        let Some(rig) = rig else { return Ok(()) };
+        if skinned {
+            let mapping = skin.and_then(|s| rig.skin_joints.get(&s)).map(Vec::as_slice).unwrap_or_default();
+            let mut influences = vec![Vec::new(); count];
+            let mut set = 0;
+            while let Some(joints_accessor) = primitive.get(&Semantic::Joints(set)) {
+                let weights_accessor = primitive.get(&Semantic::Weights(set)).ok_or_else(|| {
+                    AssetError::InvalidGltf(format!(
+                        "a primitive of node {node} has JOINTS_{set} without WEIGHTS_{set}"
+                    ))
+                })?;
+                for accessor in [&joints_accessor, &weights_accessor] {
+                    if accessor.count() != count {
+                        return Err(AssetError::InvalidAccessor {
+                            index: accessor.index(),
+                            reason: format!("{} skin entries for {count} vertices", accessor.count()),
+                        });
+                    }
+                }
+                let joints = buffers.uints(&joints_accessor, &[Dimensions::Vec4])?;
+                let weights = buffers.floats(&weights_accessor, &[Dimensions::Vec4])?;
+                for (v, (js, ws)) in joints.chunks_exact(4).zip(weights.chunks_exact(4)).enumerate() {
+                    for (&j, &w) in js.iter().zip(ws) {
+                        if !(w >= 0.0 && w.is_finite()) {
+                            return Err(AssetError::InvalidWeight { vertex: base + v, joint: j, weight: w });
+                        }
+                        if w == 0.0 {
+                            continue;
+                        }
+                        let joint = *mapping.get(j as usize).ok_or(AssetError::JointIndexOutOfRange {
+                            vertex: base + v,
+                            joint: j as u64,
+                            joints: mapping.len(),
+                        })?;
+                        influences[v].push(Influence { joint: joint as u32, weight: w });
+                    }
+                }
+                set += 1;
+            }
+            self.influences.extend(influences);
+        } else {
+            let joint = match rig.carrier_joint(nodes, node) {
+                Some(j) => j,
+                None => {
+                    warnings.push(format!(
+                        "static mesh node {node} is under no joint; bound rigidly to the first root"
+                    ));
+                    rig.skeleton.roots().first().copied().unwrap_or(0)
+                }
+            };
+            self.influences.extend((0..count).map(|_| vec![Influence { joint: joint as u32, weight: 1.0 }]));
+        }
+        Ok(())
+    }
+
+    fn finish(mut self, rig: Option<Rig>, warnings: &mut Vec<String>) -> RiggedAsset {
+        let partial = |missing: usize| missing > 0 && missing < self.primitives;
+        if partial(self.missing[0]) {
+            warnings.push(format!(
+                "dropped normals: {} of {} primitives lack them",
+                self.missing[0], self.primitives
+            ));
+            self.mesh.normals.clear();
+        }
+        if partial(self.missing[1]) {
+            warnings.push(format!(
+                "dropped uvs: {} of {} primitives lack them",
+                self.missing[1], self.primitives
+            ));
+            self.mesh.uvs.clear();
+        }
+        if self.missing[2] > 0 {
+            self.mesh.colors.clear();
+        }
+        let (skeleton, skin) = match rig {
+            Some(rig) => (Some(rig.skeleton), Some(Skin { influences: self.influences })),
+            None => (None, None),
+        };
+        RiggedAsset { mesh: self.mesh, skeleton, skin, to_source: Mat4::IDENTITY }
+    }
+}

@@ -1,0 +1,138 @@
+//! Loading and saving by file name: the format comes from the extension (`.glb`, `.gltf`, `.obj`, RigNet
+//! `.txt` paired with its OBJ), every importer's output is checked by [`super::sanity`], and every file is
+//! written atomically (a temporary file in the same folder, then a rename), so a failed export leaves
+//! nothing behind.
+
+use super::sanity::Limits;
+use super::{gltf_export, gltf_import, obj, rignet, AssetError, RiggedAsset};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// File formats Rigel reads and writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    Glb,
+    /// glTF JSON; Rigel writes it with the buffer embedded as a data URI.
+    Gltf,
+    Obj,
+    /// RigNet rig text (`joints`, `root`, `hier`, `skin` lines) with its mesh in a sibling OBJ.
+    RigNet,
+}
+
+impl Format {
+    pub fn from_path(path: &Path) -> Result<Format, AssetError> {
+        let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        match ext.as_deref() {
+            Some("glb") => Ok(Format::Glb),
+            Some("gltf") => Ok(Format::Gltf),
+            Some("obj") => Ok(Format::Obj),
+            Some("txt") => Ok(Format::RigNet),
+            _ => Err(AssetError::UnknownFormat(path.to_path_buf())),
+        }
+    }
+}
+
+/// What an importer accepts and does.
+#[derive(Clone, Debug, Default)]
+pub struct ImportOptions {
+    pub limits: Limits,
+    /// Reduce the skeleton to its deform skeleton (see [`RiggedAsset::deform_skeleton`]).
+    pub deform_only: bool,
+}
+
+/// An imported asset and what was repaired or left out on the way.
+#[derive(Clone, Debug)]
+pub struct Imported {
+    pub asset: RiggedAsset,
+    pub warnings: Vec<String>,
+}
+
+/// Loads any supported file with default options, dropping warnings.
+pub fn load(path: impl AsRef<Path>) -> Result<RiggedAsset, AssetError> {
+    Ok(load_with(path, &ImportOptions::default())?.asset)
+}
+
+/// Loads any supported file.
+pub fn load_with(path: impl AsRef<Path>, options: &ImportOptions) -> Result<Imported, AssetError> {
+    let path = path.as_ref();
+    let mut warnings = Vec::new();
+    let read = |p: &Path| std::fs::read(p).map_err(|e| AssetError::io(p, e));
+    let mut asset = match Format::from_path(path)? {
+        Format::Glb | Format::Gltf => {
+            gltf_import::import(&read(path)?, path.parent(), &options.limits, &mut warnings)?
+        }
+        Format::Obj => obj::import(&read(path)?, &options.limits, &mut warnings)?,
+        Format::RigNet => {
+            let obj_path = rignet::obj_path_for(path);
+            let mesh = obj::import(&read(&obj_path)?, &options.limits, &mut warnings)?;
+            rignet::import(&read(path)?, mesh, &options.limits, &mut warnings)?
+        }
+    };
+    if options.deform_only {
+        asset = asset.deform_skeleton();
+    }
+    Ok(Imported { asset, warnings })
+}
+
+/// Imports glTF JSON or GLB bytes with default options. External buffers cannot be resolved from bytes.
+pub fn load_glb_bytes(bytes: &[u8]) -> Result<RiggedAsset, AssetError> {
+    Ok(load_gltf_bytes(bytes, None, &ImportOptions::default())?.asset)
+}
+
+/// Imports glTF JSON or GLB bytes; `base_dir` resolves external buffer URIs.
+pub fn load_gltf_bytes(
+    bytes: &[u8],
+    base_dir: Option<&Path>,
+    options: &ImportOptions,
+) -> Result<Imported, AssetError> {
+    let mut warnings = Vec::new();
+    let mut asset = gltf_import::import(bytes, base_dir, &options.limits, &mut warnings)?;
+    if options.deform_only {
+        asset = asset.deform_skeleton();
+    }
+    Ok(Imported { asset, warnings })
+}
+
+pub use gltf_export::ExportOptions;
+
+/// Saves in the format of the extension, in the asset's source space (`to_source` applied), atomically.
+pub fn save(path: impl AsRef<Path>, asset: &RiggedAsset, options: &ExportOptions) -> Result<(), AssetError> {
+    let path = path.as_ref();
+    let format = Format::from_path(path)?;
+    let mut source = asset.clone();
+    if source.to_source != glam::Mat4::IDENTITY {
+        source.transform(source.to_source);
+    }
+    match format {
+        Format::Glb => write_atomic(path, &gltf_export::to_glb(&source, options)?),
+        Format::Gltf => write_atomic(path, &gltf_export::to_gltf_json(&source, options)?),
+        Format::Obj => write_atomic(path, &obj::export(&source)?),
+        Format::RigNet => {
+            let rig = rignet::export(&source)?;
+            write_atomic(&rignet::obj_path_for(path), &obj::export(&source)?)?;
+            write_atomic(path, &rig)
+        }
+    }
+}
+
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AssetError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
+    let temp = dir.join(format!(
+        ".{name}.{}.{}.tmp",
+        std::process::id(),
+        TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let result = std::fs::write(&temp, bytes).and_then(|()| std::fs::rename(&temp, path));
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&temp);
+        return Err(AssetError::io(path, e));
+    }
+    Ok(())
+}
