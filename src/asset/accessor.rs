@@ -207,8 +207,13 @@ impl Buffers {
                 reason: format!("expected float or normalised integer components, found {data_type:?}"),
             });
         }
-        let scale = normalised_scale(data_type);
-        Ok(self.raw_values(accessor)?.into_iter().map(|v| (v / scale).max(-1.0) as f32).collect())
+        let values = self.raw_values(accessor)?.into_iter();
+        Ok(if data_type == DataType::F32 {
+            values.map(|v| v as f32).collect()
+        } else {
+            let scale = normalised_scale(data_type);
+            values.map(|v| (v / scale).max(-1.0) as f32).collect()
+        })
     }
 
     /// Unsigned integer values (u8, u16 or u32, not normalised), e.g. indices and joint indices.

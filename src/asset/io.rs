@@ -63,9 +63,8 @@ pub fn load_with(path: impl AsRef<Path>, options: &ImportOptions) -> Result<Impo
         }
         Format::Obj => obj::import(&read(path)?, &options.limits, &mut warnings)?,
         Format::RigNet => {
-            let obj_path = rignet::obj_path_for(path);
-            let mesh = obj::import(&read(&obj_path)?, &options.limits, &mut warnings)?;
-            rignet::import(&read(path)?, mesh, &options.limits, &mut warnings)?
+            let obj_bytes = read(&rignet::obj_path_for(path))?;
+            rignet::import_pair(&obj_bytes, &read(path)?, &options.limits, &mut warnings)?
         }
     };
     if options.deform_only {

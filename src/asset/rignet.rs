@@ -25,6 +25,17 @@ pub fn obj_path_for(rig: &Path) -> PathBuf {
     rig.with_file_name(format!("{stem}.obj"))
 }
 
+/// Reads an OBJ mesh and its RigNet rig text.
+pub fn import_pair(
+    obj_bytes: &[u8],
+    rig_bytes: &[u8],
+    limits: &Limits,
+    warnings: &mut Vec<String>,
+) -> Result<RiggedAsset, AssetError> {
+    let mesh = super::obj::import(obj_bytes, limits, warnings)?;
+    import(rig_bytes, mesh, limits, warnings)
+}
+
 /// Adds the rig in `bytes` to `mesh` (an unrigged asset read from the paired OBJ).
 pub fn import(
     bytes: &[u8],

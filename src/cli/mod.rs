@@ -4,7 +4,10 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod asset_args;
+mod convert;
 mod info;
+mod inspect;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -21,6 +24,10 @@ struct Cli {
 enum Command {
     /// Print the version, the instruction set in use and the thread count.
     Info(info::Args),
+    /// Print counts, the joint hierarchy, weight sanity and the deform-skeleton size of an asset file.
+    Inspect(inspect::Args),
+    /// Convert between .glb, .gltf, .obj and RigNet .txt through Rigel's data model.
+    Convert(convert::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -36,6 +43,8 @@ pub fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Info(args) => info::run(args),
+        Command::Inspect(args) => inspect::run(args),
+        Command::Convert(args) => convert::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

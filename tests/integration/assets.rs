@@ -204,3 +204,302 @@ fn all_real_assets_import_export_validate_and_round_trip() {
         eprintln!("validator: {files} exported GLBs, 0 errors, 0 warnings, {infos} infos, {hints} hints");
     }
 }
+
+/// A small rig: a strip of quads along +Y bent over three joints (root -> mid -> tip) plus an unweighted
+/// helper joint under the root; each vertex is weighted to one or two joints.
+fn strip_rig() -> RiggedAsset {
+    let mut mesh = asset::Mesh::default();
+    let rows = 5;
+    for r in 0..rows {
+        for x in [-0.25f32, 0.25] {
+            mesh.positions.push(Vec3::new(x, r as f32 * 0.5, 0.0));
+            mesh.normals.push(Vec3::Z);
+            mesh.uvs.push(glam::Vec2::new(x + 0.5, r as f32 / (rows - 1) as f32));
+            mesh.colors.push(glam::Vec4::new(r as f32 / rows as f32, 0.5, 0.2, 1.0));
+        }
+    }
+    for r in 0..rows as u32 - 1 {
+        let (a, b, c, d) = (2 * r, 2 * r + 1, 2 * r + 2, 2 * r + 3);
+        mesh.triangles.push([a, b, d]);
+        mesh.triangles.push([a, d, c]);
+    }
+    let joint = |name: &str, parent, y: f32| asset::Joint {
+        name: name.into(),
+        parent,
+        rest_position: Vec3::new(0.0, y, 0.0),
+        rest_rotation: None,
+        tail: None,
+    };
+    let skeleton = asset::Skeleton {
+        joints: vec![
+            joint("root", None, 0.0),
+            joint("mid", Some(0), 1.0),
+            joint("tip", Some(1), 2.0),
+            joint("helper", Some(0), -0.5),
+        ],
+    };
+    let influences = (0..mesh.positions.len())
+        .map(|v| {
+            let y = mesh.positions[v].y;
+            let t = (y / 2.0).clamp(0.0, 1.0);
+            let (a, b) = if t < 0.5 { (0, 1) } else { (1, 2) };
+            let w = (t * 2.0).fract();
+            if w == 0.0 {
+                vec![asset::Influence { joint: if t < 0.5 { 0 } else { 2 }, weight: 1.0 }]
+            } else {
+                vec![asset::Influence { joint: a, weight: 1.0 - w }, asset::Influence { joint: b, weight: w }]
+            }
+        })
+        .collect();
+    RiggedAsset {
+        mesh,
+        skeleton: Some(skeleton),
+        skin: Some(asset::Skin { influences }),
+        to_source: Mat4::IDENTITY,
+    }
+}
+
+/// A GLB taken apart for editing: its JSON and BIN chunk.
+struct GlbParts {
+    json: serde_json::Value,
+    bin: Vec<u8>,
+}
+
+impl GlbParts {
+    fn of(asset: &RiggedAsset) -> GlbParts {
+        let glb = asset::to_glb(asset, &ExportOptions::default()).unwrap();
+        let parts = asset::container::parse_glb(&glb).unwrap();
+        GlbParts { json: serde_json::from_slice(parts.json).unwrap(), bin: parts.bin.unwrap().to_vec() }
+    }
+
+    fn bytes(&self) -> Vec<u8> {
+        let mut json = self.json.clone();
+        json["buffers"][0]["byteLength"] = serde_json::json!(self.bin.len());
+        asset::container::write_glb(&serde_json::to_vec(&json).unwrap(), &self.bin)
+    }
+
+    /// Byte offset in BIN of element `index`, component `component` of a primitive attribute.
+    fn attribute_offset(
+        &self,
+        attribute: &str,
+        index: usize,
+        component: usize,
+        size: usize,
+        width: usize,
+    ) -> usize {
+        let accessor =
+            self.json["meshes"][0]["primitives"][0]["attributes"][attribute].as_u64().unwrap() as usize;
+        let view = self.json["accessors"][accessor]["bufferView"].as_u64().unwrap() as usize;
+        let start = self.json["bufferViews"][view]["byteOffset"].as_u64().unwrap() as usize;
+        start + (index * width + component) * size
+    }
+
+    fn set_f32(&mut self, attribute: &str, index: usize, component: usize, width: usize, value: f32) {
+        let at = self.attribute_offset(attribute, index, component, 4, width);
+        self.bin[at..at + 4].copy_from_slice(&value.to_le_bytes());
+    }
+
+    fn get_f32(&self, attribute: &str, index: usize, component: usize, width: usize) -> f32 {
+        let at = self.attribute_offset(attribute, index, component, 4, width);
+        f32::from_le_bytes(self.bin[at..at + 4].try_into().unwrap())
+    }
+
+    /// Appends a tightly packed accessor; returns its index.
+    fn add_accessor(
+        &mut self,
+        bytes: &[u8],
+        component_type: u32,
+        kind: &str,
+        count: usize,
+        normalized: bool,
+    ) -> usize {
+        self.bin.resize(self.bin.len().next_multiple_of(4), 0);
+        let views = self.json["bufferViews"].as_array_mut().unwrap();
+        views.push(
+            serde_json::json!({ "buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len() }),
+        );
+        let view = views.len() - 1;
+        self.bin.extend_from_slice(bytes);
+        let accessors = self.json["accessors"].as_array_mut().unwrap();
+        let mut accessor = serde_json::json!({ "bufferView": view, "componentType": component_type, "count": count, "type": kind });
+        if normalized {
+            accessor["normalized"] = serde_json::json!(true);
+        }
+        accessors.push(accessor);
+        accessors.len() - 1
+    }
+}
+
+#[test]
+fn strip_rig_round_trips_through_glb_gltf_rignet_and_validates() {
+    let rig = strip_rig();
+    let dir = tempfile::tempdir().unwrap();
+    let glb = dir.path().join("strip.glb");
+    asset::save(&glb, &rig, &ExportOptions { animate: true, ..Default::default() }).unwrap();
+    let back = asset::load(&glb).unwrap();
+    assert_same_rig(&rig, &back, 1e-6, "glb");
+    assert_eq!(back.mesh.colors.len(), rig.mesh.colors.len());
+    assert_eq!(back.mesh.uvs, rig.mesh.uvs);
+    // glTF JSON with a data URI buffer.
+    let gltf = dir.path().join("strip.gltf");
+    asset::save(&gltf, &rig, &ExportOptions::default()).unwrap();
+    let from_json = asset::load_glb_bytes(&std::fs::read(&gltf).unwrap()).unwrap();
+    assert_same_rig(&rig, &from_json, 1e-6, "gltf data URI");
+    // RigNet text + OBJ: positions at 8 decimals, weights at 4.
+    let txt = dir.path().join("strip_rig.txt");
+    asset::save(&txt, &rig, &ExportOptions::default()).unwrap();
+    assert!(dir.path().join("strip.obj").is_file());
+    let rignet = asset::load(&txt).unwrap();
+    assert_same_rig(&rig, &rignet, 1e-6, "rignet");
+    // No temporary files are left behind.
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty());
+    assert_valid(&[glb, gltf]);
+}
+
+#[test]
+fn external_buffers_with_escaped_uris_load_and_bytes_alone_report_them_missing() {
+    let parts = GlbParts::of(&strip_rig());
+    let dir = tempfile::tempdir().unwrap();
+    let mut json = parts.json.clone();
+    json["buffers"] = serde_json::json!([{ "byteLength": parts.bin.len(), "uri": "strip%20data.bin" }]);
+    let gltf = dir.path().join("strip.gltf");
+    std::fs::write(&gltf, serde_json::to_vec(&json).unwrap()).unwrap();
+    std::fs::write(dir.path().join("strip data.bin"), &parts.bin).unwrap();
+    assert_same_rig(&strip_rig(), &asset::load(&gltf).unwrap(), 1e-6, "external buffer");
+    let err = asset::load_glb_bytes(&std::fs::read(&gltf).unwrap()).unwrap_err();
+    assert!(matches!(err, AssetError::MissingBuffer { index: 0, .. }), "{err}");
+    std::fs::remove_file(dir.path().join("strip data.bin")).unwrap();
+    let err = asset::load(&gltf).unwrap_err();
+    assert!(
+        matches!(err, AssetError::MissingBuffer { .. }) && err.to_string().contains("strip data.bin"),
+        "{err}"
+    );
+}
+
+#[test]
+fn second_skin_set_and_normalised_u8_weights_are_read() {
+    let rig = strip_rig();
+    // u8 joints and normalised u8 weights summing to exactly 255.
+    let mut parts = GlbParts::of(&rig);
+    let vertices = rig.mesh.positions.len();
+    let mut joints = Vec::new();
+    let mut weights = Vec::new();
+    for v in 0..vertices {
+        let w: Vec<f32> = (0..4).map(|c| parts.get_f32("WEIGHTS_0", v, c, 4)).collect();
+        let mut q: Vec<u8> = w.iter().map(|x| (x * 255.0).round() as u8).collect();
+        q[0] = 255 - q[1..].iter().map(|&x| x as u32).sum::<u32>() as u8;
+        weights.extend(q);
+        let at = parts.attribute_offset("JOINTS_0", v, 0, 2, 4);
+        joints.extend((0..4).map(|c| parts.bin[at + 2 * c]));
+    }
+    let j = parts.add_accessor(&joints, 5121, "VEC4", vertices, false);
+    let w = parts.add_accessor(&weights, 5121, "VEC4", vertices, true);
+    parts.json["meshes"][0]["primitives"][0]["attributes"]["JOINTS_0"] = serde_json::json!(j);
+    parts.json["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"] = serde_json::json!(w);
+    let quantised = asset::load_glb_bytes(&parts.bytes()).unwrap();
+    for (a, b) in rig.skin.as_ref().unwrap().influences.iter().zip(&quantised.skin.unwrap().influences) {
+        let (a, b) = (top4(a), top4(b));
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| x.0 == y.0 && (x.1 - y.1).abs() <= 0.5 / 255.0 + 1e-6),
+            "{a:?} vs {b:?}"
+        );
+    }
+    // JOINTS_1/WEIGHTS_1 repeating set 0: each joint appears twice, merged and renormalised with a warning.
+    let mut parts = GlbParts::of(&rig);
+    let attributes = &mut parts.json["meshes"][0]["primitives"][0]["attributes"];
+    attributes["JOINTS_1"] = attributes["JOINTS_0"].clone();
+    attributes["WEIGHTS_1"] = attributes["WEIGHTS_0"].clone();
+    let imported = asset::load_gltf_bytes(&parts.bytes(), None, &ImportOptions::default()).unwrap();
+    assert!(imported.warnings.iter().any(|w| w.contains("renormalised")), "{:?}", imported.warnings);
+    assert_same_rig(&rig, &imported.asset, 1e-6, "two skin sets");
+}
+
+#[test]
+fn several_skins_merge_when_they_share_a_tree_and_the_largest_wins_otherwise() {
+    let rig = strip_rig();
+    let vertices = rig.mesh.positions.len();
+    // Shared tree: a second mesh node using a copy of skin 0.
+    let mut parts = GlbParts::of(&rig);
+    let skin = parts.json["skins"][0].clone();
+    parts.json["skins"].as_array_mut().unwrap().push(skin);
+    parts.json["nodes"].as_array_mut().unwrap().push(serde_json::json!({ "mesh": 0, "skin": 1 }));
+    let extra = parts.json["nodes"].as_array().unwrap().len() - 1;
+    parts.json["scenes"][0]["nodes"].as_array_mut().unwrap().push(serde_json::json!(extra));
+    let merged = asset::load_gltf_bytes(&parts.bytes(), None, &ImportOptions::default()).unwrap();
+    assert_eq!(merged.asset.mesh.positions.len(), 2 * vertices);
+    assert_eq!(merged.asset.skeleton.as_ref().unwrap().joints.len(), 4);
+    assert!(merged.warnings.is_empty(), "{:?}", merged.warnings);
+
+    // Unrelated tree: a copy of the joint nodes under a new root, with a skin over the copy's first 2 joints.
+    let mut parts = GlbParts::of(&rig);
+    let nodes = parts.json["nodes"].as_array().unwrap().clone();
+    let offset = nodes.len() - 1; // copies of joint nodes 1..=4 land at offset+1..
+    let mut copies = Vec::new();
+    for node in &nodes[1..] {
+        let mut copy = node.clone();
+        if let Some(children) = copy.get_mut("children") {
+            *children = serde_json::json!(children
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|c| c.as_u64().unwrap() as usize + offset)
+                .collect::<Vec<_>>());
+        }
+        copies.push(copy);
+    }
+    parts.json["nodes"].as_array_mut().unwrap().extend(copies);
+    let ibm = parts.json["skins"][0]["inverseBindMatrices"].clone();
+    parts.json["skins"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!({ "joints": [offset + 1, offset + 2], "inverseBindMatrices": ibm }));
+    parts.json["nodes"].as_array_mut().unwrap().push(serde_json::json!({ "mesh": 0, "skin": 1 }));
+    let mesh_node = parts.json["nodes"].as_array().unwrap().len() - 1;
+    parts.json["scenes"][0]["nodes"]
+        .as_array_mut()
+        .unwrap()
+        .extend([serde_json::json!(offset + 1), serde_json::json!(mesh_node)]);
+    let picked = asset::load_gltf_bytes(&parts.bytes(), None, &ImportOptions::default());
+    // The copy's mesh uses joint indices up to 2, beyond its 2-joint skin; only the larger skin 0 is read.
+    let picked = picked.unwrap();
+    assert_eq!(picked.asset.mesh.positions.len(), vertices);
+    assert_eq!(picked.asset.skeleton.as_ref().unwrap().joints.len(), 4);
+    assert!(picked.warnings.iter().any(|w| w.contains("unrelated hierarchies")), "{:?}", picked.warnings);
+}
+
+#[test]
+fn static_meshes_get_node_transforms_baked() {
+    let mut rig = strip_rig();
+    rig.skeleton = None;
+    rig.skin = None;
+    let mut parts = GlbParts::of(&rig);
+    assert!(parts.json.get("skins").is_none());
+    parts.json["nodes"][0]["translation"] = serde_json::json!([1.0, 2.0, 3.0]);
+    parts.json["nodes"][0]["scale"] = serde_json::json!([-1.0, 1.0, 1.0]);
+    let moved = asset::load_glb_bytes(&parts.bytes()).unwrap();
+    for (a, b) in rig.mesh.positions.iter().zip(&moved.mesh.positions) {
+        assert_eq!(*b, Vec3::new(1.0 - a.x, a.y + 2.0, a.z + 3.0));
+    }
+    // A mirroring transform flips the winding so faces stay counter-clockwise.
+    assert_eq!(
+        moved.mesh.triangles[0],
+        [rig.mesh.triangles[0][0], rig.mesh.triangles[0][2], rig.mesh.triangles[0][1]]
+    );
+    assert_eq!(moved.mesh.normals[0], Vec3::Z);
+}
+
+#[test]
+fn deform_option_drops_the_unweighted_helper() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("strip.glb");
+    asset::save(&path, &strip_rig(), &ExportOptions::default()).unwrap();
+    let options = ImportOptions { deform_only: true, ..Default::default() };
+    let deform = asset::load_with(&path, &options).unwrap().asset;
+    let names: Vec<&str> = deform.skeleton.as_ref().unwrap().joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!(names, ["root", "mid", "tip"]);
+}

@@ -1,0 +1,44 @@
+//! `rigel convert IN -o OUT`: re-exports an asset through Rigel's data model, formats taken from the
+//! extensions (`.glb`, `.gltf`, `.obj`, RigNet `.txt` with a sibling `.obj`), in the input's own space.
+//! Nothing is written when the input is bad.
+
+use super::asset_args::{print_warnings, ImportArgs};
+use super::CliResult;
+use rigel::asset::{self, ExportOptions};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Input file.
+    input: PathBuf,
+    /// Output file; its extension picks the format.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Keep only the deform skeleton (drop helper joints without weight that connect nothing).
+    #[arg(long)]
+    deform: bool,
+    /// Add a short clip swinging every joint (glTF outputs).
+    #[arg(long)]
+    animate: bool,
+    /// Leave vertex colours out of glTF outputs.
+    #[arg(long)]
+    no_colors: bool,
+    #[command(flatten)]
+    import: ImportArgs,
+}
+
+pub fn run(args: Args) -> CliResult {
+    asset::Format::from_path(&args.output)?;
+    let imported = asset::load_with(&args.input, &args.import.options(args.deform))?;
+    print_warnings(&imported.warnings);
+    let options = ExportOptions { animate: args.animate, vertex_colors: !args.no_colors };
+    asset::save(&args.output, &imported.asset, &options)?;
+    let joints = imported.asset.skeleton.as_ref().map_or(0, |s| s.joints.len());
+    eprintln!(
+        "wrote {} ({} vertices, {} triangles, {joints} joints)",
+        args.output.display(),
+        imported.asset.mesh.positions.len(),
+        imported.asset.mesh.triangles.len()
+    );
+    Ok(())
+}

@@ -1,0 +1,122 @@
+//! `rigel inspect FILE`: counts, the joint hierarchy as a tree, weight sanity and the deform-skeleton size;
+//! `--json` prints the same as one JSON object.
+
+use super::asset_args::{print_warnings, ImportArgs};
+use super::CliResult;
+use rigel::asset::{self, RiggedAsset};
+use serde_json::json;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// File to inspect (.glb, .gltf, .obj, RigNet .txt).
+    file: PathBuf,
+    /// Print as JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    import: ImportArgs,
+}
+
+/// The hierarchy drawn with box characters, one joint per line, children in index order.
+fn tree_lines(asset: &RiggedAsset) -> Vec<String> {
+    let Some(skeleton) = &asset.skeleton else { return Vec::new() };
+    let children = skeleton.children();
+    let weighted = asset.weighted_joints();
+    let mut lines = Vec::new();
+    // (joint, prefix for its children, its own connector)
+    let mut stack: Vec<(usize, String, String)> =
+        skeleton.roots().into_iter().rev().map(|r| (r, String::new(), String::new())).collect();
+    while let Some((j, prefix, connector)) = stack.pop() {
+        let mark = if weighted[j] || asset.skin.is_none() { "" } else { "  (no weight)" };
+        lines.push(format!("{connector}{}{mark}", skeleton.joints[j].name));
+        let count = children[j].len();
+        for (k, &c) in children[j].iter().enumerate().rev() {
+            let last = k + 1 == count;
+            let own = format!("{prefix}{}", if last { "└── " } else { "├── " });
+            let below = format!("{prefix}{}", if last { "    " } else { "│   " });
+            stack.push((c, below, own));
+        }
+    }
+    lines
+}
+
+pub fn run(args: Args) -> CliResult {
+    let imported = asset::load_with(&args.file, &args.import.options(false))?;
+    let asset = &imported.asset;
+    let mesh = &asset.mesh;
+    let joint_names: Vec<&str> =
+        asset.skeleton.iter().flat_map(|s| s.joints.iter().map(|j| j.name.as_str())).collect();
+    let parents: Vec<Option<usize>> =
+        asset.skeleton.iter().flat_map(|s| s.joints.iter().map(|j| j.parent)).collect();
+    let roots = asset.skeleton.as_ref().map_or(0, |s| s.roots().len());
+    let weighted = asset.weighted_joints().iter().filter(|&&w| w).count();
+    let deform = asset.deform_joints().len();
+    let influences = asset.skin.as_ref().map(|s| s.influences.as_slice()).unwrap_or_default();
+    let max_influences = influences.iter().map(Vec::len).max().unwrap_or(0);
+    let over_four = influences.iter().filter(|i| i.len() > 4).count();
+    let (lo, hi) = asset.bounds().unwrap_or_default();
+    if args.json {
+        let report = json!({
+            "file": args.file.display().to_string(),
+            "vertices": mesh.positions.len(),
+            "triangles": mesh.triangles.len(),
+            "has_normals": !mesh.normals.is_empty(),
+            "has_uvs": !mesh.uvs.is_empty(),
+            "has_colors": !mesh.colors.is_empty(),
+            "bounds": { "min": lo.to_array(), "max": hi.to_array() },
+            "joints": joint_names.len(),
+            "roots": roots,
+            "weighted_joints": weighted,
+            "deform_joints": deform,
+            "max_influences": max_influences,
+            "vertices_over_4_influences": over_four,
+            "joint_names": joint_names,
+            "parents": parents,
+            "warnings": imported.warnings,
+        });
+        return write_stdout(&format!("{report}\n"));
+    }
+    print_warnings(&imported.warnings);
+    let yes_no = |empty: bool| if empty { "no" } else { "yes" };
+    let mut out = String::new();
+    let _ = writeln!(out, "file: {}", args.file.display());
+    let _ = writeln!(
+        out,
+        "mesh: {} vertices, {} triangles (normals: {}, uvs: {}, colours: {})",
+        mesh.positions.len(),
+        mesh.triangles.len(),
+        yes_no(mesh.normals.is_empty()),
+        yes_no(mesh.uvs.is_empty()),
+        yes_no(mesh.colors.is_empty()),
+    );
+    let _ = writeln!(out, "bounds: {lo} .. {hi}");
+    if asset.skeleton.is_none() {
+        let _ = writeln!(out, "skeleton: none (static mesh)");
+        return write_stdout(&out);
+    }
+    let _ = writeln!(
+        out,
+        "skeleton: {} joints, {roots} root(s), {weighted} weighted, deform skeleton {deform} joints",
+        joint_names.len()
+    );
+    let _ = writeln!(
+        out,
+        "weights: every vertex sums to 1, max {max_influences} influences per vertex, {over_four} with more than 4"
+    );
+    let _ = writeln!(out, "hierarchy:");
+    for line in tree_lines(asset) {
+        let _ = writeln!(out, "  {line}");
+    }
+    write_stdout(&out)
+}
+
+/// Writes the report; a closed pipe (`rigel inspect ... | head`) is not an error.
+fn write_stdout(text: &str) -> CliResult {
+    use std::io::Write;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
