@@ -159,6 +159,55 @@ fn extent(asset: &RiggedAsset) -> f32 {
     (hi - lo).max_element()
 }
 
+/// Global positions of skin 0's joints computed straight from the file's node TRS (an oracle independent
+/// of the importer, which uses the inverse bind matrices).
+fn joint_positions_from_nodes(path: &Path) -> Vec<(String, Vec3)> {
+    let bytes = std::fs::read(path).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(asset::container::parse_glb(&bytes).unwrap().json).unwrap();
+    let nodes = json["nodes"].as_array().unwrap();
+    let mut parent = vec![None; nodes.len()];
+    for (n, node) in nodes.iter().enumerate() {
+        for c in node["children"].as_array().into_iter().flatten() {
+            parent[c.as_u64().unwrap() as usize] = Some(n);
+        }
+    }
+    let floats = |v: &serde_json::Value, default: &[f32]| -> Vec<f32> {
+        v.as_array().map_or(default.to_vec(), |a| a.iter().map(|x| x.as_f64().unwrap() as f32).collect())
+    };
+    let local = |n: usize| {
+        let node = &nodes[n];
+        if node.get("matrix").is_some() {
+            return Mat4::from_cols_slice(&floats(&node["matrix"], &[]));
+        }
+        let t = floats(&node["translation"], &[0.0; 3]);
+        let r = floats(&node["rotation"], &[0.0, 0.0, 0.0, 1.0]);
+        let s = floats(&node["scale"], &[1.0; 3]);
+        Mat4::from_scale_rotation_translation(
+            Vec3::from_slice(&s),
+            glam::Quat::from_slice(&r),
+            Vec3::from_slice(&t),
+        )
+    };
+    let global = |mut n: usize| {
+        let mut m = local(n);
+        while let Some(p) = parent[n] {
+            m = local(p) * m;
+            n = p;
+        }
+        m
+    };
+    json["skins"][0]["joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| {
+            let n = j.as_u64().unwrap() as usize;
+            (nodes[n]["name"].as_str().unwrap_or_default().to_string(), global(n).w_axis.truncate())
+        })
+        .collect()
+}
+
 #[test]
 fn all_real_assets_import_export_validate_and_round_trip() {
     let assets = real_assets();
@@ -175,6 +224,17 @@ fn all_real_assets_import_export_validate_and_round_trip() {
         assert_eq!(original.mesh.triangles.len() as u64, row["tris"].as_u64().unwrap(), "{name}: triangles");
         let skeleton = original.skeleton.as_ref().unwrap();
         assert_eq!(skeleton.joints.len() as u64, row["joints"].as_u64().unwrap(), "{name}: joints");
+        let scale = extent(&original).max(1.0);
+        for (joint, (name_in_file, position)) in skeleton.joints.iter().zip(joint_positions_from_nodes(path))
+        {
+            assert_eq!(joint.name, name_in_file, "{name}: joint name");
+            assert!(
+                (joint.rest_position - position).abs().max_element() <= 1e-4 * scale,
+                "{name}: joint {} at {} but its node is at {position}",
+                joint.name,
+                joint.rest_position
+            );
+        }
         let weighted = original.weighted_joints().iter().filter(|&&w| w).count();
         assert_eq!(weighted as u64, row["joints_weighted"].as_u64().unwrap(), "{name}: weighted joints");
         let max_influences = original.skin.as_ref().unwrap().influences.iter().map(Vec::len).max().unwrap();
@@ -196,7 +256,7 @@ fn all_real_assets_import_export_validate_and_round_trip() {
         let options = ExportOptions { animate: k % 2 == 0, ..Default::default() };
         asset::save(&out, &normalised, &options).unwrap_or_else(|e| panic!("{name}: export: {e}"));
         let again = asset::load(&out).unwrap_or_else(|e| panic!("{name}: re-import: {e}"));
-        assert_same_rig(&original, &again, 1e-5 * extent(&original).max(1.0), name);
+        assert_same_rig(&original, &again, 1e-5 * scale, name);
         written.push(out);
     }
     eprintln!("157 assets: {deform_total} deform joints in total");
@@ -502,4 +562,234 @@ fn deform_option_drops_the_unweighted_helper() {
     let deform = asset::load_with(&path, &options).unwrap().asset;
     let names: Vec<&str> = deform.skeleton.as_ref().unwrap().joints.iter().map(|j| j.name.as_str()).collect();
     assert_eq!(names, ["root", "mid", "tip"]);
+}
+
+fn import_error(bytes: &[u8]) -> AssetError {
+    asset::load_glb_bytes(bytes).expect_err("bad input must be rejected")
+}
+
+#[test]
+fn truncated_and_corrupt_glbs_give_errors_not_panics() {
+    let smallest = real_assets().into_iter().min_by_key(|(_, row)| row["verts"].as_u64().unwrap()).unwrap().0;
+    for bytes in [std::fs::read(&smallest).unwrap(), GlbParts::of(&strip_rig()).bytes()] {
+        for cut in (0..bytes.len()).step_by(bytes.len() / 97 + 1) {
+            let err = import_error(&bytes[..cut]);
+            assert!(!err.to_string().is_empty());
+        }
+        // Deterministic byte corruption anywhere in the file: an error or a valid asset, never a panic.
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..300 {
+            let mut corrupt = bytes.clone();
+            for _ in 0..3 {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let at = (state >> 33) as usize % corrupt.len();
+                corrupt[at] ^= (state >> 25) as u8 | 1;
+            }
+            if let Ok(asset) = asset::load_glb_bytes(&corrupt) {
+                assert!(asset.mesh.positions.iter().all(|p| p.is_finite()));
+            }
+        }
+    }
+    assert!(
+        matches!(import_error(b"glTF\x02\0\0\0\xff\xff\0\0"), AssetError::CorruptGlb(m) if m.contains("truncated"))
+    );
+    assert!(matches!(import_error(b"glTF\x02\0\0\0\x04\0\0\0"), AssetError::CorruptGlb(_)));
+    assert!(matches!(import_error(b"{\"asset\": "), AssetError::InvalidGltf(_)));
+    assert!(matches!(import_error(b""), AssetError::InvalidGltf(_)));
+}
+
+#[test]
+fn missing_bin_chunk_is_a_missing_buffer() {
+    let parts = GlbParts::of(&strip_rig());
+    let mut json = parts.json.clone();
+    json["buffers"][0]["byteLength"] = serde_json::json!(parts.bin.len());
+    let glb = asset::container::write_glb(&serde_json::to_vec(&json).unwrap(), &[]);
+    assert!(matches!(import_error(&glb), AssetError::MissingBuffer { index: 0, .. }));
+    // A BIN chunk shorter than the buffer's byteLength.
+    let short =
+        asset::container::write_glb(&serde_json::to_vec(&json).unwrap(), &parts.bin[..parts.bin.len() / 2]);
+    assert!(matches!(import_error(&short), AssetError::MissingBuffer { index: 0, .. }));
+}
+
+#[test]
+fn non_finite_positions_are_rejected() {
+    for value in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+        let mut parts = GlbParts::of(&strip_rig());
+        parts.set_f32("POSITION", 3, 1, 3, value);
+        let err = import_error(&parts.bytes());
+        assert!(matches!(err, AssetError::NonFinitePosition { vertex: 3, .. }), "{err}");
+    }
+}
+
+#[test]
+fn joint_indices_out_of_range_are_rejected() {
+    let mut parts = GlbParts::of(&strip_rig());
+    let at = parts.attribute_offset("JOINTS_0", 2, 0, 2, 4);
+    parts.bin[at..at + 2].copy_from_slice(&9u16.to_le_bytes());
+    let err = import_error(&parts.bytes());
+    assert!(matches!(err, AssetError::JointIndexOutOfRange { vertex: 2, joint: 9, joints: 4 }), "{err}");
+    assert!(err.to_string().contains("joint 9"), "{err}");
+}
+
+#[test]
+fn weights_off_one_are_renormalised_with_a_warning_and_negative_or_zero_weights_rejected() {
+    let mut parts = GlbParts::of(&strip_rig());
+    for c in 0..4 {
+        let w = parts.get_f32("WEIGHTS_0", 4, c, 4);
+        parts.set_f32("WEIGHTS_0", 4, c, 4, w * 0.5);
+    }
+    let imported = asset::load_gltf_bytes(&parts.bytes(), None, &ImportOptions::default()).unwrap();
+    assert!(
+        imported.warnings.iter().any(|w| w.contains("1 vertices") && w.contains("renormalised")),
+        "{:?}",
+        imported.warnings
+    );
+    let sum: f32 = imported.asset.skin.as_ref().unwrap().influences[4].iter().map(|i| i.weight).sum();
+    assert!((sum - 1.0).abs() < 1e-6);
+
+    let mut parts = GlbParts::of(&strip_rig());
+    parts.set_f32("WEIGHTS_0", 5, 1, 4, -0.25);
+    let err = import_error(&parts.bytes());
+    assert!(matches!(err, AssetError::InvalidWeight { vertex: 5, .. }), "{err}");
+
+    let mut parts = GlbParts::of(&strip_rig());
+    for c in 0..4 {
+        parts.set_f32("WEIGHTS_0", 6, c, 4, 0.0);
+    }
+    assert!(matches!(import_error(&parts.bytes()), AssetError::UnweightedVertex { vertex: 6 }));
+}
+
+#[test]
+fn cyclic_and_disconnected_hierarchies_are_rejected() {
+    // glTF: joint node 1 (root) made a child of its grandchild node 3.
+    let mut parts = GlbParts::of(&strip_rig());
+    parts.json["nodes"][3]["children"] = serde_json::json!([1]);
+    parts.json["scenes"][0]["nodes"] = serde_json::json!([0]);
+    let err = import_error(&parts.bytes());
+    assert!(err.to_string().contains("cyclic"), "{err}");
+    // glTF: a skin whose joints live in two separate trees.
+    let mut parts = GlbParts::of(&strip_rig());
+    parts.json["nodes"][1]["children"] = serde_json::json!([2]);
+    parts.json["scenes"][0]["nodes"] = serde_json::json!([0, 1, 4]);
+    let err = import_error(&parts.bytes());
+    assert!(matches!(err, AssetError::DisconnectedHierarchy(_)), "{err}");
+
+    let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+    let rig =
+        |text: &str| asset::rignet::import_pair(obj, text.as_bytes(), &Default::default(), &mut Vec::new());
+    let joints = "joints r 0 0 0\njoints a 0 1 0\njoints b 0 2 0\nroot r\n";
+    let err = rig(&format!("{joints}hier r a\nhier a b\nhier b a\n")).unwrap_err();
+    assert!(err.to_string().contains("second parent"), "{err}");
+    let err =
+        rig("joints r 0 0 0\njoints a 0 1 0\njoints b 0 2 0\njoints c 0 3 0\nroot r\nhier b c\nhier c b\n")
+            .unwrap_err();
+    assert!(matches!(err, AssetError::CyclicHierarchy { .. }), "{err}");
+    let err = rig(&format!("{joints}hier r a\nskin 0 r 1\nskin 1 a 1\nskin 2 b 1\n")).unwrap_err();
+    assert!(matches!(&err, AssetError::DisconnectedHierarchy(m) if m.contains('b')), "{err}");
+    let err = rig(&format!("{joints}hier r a\nhier a b\nskin 7 r 1\n")).unwrap_err();
+    assert!(
+        matches!(&err, AssetError::Parse { line: 7, .. }) && err.to_string().contains("vertex 7"),
+        "{err}"
+    );
+    let err = rig(&format!("{joints}hier r a\nhier a b\nskin 0 r 1\nskin 1 q 1\n")).unwrap_err();
+    assert!(err.to_string().contains("unknown joint q"), "{err}");
+    let ok =
+        rig(&format!("{joints}hier r a\nhier a b\nskin 0 r 1\nskin 1 a 0.5 b 0.5\nskin 2 b 2\n")).unwrap();
+    assert_eq!(ok.skin.unwrap().influences[2], vec![asset::Influence { joint: 2, weight: 1.0 }]);
+}
+
+#[test]
+fn empty_and_oversized_meshes_are_rejected() {
+    let mut parts = GlbParts::of(&strip_rig());
+    parts.json["meshes"][0]["primitives"][0]["mode"] = serde_json::json!(0); // points only
+    assert!(matches!(import_error(&parts.bytes()), AssetError::EmptyMesh));
+    let bytes = GlbParts::of(&strip_rig()).bytes();
+    let small =
+        ImportOptions { limits: asset::Limits { max_vertices: 9, max_triangles: 100 }, ..Default::default() };
+    let err = asset::load_gltf_bytes(&bytes, None, &small).unwrap_err();
+    assert!(matches!(err, AssetError::MeshTooLarge { vertices: 10, .. }), "{err}");
+    assert!(err.to_string().contains("too large"));
+}
+
+#[test]
+fn invalid_assets_are_not_exported_and_leave_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut nan = strip_rig();
+    nan.mesh.positions[1].x = f32::NAN;
+    let mut cyclic = strip_rig();
+    cyclic.skeleton.as_mut().unwrap().joints[0].parent = Some(2);
+    let mut empty = strip_rig();
+    empty.mesh.triangles.clear();
+    for (what, bad) in [("nan", nan), ("cyclic", cyclic), ("empty", empty)] {
+        for ext in ["glb", "gltf", "txt"] {
+            let path = dir.path().join(format!("{what}.{ext}"));
+            assert!(asset::save(&path, &bad, &ExportOptions::default()).is_err(), "{what}.{ext}");
+        }
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no file, not even a temporary one");
+}
+
+#[test]
+fn cli_inspect_reports_counts_and_hierarchy() {
+    let (path, row) =
+        real_assets().into_iter().find(|(_, row)| row["joints"] != row["joints_weighted"]).unwrap();
+    let out = rigel().args(["inspect", "--json"]).arg(&path).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["vertices"], row["verts"]);
+    assert_eq!(report["triangles"], row["tris"]);
+    assert_eq!(report["joints"], row["joints"]);
+    assert_eq!(report["weighted_joints"], row["joints_weighted"]);
+    assert_eq!(report["max_influences"], row["influences_max"]);
+    let deform = report["deform_joints"].as_u64().unwrap();
+    assert!(deform >= row["joints_weighted"].as_u64().unwrap() && deform < row["joints"].as_u64().unwrap());
+    assert_eq!(report["joint_names"].as_array().unwrap().len() as u64, row["joints"].as_u64().unwrap());
+    let text = rigel().arg("inspect").arg(&path).output().unwrap();
+    let text = String::from_utf8(text.stdout).unwrap();
+    assert!(text.contains("hierarchy:") && text.contains("└── ") && text.contains("(no weight)"), "{text}");
+}
+
+#[test]
+fn cli_convert_round_trips_and_refuses_bad_input_without_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = real_assets().into_iter().next().unwrap();
+    let glb = dir.path().join("again.glb");
+    let txt = dir.path().join("again_rig.txt");
+    let out = rigel().arg("convert").arg(&path).arg("-o").arg(&glb).arg("--animate").output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_same_rig(&asset::load(&path).unwrap(), &asset::load(&glb).unwrap(), 1e-5, "cli glb");
+    let out = rigel().arg("convert").arg(&glb).arg("-o").arg(&txt).arg("--deform").output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(dir.path().join("again.obj").is_file());
+    let deform = asset::load(&txt).unwrap();
+    assert_eq!(deform.skeleton.unwrap().joints.len(), asset::load(&path).unwrap().deform_joints().len());
+    assert_valid(&[glb]);
+
+    let bytes = std::fs::read(&path).unwrap();
+    let truncated = dir.path().join("truncated.glb");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    let nan = dir.path().join("nan.obj");
+    std::fs::write(&nan, b"v 0 0 0\nv 1 0 0\nv 0 inf 0\nf 1 2 3\n").unwrap();
+    let cases: [(&Path, &[&str], &str); 4] = [
+        (&truncated, &[], "truncated"),
+        (&nan, &[], "non-finite position"),
+        (&path, &["--max-vertices", "10"], "too large"),
+        (&dir.path().join("absent.glb"), &[], "cannot read"),
+    ];
+    for (input, extra, message) in cases {
+        let output = dir.path().join("out.glb");
+        let out = rigel().arg("convert").arg(input).arg("-o").arg(&output).args(extra).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{message}: must fail");
+        assert!(stderr.contains("error:") && stderr.contains(message), "{message}: {stderr}");
+        assert!(!output.exists(), "{message}: no output file");
+    }
+    let leftovers = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .count();
+    assert_eq!(leftovers, 0);
+    let out = rigel().arg("convert").arg(&path).arg("-o").arg(dir.path().join("x.fbx")).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("unknown file format"));
 }
