@@ -11,6 +11,7 @@ mod accessor;
 pub mod container;
 mod deform;
 mod error;
+pub mod fuzzing;
 mod gltf_export;
 mod gltf_import;
 mod io;

@@ -793,3 +793,136 @@ fn cli_convert_round_trips_and_refuses_bad_input_without_output() {
     let out = rigel().arg("convert").arg(&path).arg("-o").arg(dir.path().join("x.fbx")).output().unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("unknown file format"));
 }
+
+mod round_trip_properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn vec3() -> impl Strategy<Value = Vec3> {
+        (-10.0f32..10.0, -10.0f32..10.0, -10.0f32..10.0).prop_map(|(x, y, z)| Vec3::new(x, y, z))
+    }
+
+    /// A random rig: a joint forest (parents precede children, some roots), optional rest rotations, a
+    /// random triangle soup and 1 to 6 influences per vertex (repeats allowed).
+    fn rig() -> impl Strategy<Value = RiggedAsset> {
+        (1usize..10, 3usize..30).prop_flat_map(|(joints, vertices)| {
+            let joint = (vec3(), proptest::option::of((vec3(), -3.0f32..3.0)), any::<u32>());
+            let influence = (0..joints as u32, 0.01f32..1.0);
+            (
+                proptest::collection::vec(joint, joints),
+                proptest::collection::vec(vec3(), vertices),
+                proptest::collection::vec(
+                    [0..vertices as u32, 0..vertices as u32, 0..vertices as u32],
+                    1..20,
+                ),
+                proptest::collection::vec(proptest::collection::vec(influence, 1..7), vertices),
+            )
+                .prop_map(|(joints, positions, triangles, influences)| {
+                    let joints = joints
+                        .into_iter()
+                        .enumerate()
+                        .map(|(j, (position, rotation, parent_pick))| asset::Joint {
+                            name: format!("joint {j}"),
+                            parent: (j > 0 && parent_pick % 5 != 0).then(|| parent_pick as usize % j),
+                            rest_position: position,
+                            rest_rotation: rotation.map(|(axis, angle)| {
+                                glam::Quat::from_axis_angle(axis.try_normalize().unwrap_or(Vec3::X), angle)
+                            }),
+                            tail: None,
+                        })
+                        .collect();
+                    let influences = influences
+                        .into_iter()
+                        .map(|v| {
+                            v.into_iter().map(|(joint, weight)| asset::Influence { joint, weight }).collect()
+                        })
+                        .collect();
+                    RiggedAsset {
+                        mesh: asset::Mesh { positions, triangles, ..Default::default() },
+                        skeleton: Some(asset::Skeleton { joints }),
+                        skin: Some(asset::Skin { influences }),
+                        to_source: Mat4::IDENTITY,
+                    }
+                })
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+        #[test]
+        fn glb_round_trip_keeps_joints_names_rotations_and_top4_weights(mut rig in rig()) {
+            asset::sanity::check_asset(&mut rig, &Default::default(), &mut Vec::new()).unwrap();
+            let glb = asset::to_glb(&rig, &ExportOptions { animate: true, ..Default::default() }).unwrap();
+            let back = asset::load_glb_bytes(&glb).unwrap();
+            assert_same_rig(&rig, &back, 1e-4, "proptest");
+            for (a, b) in rig.skeleton.as_ref().unwrap().joints.iter().zip(&back.skeleton.as_ref().unwrap().joints) {
+                if let (Some(qa), Some(qb)) = (a.rest_rotation, b.rest_rotation) {
+                    prop_assert!(qa.dot(qb).abs() > 1.0 - 1e-5, "{} rotation {qa} -> {qb}", a.name);
+                }
+            }
+            for inf in back.skin.as_ref().unwrap().influences.iter() {
+                prop_assert!(inf.len() <= 4);
+                prop_assert!((inf.iter().map(|i| i.weight).sum::<f32>() - 1.0).abs() < 1e-6);
+            }
+        }
+
+        #[test]
+        fn normalised_assets_export_in_source_space(rig in rig(), scale in 0.01f32..100.0, offset in vec3()) {
+            let mut rig = rig;
+            asset::sanity::check_asset(&mut rig, &Default::default(), &mut Vec::new()).unwrap();
+            let mut moved = rig.clone();
+            moved.transform(Mat4::from_scale(Vec3::splat(scale)) * Mat4::from_translation(offset));
+            moved.normalize();
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("out.glb");
+            asset::save(&path, &moved, &ExportOptions::default()).unwrap();
+            assert_same_rig(&rig, &asset::load(&path).unwrap(), 1e-3, "source space");
+        }
+    }
+}
+
+#[test]
+fn fuzz_corpora_replay_without_panics_and_accepted_inputs_meet_the_invariants() {
+    type Target = fn(&[u8]) -> Result<RiggedAsset, AssetError>;
+    let targets: [(&str, Target); 3] = [
+        ("gltf_import", asset::fuzzing::gltf),
+        ("obj_import", asset::fuzzing::obj),
+        ("rignet_import", asset::fuzzing::rignet),
+    ];
+    for (target, run) in targets {
+        let dir = Path::new(ROOT).join("fuzz/corpus").join(target);
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+        files.sort();
+        assert!(files.len() >= 3, "{target}: seed corpus too small");
+        let (mut accepted, mut rejected) = (0, 0);
+        for file in &files {
+            match run(&std::fs::read(file).unwrap()) {
+                Ok(asset) => {
+                    asset::fuzzing::invariants(&asset).unwrap_or_else(|v| panic!("{}: {v}", file.display()));
+                    accepted += 1;
+                }
+                Err(_) => rejected += 1,
+            }
+        }
+        assert!(
+            accepted > 0 && rejected > 0,
+            "{target}: seeds should cover both outcomes ({accepted} ok, {rejected} errors)"
+        );
+    }
+}
+
+#[test]
+fn sparse_accessors_triangle_strips_and_data_uris_are_read() {
+    let seed = Path::new(ROOT).join("fuzz/corpus/gltf_import/sparse_strip.gltf");
+    let asset = asset::load(&seed).unwrap();
+    let expected = [
+        Vec3::new(0.0, 0.0, 1.0),
+        Vec3::new(1.0, 0.0, 1.0),
+        Vec3::new(0.0, 1.0, 1.0),
+        Vec3::new(1.0, 1.0, 6.0),
+    ];
+    assert_eq!(asset.mesh.positions, expected);
+    assert_eq!(asset.mesh.triangles, vec![[0, 1, 2], [2, 1, 3]]);
+    assert!(asset.skeleton.is_none());
+}
