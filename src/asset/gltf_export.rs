@@ -212,8 +212,16 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
     if let Some(skeleton) = &asset.skeleton {
         let roots = skeleton.roots();
         let children = skeleton.children();
-        let world_rotation: Vec<Quat> =
-            skeleton.joints.iter().map(|j| j.rest_rotation.unwrap_or(Quat::IDENTITY).normalize()).collect();
+        // A missing or degenerate rest rotation exports as identity.
+        let world_rotation: Vec<Quat> = skeleton
+            .joints
+            .iter()
+            .map(|j| {
+                j.rest_rotation
+                    .filter(|q| q.is_finite() && q.length() > 1e-6)
+                    .map_or(Quat::IDENTITY, Quat::normalize)
+            })
+            .collect();
         let mut local = vec![(Vec3::ZERO, Quat::IDENTITY); joint_count];
         for (j, joint) in skeleton.joints.iter().enumerate() {
             let (parent_position, parent_rotation) = match joint.parent {

@@ -47,10 +47,16 @@ pub fn import(
     let buffers = load_buffers(&document, bin, base_dir)?;
     let nodes = NodeGraph::new(&document)?;
     let scene_nodes = nodes.scene_nodes(&document)?;
-    let rig = Rig::build(&document, &nodes, &scene_nodes, &buffers, warnings)?;
+    let gltf_nodes: Vec<gltf::Node> = document.nodes().collect();
+    let gltf_skins: Vec<gltf::Skin> = document.skins().collect();
+    // Joint node indices per skin, from the JSON (the document API's joint iterator is linear per joint).
+    let joint_nodes_of_skin: Vec<Vec<usize>> =
+        document.as_json().skins.iter().map(|s| s.joints.iter().map(|j| j.value()).collect()).collect();
+    let rig =
+        Rig::build(&gltf_nodes, &gltf_skins, &joint_nodes_of_skin, &nodes, &scene_nodes, &buffers, warnings)?;
     let mut builder = MeshBuilder::default();
     for &node_index in &scene_nodes {
-        let Some(node) = document.nodes().nth(node_index) else { continue };
+        let node = &gltf_nodes[node_index];
         let Some(mesh) = node.mesh() else { continue };
         let skin = node.skin().map(|s| s.index());
         if let Some(s) = skin.filter(|s| !rig.as_ref().is_some_and(|r| r.skins.contains(s))) {
@@ -130,9 +136,11 @@ fn load_buffers(
     Ok(Buffers { data })
 }
 
-/// The node forest: parents and global (scene-space) transforms, checked to be acyclic strict trees.
+/// The node forest: parents, children and global (scene-space) transforms, checked to be acyclic strict
+/// trees. Read from the JSON directly: the document API's child iterators are linear per child.
 struct NodeGraph {
     parent: Vec<Option<usize>>,
+    children: Vec<Vec<usize>>,
     global: Vec<Mat4>,
 }
 
@@ -141,6 +149,12 @@ impl NodeGraph {
         let count = document.nodes().len();
         let mut parent = vec![None; count];
         let mut local = Vec::with_capacity(count);
+        let children: Vec<Vec<usize>> = document
+            .as_json()
+            .nodes
+            .iter()
+            .map(|node| node.children.iter().flatten().map(|c| c.value()).collect())
+            .collect();
         for node in document.nodes() {
             let matrix = Mat4::from_cols_array_2d(&node.transform().matrix());
             if !matrix.is_finite() {
@@ -150,12 +164,9 @@ impl NodeGraph {
                 )));
             }
             local.push(matrix);
-            for child in node.children() {
-                if parent[child.index()].replace(node.index()).is_some() {
-                    return Err(AssetError::InvalidGltf(format!(
-                        "node {} has more than one parent",
-                        child.index()
-                    )));
+            for &child in &children[node.index()] {
+                if parent[child].replace(node.index()).is_some() {
+                    return Err(AssetError::InvalidGltf(format!("node {child} has more than one parent")));
                 }
             }
         }
@@ -178,7 +189,8 @@ impl NodeGraph {
                 }
             }
         }
-        Ok(NodeGraph { parent, global: global.into_iter().map(|m| m.unwrap_or(Mat4::IDENTITY)).collect() })
+        let global = global.into_iter().map(|m| m.unwrap_or(Mat4::IDENTITY)).collect();
+        Ok(NodeGraph { parent, children, global })
     }
 
     fn tree_root(&self, mut node: usize) -> usize {
@@ -197,13 +209,15 @@ impl NodeGraph {
         if let Some(&n) = roots.iter().find(|&&n| self.parent[n].is_some()) {
             return Err(AssetError::InvalidGltf(format!("scene root node {n} has a parent")));
         }
-        let children: Vec<Vec<usize>> =
-            document.nodes().map(|node| node.children().map(|c| c.index()).collect()).collect();
         let mut order = Vec::new();
+        let mut listed = vec![false; self.parent.len()];
         let mut stack: Vec<usize> = roots.into_iter().rev().collect();
         while let Some(n) = stack.pop() {
-            order.push(n);
-            stack.extend(children[n].iter().rev());
+            // A root listed twice in the scene is visited once.
+            if !std::mem::replace(&mut listed[n], true) {
+                order.push(n);
+                stack.extend(self.children[n].iter().rev());
+            }
         }
         Ok(order)
     }
@@ -221,7 +235,9 @@ struct Rig {
 
 impl Rig {
     fn build(
-        document: &Document,
+        gltf_nodes: &[gltf::Node],
+        gltf_skins: &[gltf::Skin],
+        joint_nodes_of_skin: &[Vec<usize>],
         nodes: &NodeGraph,
         scene_nodes: &[usize],
         buffers: &Buffers,
@@ -230,18 +246,15 @@ impl Rig {
         // Skins used by mesh nodes of the scene, grouped by the node tree holding their joints.
         let mut used: Vec<usize> = Vec::new();
         for &n in scene_nodes {
-            if let Some(node) = document.nodes().nth(n) {
-                if let (Some(_), Some(skin)) = (node.mesh(), node.skin()) {
-                    if !used.contains(&skin.index()) {
-                        used.push(skin.index());
-                    }
+            if let (Some(_), Some(skin)) = (gltf_nodes[n].mesh(), gltf_nodes[n].skin()) {
+                if !used.contains(&skin.index()) {
+                    used.push(skin.index());
                 }
             }
         }
         let mut groups: Vec<(usize, Vec<usize>)> = Vec::new(); // (tree root, skins)
         for &s in &used {
-            let Some(skin) = document.skins().nth(s) else { continue };
-            let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+            let joints = &joint_nodes_of_skin[s];
             let Some(&first) = joints.first() else {
                 return Err(AssetError::InvalidGltf(format!("skin {s} has no joints")));
             };
@@ -257,11 +270,8 @@ impl Rig {
             }
         }
         let joint_count = |skins: &[usize]| {
-            let mut all: Vec<usize> = skins
-                .iter()
-                .filter_map(|&s| document.skins().nth(s))
-                .flat_map(|s| s.joints().map(|j| j.index()))
-                .collect();
+            let mut all: Vec<usize> =
+                skins.iter().flat_map(|&s| joint_nodes_of_skin[s].iter().copied()).collect();
             all.sort_unstable();
             all.dedup();
             all.len()
@@ -285,9 +295,9 @@ impl Rig {
         let mut joint_of_node = HashMap::new();
         let mut skin_joints = HashMap::new();
         for &s in &skins {
-            let Some(skin) = document.skins().nth(s) else { continue };
-            let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
-            let inverse_binds = match skin.inverse_bind_matrices() {
+            let skin = &gltf_skins[s];
+            let joints = &joint_nodes_of_skin[s];
+            let binds = match skin.inverse_bind_matrices() {
                 Some(accessor) => {
                     if accessor.count() < joints.len() {
                         return Err(AssetError::InvalidAccessor {
@@ -303,13 +313,14 @@ impl Rig {
                     let mut matrices = Vec::with_capacity(joints.len());
                     for k in 0..joints.len() {
                         let m = Mat4::from_cols_slice(&values[16 * k..16 * k + 16]);
-                        if !m.is_finite() || m.determinant().abs() < 1e-12 {
+                        let bind = m.inverse();
+                        if !m.is_finite() || m.determinant() == 0.0 || !bind.is_finite() {
                             return Err(AssetError::InvalidAccessor {
                                 index: accessor.index(),
                                 reason: format!("inverse bind matrix {k} is not finite and invertible"),
                             });
                         }
-                        matrices.push(Some(m));
+                        matrices.push(Some(bind));
                     }
                     matrices
                 }
@@ -319,7 +330,7 @@ impl Rig {
             for (k, &node) in joints.iter().enumerate() {
                 let joint = *joint_of_node.entry(node).or_insert_with(|| {
                     joint_nodes.push(node);
-                    bind.push(inverse_binds[k].map_or(nodes.global[node], |m| m.inverse()));
+                    bind.push(binds[k].unwrap_or(nodes.global[node]));
                     joint_nodes.len() - 1
                 });
                 mapping.push(joint);
@@ -338,7 +349,7 @@ impl Rig {
                 up = nodes.parent[p];
             }
             let (_, rotation, translation) = bind[k].to_scale_rotation_translation();
-            let name = document.nodes().nth(node).and_then(|n| n.name()).unwrap_or_default();
+            let name = gltf_nodes[node].name().unwrap_or_default();
             skeleton.joints.push(Joint {
                 name: if name.is_empty() { format!("joint_{k}") } else { name.to_string() },
                 parent,
