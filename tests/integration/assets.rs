@@ -85,7 +85,10 @@ fn validate(paths: &[PathBuf]) -> Option<Vec<Report>> {
                     .as_array()
                     .unwrap()
                     .iter()
-                    .map(|m| format!("{} {} {}", m["severity"], m["code"], m["pointer"]))
+                    .map(|m| {
+                        let field = |k: &str| m[k].as_str().unwrap_or_default().to_string();
+                        format!("{} {} {}", field("severity"), field("code"), field("pointer"))
+                    })
                     .collect(),
             }
         })
@@ -106,6 +109,11 @@ fn assert_valid(paths: &[PathBuf]) -> Option<(usize, u64, u64)> {
             r.warnings,
             r.codes
         );
+        // The only remark allowed: UVs written for a mesh without a texture are "possibly unused".
+        let allowed = "info UNUSED_OBJECT /meshes/0/primitives/0/attributes/TEXCOORD_0";
+        if let Some(code) = r.codes.iter().find(|c| c.as_str() != allowed) {
+            panic!("{}: unexpected validator message {code}", r.path);
+        }
     }
     Some((reports.len(), reports.iter().map(|r| r.infos).sum(), reports.iter().map(|r| r.hints).sum()))
 }
@@ -419,6 +427,11 @@ fn strip_rig_round_trips_through_glb_gltf_rignet_and_validates() {
         .collect();
     assert!(leftovers.is_empty());
     assert_valid(&[glb, gltf]);
+    // The validator does reject a broken file, so a clean report means something.
+    let truncated = Path::new(ROOT).join("fuzz/corpus/gltf_import/truncated.glb");
+    if let Some(reports) = validate(&[truncated]) {
+        assert!(reports[0].errors > 0, "{:?}", reports[0]);
+    }
 }
 
 #[test]
