@@ -5,7 +5,10 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod bench;
+mod asset_args;
+mod convert;
 mod info;
+mod inspect;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -24,6 +27,10 @@ enum Command {
     Info(info::Args),
     /// Time a kernel (gemm, attention, gathered-gemm, ...) on representative shapes: median and GFLOP/s.
     Bench(bench::Args),
+    /// Print counts, the joint hierarchy, weight sanity and the deform-skeleton size of an asset file.
+    Inspect(inspect::Args),
+    /// Convert between .glb, .gltf, .obj and RigNet .txt through Rigel's data model.
+    Convert(convert::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -40,6 +47,8 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Info(args) => info::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Inspect(args) => inspect::run(args),
+        Command::Convert(args) => convert::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
