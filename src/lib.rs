@@ -7,3 +7,4 @@
 
 pub mod asset;
 pub mod geometry;
+pub mod render;

@@ -7,6 +7,7 @@
 //! x-major (x, then y, then z).
 
 pub mod bvh;
+pub mod pose;
 pub mod sample;
 pub mod voxel;
 

@@ -391,3 +391,260 @@ fn bones_share_voxels_at_joints() {
         GeometryError::NonFiniteBone(1)
     );
 }
+
+mod rendering {
+    use super::{cuboid, uv_sphere};
+    use glam::{Vec2, Vec3};
+    use rigel::render::camera::hammersley_pitch_yaw;
+    use rigel::render::*;
+
+    fn mesh<'a>(positions: &'a [Vec3], triangles: &'a [[u32; 3]]) -> RenderMesh<'a> {
+        RenderMesh { positions, triangles, normals: None, colors: None }
+    }
+
+    #[test]
+    fn sphere_mask_matches_its_projected_disc() {
+        let (positions, triangles) = uv_sphere(Vec3::ZERO, 0.4, 96, 192);
+        let size = 256;
+        let camera =
+            Camera::look_at(Vec3::new(0.0, 0.0, 2.0), Vec3::ZERO, Vec3::Y, 40.0, size, size).unwrap();
+        let images = render(&mesh(&positions, &triangles), &camera, &RenderOptions::default()).unwrap();
+        // A sphere of radius r at distance d projects to a disc of angular radius asin(r / d).
+        let radius_px = camera.focal * (0.4f32 / 2.0).asin().tan();
+        let expected = std::f32::consts::PI * radius_px * radius_px;
+        let got = images.coverage() as f32;
+        assert!((got - expected).abs() / expected < 0.01, "{got} vs {expected}");
+        // Nearest point depth d - r at the centre; normals face the camera there.
+        let centre = (size / 2 * size + size / 2) as usize;
+        assert!((images.depth[centre] - 1.6).abs() < 2e-3, "{}", images.depth[centre]);
+        assert!(images.normal[centre].dot(Vec3::Z) > 0.99);
+        assert_eq!(images.depth[0], f32::INFINITY);
+        assert!(!images.mask[0] && images.triangle[0] == NO_TRIANGLE);
+    }
+
+    #[test]
+    fn plane_depth_is_exact_and_perspective_correct() {
+        // A large tilted plane: depth and the barycentric reconstruction of the hit point agree with the ray.
+        let positions = [Vec3::new(-5.0, -5.0, -1.0), Vec3::new(5.0, -5.0, -3.0), Vec3::new(0.0, 5.0, -2.0)];
+        let triangles = [[0u32, 1, 2]];
+        let camera = Camera::look_at(Vec3::ZERO, -Vec3::Z, Vec3::Y, 60.0, 64, 48).unwrap();
+        let images = render(&mesh(&positions, &triangles), &camera, &RenderOptions::default()).unwrap();
+        let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
+        let mut checked = 0;
+        for y in 0..48 {
+            for x in 0..64 {
+                let i = y * 64 + x;
+                if !images.mask[i] {
+                    continue;
+                }
+                let ray = Vec3::new(
+                    (x as f32 + 0.5 - 32.0) / camera.focal,
+                    -(y as f32 + 0.5 - 24.0) / camera.focal,
+                    -1.0,
+                );
+                let t = normal.dot(positions[0]) / normal.dot(ray);
+                assert!((images.depth[i] - t).abs() < 1e-4 * t, "{} vs {t}", images.depth[i]);
+                let b = images.barycentric[i];
+                let point = b.x * positions[0] + b.y * positions[1] + b.z * positions[2];
+                assert!((point - ray * t).length() < 1e-3);
+                checked += 1;
+            }
+        }
+        assert!(checked > 64 * 40);
+    }
+
+    #[test]
+    fn nearer_surface_wins_and_near_plane_clips() {
+        let (mut positions, mut triangles) = cuboid(Vec3::new(-0.2, -0.2, 0.3), Vec3::new(0.2, 0.2, 0.5));
+        let (far_positions, far_triangles) = cuboid(Vec3::splat(-1.0), Vec3::new(1.0, 1.0, -0.5));
+        let offset = positions.len() as u32;
+        positions.extend(far_positions);
+        triangles.extend(far_triangles.iter().map(|t| t.map(|i| i + offset)));
+        let camera = Camera::look_at(Vec3::new(0.0, 0.0, 3.0), Vec3::ZERO, Vec3::Y, 40.0, 64, 64).unwrap();
+        let images = render(&mesh(&positions, &triangles), &camera, &RenderOptions::default()).unwrap();
+        let centre = 32 * 64 + 32;
+        assert!(images.triangle[centre] < 12 && (images.depth[centre] - 2.5).abs() < 1e-4);
+        // Camera inside the big box: clipped walls still cover the whole view.
+        let inside =
+            Camera::look_at(Vec3::new(0.0, 0.0, -0.75), Vec3::new(0.3, 0.1, -1.0), Vec3::Y, 90.0, 32, 32)
+                .unwrap();
+        let images = render(&mesh(&positions, &triangles), &inside, &RenderOptions::default()).unwrap();
+        assert_eq!(images.coverage(), 32 * 32);
+        assert!(images.depth.iter().all(|d| d.is_finite() && *d > 0.0));
+    }
+
+    #[test]
+    fn rendering_is_thread_count_independent() {
+        let (positions, triangles) = uv_sphere(Vec3::new(0.1, 0.0, 0.0), 0.45, 40, 80);
+        let colors: Vec<Vec3> = positions.iter().map(|p| *p + 0.5).collect();
+        let m = RenderMesh {
+            positions: &positions,
+            triangles: &triangles,
+            normals: Some(&positions),
+            colors: Some(&colors),
+        };
+        let cameras = hammersley_cameras(4, Vec2::new(0.3, 0.7), 96).unwrap();
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
+                cameras.iter().map(|c| render(&m, c, &RenderOptions::default()).unwrap()).collect::<Vec<_>>()
+            })
+        };
+        assert_eq!(run(1), run(2));
+    }
+
+    #[test]
+    fn hammersley_cameras_follow_the_trellis_scheme() {
+        let cameras = hammersley_cameras(150, Vec2::new(0.25, 0.5), 512).unwrap();
+        assert_eq!(cameras.len(), 150);
+        let below = cameras.iter().filter(|c| c.eye.y < 0.0).count();
+        assert!((below as i32 - 150 / 4).abs() <= 1, "{below}");
+        for (i, c) in cameras.iter().enumerate() {
+            assert!((c.eye.length() - 2.0).abs() < 1e-5);
+            assert!((c.fov - 40f32.to_radians()).abs() < 1e-6);
+            // The origin projects to the image centre and the camera's -Z looks at it.
+            let (xy, depth) = c.project(Vec3::ZERO).unwrap();
+            assert!((xy - Vec2::splat(256.0)).length() < 1e-2 && (depth - 2.0).abs() < 1e-5);
+            let (pitch, yaw) = hammersley_pitch_yaw(i as u32, 150, Vec2::new(0.25, 0.5));
+            let blender = Vec3::new(
+                (yaw.cos() * pitch.cos()) as f32,
+                (yaw.sin() * pitch.cos()) as f32,
+                pitch.sin() as f32,
+            ) * 2.0;
+            assert!((Vec3::new(blender.x, blender.z, -blender.y) - c.eye).length() < 1e-5);
+            let c2w = c.camera_to_world();
+            assert!((c2w.transform_point3(Vec3::ZERO) - c.eye).length() < 1e-5);
+        }
+        // Horizontal field of view: a point at the edge of the 40° cone lands on the image border.
+        let c = Camera::look_at(Vec3::new(0.0, 0.0, 2.0), Vec3::ZERO, Vec3::Y, 40.0, 512, 512).unwrap();
+        let edge = Vec3::new(2.0 * 20f32.to_radians().tan(), 0.0, 0.0);
+        assert!((c.project(edge).unwrap().0.x - 512.0).abs() < 1e-2);
+        assert!(Camera::look_at(Vec3::Y, Vec3::ZERO, Vec3::Y, 40.0, 8, 8).is_err());
+        assert!(Camera::look_at(Vec3::Z, Vec3::ZERO, Vec3::Y, 40.0, 0, 8).is_err());
+    }
+}
+
+mod posing {
+    use super::uv_sphere;
+    use glam::{Quat, Vec3};
+    use proptest::prelude::*;
+    use rigel::asset::{Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
+    use rigel::geometry::pose::*;
+    use rigel::geometry::GeometryError;
+
+    /// A vertical chain of `n` joints through a sphere, each vertex weighted to its two nearest joints.
+    pub fn chain_asset(n: usize) -> RiggedAsset {
+        let (positions, triangles) = uv_sphere(Vec3::ZERO, 0.5, 12, 24);
+        let heights: Vec<f32> = (0..n).map(|j| -0.5 + j as f32 / (n - 1).max(1) as f32).collect();
+        let joints = (0..n)
+            .map(|j| Joint {
+                name: format!("j{j}"),
+                parent: j.checked_sub(1),
+                rest_position: Vec3::new(0.0, heights[j], 0.0),
+                rest_rotation: (j % 2 == 1).then(|| Quat::from_rotation_z(0.3 * j as f32)),
+                tail: None,
+            })
+            .collect();
+        let influences = positions
+            .iter()
+            .map(|p| {
+                let s = ((p.y + 0.5) * (n - 1) as f32).clamp(0.0, (n - 1) as f32 - 1e-3);
+                let (j, f) = (s.floor() as u32, s.fract());
+                vec![Influence { joint: j, weight: 1.0 - f }, Influence { joint: j + 1, weight: f }]
+            })
+            .collect();
+        let normals = positions.iter().map(|p| p.normalize()).collect();
+        let mesh = Mesh { positions, normals, triangles, ..Mesh::default() };
+        RiggedAsset {
+            mesh,
+            skeleton: Some(Skeleton { joints }),
+            skin: Some(Skin { influences }),
+            to_source: glam::Mat4::IDENTITY,
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        #[test]
+        fn identity_pose_gives_the_rest_mesh_exactly(n in 2usize..8) {
+            let asset = chain_asset(n);
+            let posed = pose_asset(&asset, &Pose::identity(n)).unwrap();
+            prop_assert!(posed == asset, "identity pose changed the asset");
+        }
+
+        #[test]
+        fn posing_keeps_weights_normalised_and_lengths(n in 2usize..8, seed in 0u64..1000) {
+            let asset = chain_asset(n);
+            let posed = pose_asset(&asset, &Pose::random(n, seed, 0.8)).unwrap();
+            prop_assert!(posed.skin == asset.skin);
+            for influences in &posed.skin.as_ref().unwrap().influences {
+                let sum: f32 = influences.iter().map(|i| i.weight).sum();
+                prop_assert!((sum - 1.0).abs() < 1e-5 && influences.iter().all(|i| i.weight >= 0.0));
+            }
+            // Forward kinematics is rigid per bone: bone lengths survive.
+            let (rest, moved) = (&asset.skeleton.as_ref().unwrap().joints, &posed.skeleton.as_ref().unwrap().joints);
+            for j in 1..n {
+                let a = (rest[j].rest_position - rest[j - 1].rest_position).length();
+                let b = (moved[j].rest_position - moved[j - 1].rest_position).length();
+                prop_assert!((a - b).abs() < 1e-5);
+            }
+            prop_assert!(posed.mesh.positions.iter().all(|p| p.is_finite()));
+            prop_assert!(posed.mesh.normals.iter().all(|n| (n.length() - 1.0).abs() < 1e-4));
+        }
+    }
+
+    #[test]
+    fn root_rotation_turns_the_whole_rig_rigidly() {
+        let mut asset = chain_asset(4);
+        for influences in asset.skin.as_mut().unwrap().influences.iter_mut() {
+            *influences = vec![Influence { joint: 0, weight: 1.0 }];
+        }
+        let mut pose = Pose::identity(4);
+        pose.rotations[0] = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+        let posed = pose_asset(&asset, &pose).unwrap();
+        let head = Vec3::new(0.0, -0.5, 0.0);
+        let turn = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+        for (p, q) in asset.mesh.positions.iter().zip(&posed.mesh.positions) {
+            assert!((turn * (*p - head) + head - *q).length() < 1e-5);
+        }
+        let tip = posed.skeleton.as_ref().unwrap().joints[3].rest_position;
+        assert!((tip - Vec3::new(0.0, -0.5, 1.0)).length() < 1e-5, "{tip}");
+    }
+
+    #[test]
+    fn local_rotations_are_in_the_joint_rest_frame() {
+        // Joint 1's rest frame is turned 90° about Y: its local X rotation is a model-space Z rotation.
+        let mut asset = chain_asset(3);
+        let joints = &mut asset.skeleton.as_mut().unwrap().joints;
+        joints[1].rest_rotation = Some(Quat::from_rotation_y(std::f32::consts::FRAC_PI_2));
+        let mut pose = Pose::identity(3);
+        pose.rotations[1] = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+        let posed = pose_asset(&asset, &pose).unwrap();
+        let tip = posed.skeleton.as_ref().unwrap().joints[2].rest_position;
+        // R q R^-1 turns 90° about Ry(90°) * X = -Z: joint 2 at +Y from joint 1 swings to +X.
+        assert!((tip - Vec3::new(0.5, 0.0, 0.0)).length() < 1e-5, "{tip}");
+    }
+
+    #[test]
+    fn swing_and_random_poses_are_seeded_and_checked() {
+        let asset = chain_asset(5);
+        let skeleton = asset.skeleton.as_ref().unwrap();
+        let swing = Pose::swing(skeleton, 0.3).unwrap();
+        assert!(swing.rotations.iter().all(|q| (q.angle_between(Quat::IDENTITY) - 0.3).abs() < 1e-4));
+        assert_eq!(Pose::random(5, 9, 0.5), Pose::random(5, 9, 0.5));
+        assert_ne!(Pose::random(5, 9, 0.5), Pose::random(5, 10, 0.5));
+        assert_eq!(
+            pose_asset(&asset, &Pose::identity(4)).unwrap_err(),
+            GeometryError::PoseSizeMismatch { pose: 4, joints: 5 }
+        );
+        let mut cyclic = skeleton.clone();
+        cyclic.joints[0].parent = Some(4);
+        assert!(matches!(parents_first(&cyclic), Err(GeometryError::CyclicHierarchy(_))));
+        let mut bad = asset.clone();
+        bad.skin.as_mut().unwrap().influences[0][0].joint = 7;
+        assert!(matches!(
+            pose_asset(&bad, &swing),
+            Err(GeometryError::JointOutOfRange { vertex: 0, joint: 7, .. })
+        ));
+    }
+}

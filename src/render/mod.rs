@@ -1,0 +1,341 @@
+//! Software rasteriser: cameras in, images out (colour, normal, depth, mask, triangle id, barycentrics).
+//!
+//! Frame: Rigel's +Y-up right-handed frame. Cameras follow OpenGL: they look down their -Z axis with
+//! +Y up; `world_to_camera` is the view matrix and `camera_to_world` its inverse (TRELLIS's
+//! `transform_matrix`). `fov` is the full field of view across the image's larger side (TRELLIS's
+//! `camera_angle_x` for its square renders). Pixel (x, y) has its centre at (x + 0.5, y + 0.5), row 0
+//! at the top; images are row-major, `width * height` entries.
+//!
+//! Pipeline: vertices to camera space; triangles clipped against the near plane and projected
+//! (parallel over fixed chunks of triangles); binned into bands of `BAND_ROWS` rows; each band
+//! rasterised independently (rayon) with a z-buffer on view depth and perspective-correct barycentrics;
+//! then a deferred shading pass. Both faces are drawn. Ties keep the lower triangle index (a
+//! band processes its triangles in index order and replaces only on strictly nearer depth), so
+//! images are identical for any thread count.
+
+pub mod camera;
+pub mod preview;
+
+pub use camera::{hammersley_cameras, Camera};
+
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+
+/// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count).
+const BAND_ROWS: usize = 16;
+/// Triangles per setup work item.
+const SETUP_CHUNK: usize = 4096;
+
+/// Errors from rendering user data.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum RenderError {
+    #[error("image size {width}x{height} is invalid (1 to {max} pixels per side)")]
+    BadSize { width: u32, height: u32, max: u32 },
+    #[error("camera is invalid: {0}")]
+    BadCamera(&'static str),
+    #[error("{attribute} has {got} entries but the mesh has {vertices} vertices")]
+    AttributeSize { attribute: &'static str, got: usize, vertices: usize },
+    #[error(transparent)]
+    Geometry(#[from] crate::geometry::GeometryError),
+}
+
+/// A mesh as the renderer sees it. Optional per-vertex attributes must match `positions` in length.
+#[derive(Clone, Copy, Debug)]
+pub struct RenderMesh<'a> {
+    pub positions: &'a [Vec3],
+    pub triangles: &'a [[u32; 3]],
+    /// Shading normals; face normals are used when absent.
+    pub normals: Option<&'a [Vec3]>,
+    /// Base colours (RGB in [0, 1]); `RenderOptions::base_color` when absent.
+    pub colors: Option<&'a [Vec3]>,
+}
+
+/// How the colour image is shaded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderOptions {
+    pub base_color: Vec3,
+    pub background: Vec3,
+    /// Direction towards the light, in world space; `None` lights from the camera (headlight).
+    pub light_direction: Option<Vec3>,
+    /// Fraction of the base colour shown on surfaces facing away from the light.
+    pub ambient: f32,
+    /// When false the colour image is the unlit base colour.
+    pub shaded: bool,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            base_color: Vec3::splat(0.8),
+            background: Vec3::ZERO,
+            light_direction: None,
+            ambient: 0.3,
+            shaded: true,
+        }
+    }
+}
+
+/// Background marker in `Images::triangle`.
+pub const NO_TRIANGLE: u32 = u32::MAX;
+
+/// One rendered view. Background pixels: colour = background, normal 0, depth +inf, mask false,
+/// triangle `NO_TRIANGLE`, barycentric 0.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Images {
+    pub width: u32,
+    pub height: u32,
+    pub color: Vec<Vec3>,
+    /// World-space unit normals of the visible surface (as given, not flipped towards the camera).
+    pub normal: Vec<Vec3>,
+    /// View depth: distance along the camera's viewing axis.
+    pub depth: Vec<f32>,
+    pub mask: Vec<bool>,
+    /// Index of the visible triangle.
+    pub triangle: Vec<u32>,
+    /// Perspective-correct weights of the visible triangle's three vertices.
+    pub barycentric: Vec<Vec3>,
+}
+
+/// A projected (possibly clipped) triangle ready for scan conversion.
+#[derive(Clone, Copy, Debug)]
+struct ScreenTriangle {
+    xy: [Vec2; 3],
+    /// 1 / view depth at each corner.
+    inv_depth: [f32; 3],
+    /// Each corner's barycentrics in the original triangle (differ from the identity after clipping).
+    source_bary: [Vec3; 3],
+    triangle: u32,
+    y_min: f32,
+    y_max: f32,
+}
+
+#[derive(Clone, Copy)]
+struct Fragment {
+    depth: f32,
+    triangle: u32,
+    bary: Vec3,
+}
+
+const EMPTY_FRAGMENT: Fragment = Fragment { depth: f32::INFINITY, triangle: NO_TRIANGLE, bary: Vec3::ZERO };
+
+/// Renders one view of `mesh`.
+pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Result<Images, RenderError> {
+    crate::geometry::validate_mesh(mesh.positions, mesh.triangles)?;
+    let vertices = mesh.positions.len();
+    for (attribute, len) in
+        [("normals", mesh.normals.map(<[_]>::len)), ("colors", mesh.colors.map(<[_]>::len))]
+    {
+        if let Some(got) = len.filter(|&n| n != vertices) {
+            return Err(RenderError::AttributeSize { attribute, got, vertices });
+        }
+    }
+    let (width, height) = (camera.width as usize, camera.height as usize);
+    let camera_space: Vec<Vec3> =
+        mesh.positions.par_iter().map(|&p| camera.world_to_camera.transform_point3(p)).collect();
+    let screen: Vec<ScreenTriangle> = mesh
+        .triangles
+        .par_chunks(SETUP_CHUNK)
+        .enumerate()
+        .flat_map_iter(|(chunk, tris)| {
+            let mut out = Vec::new();
+            for (k, tri) in tris.iter().enumerate() {
+                setup_triangle(camera, &camera_space, *tri, (chunk * SETUP_CHUNK + k) as u32, &mut out);
+            }
+            out
+        })
+        .collect();
+    let bands = height.div_ceil(BAND_ROWS);
+    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
+    for (i, t) in screen.iter().enumerate() {
+        let first = ((t.y_min - 0.5).ceil().max(0.0) as usize) / BAND_ROWS;
+        let last = (((t.y_max - 0.5).floor().max(0.0) as usize).min(height - 1)) / BAND_ROWS;
+        for bin in &mut bins[first..=last] {
+            bin.push(i as u32);
+        }
+    }
+    let mut fragments = vec![EMPTY_FRAGMENT; width * height];
+    fragments.par_chunks_mut(BAND_ROWS * width).zip(&bins).enumerate().for_each(|(band, (rows, bin))| {
+        let y0 = band * BAND_ROWS;
+        for &i in bin {
+            rasterize(&screen[i as usize], rows, width, y0);
+        }
+    });
+    Ok(shade(mesh, camera, options, &fragments))
+}
+
+/// Clips a triangle to the near plane, projects it and appends the (0, 1 or 2) screen triangles.
+fn setup_triangle(
+    camera: &Camera,
+    camera_space: &[Vec3],
+    tri: [u32; 3],
+    id: u32,
+    out: &mut Vec<ScreenTriangle>,
+) {
+    let near = camera.near;
+    let corners = tri.map(|i| camera_space[i as usize]);
+    let in_front = corners.map(|c| -c.z >= near);
+    if !in_front.iter().any(|&f| f) {
+        return;
+    }
+    // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
+    let mut polygon: Vec<(Vec3, Vec3)> = Vec::with_capacity(4);
+    for k in 0..3 {
+        let (a, b) = (k, (k + 1) % 3);
+        if in_front[a] {
+            polygon.push((corners[a], Vec3::AXES[a]));
+        }
+        if in_front[a] != in_front[b] {
+            let t = (-near - corners[a].z) / (corners[b].z - corners[a].z);
+            polygon.push((corners[a].lerp(corners[b], t), Vec3::AXES[a].lerp(Vec3::AXES[b], t)));
+        }
+    }
+    let project = |c: Vec3| {
+        let depth = -c.z;
+        Vec2::new(
+            0.5 * camera.width as f32 + camera.focal * c.x / depth,
+            0.5 * camera.height as f32 - camera.focal * c.y / depth,
+        )
+    };
+    for k in 1..polygon.len() - 1 {
+        let v = [polygon[0], polygon[k], polygon[k + 1]];
+        let xy = v.map(|(c, _)| project(c));
+        let (lo, hi) = (xy[0].min(xy[1]).min(xy[2]), xy[0].max(xy[1]).max(xy[2]));
+        // Off-screen or covering no pixel centre: nothing to draw.
+        if hi.x < 0.5 || hi.y < 0.5 || lo.x > camera.width as f32 - 0.5 || lo.y > camera.height as f32 - 0.5 {
+            continue;
+        }
+        if (lo.x - 0.5).ceil() > (hi.x - 0.5).floor() || (lo.y - 0.5).ceil() > (hi.y - 0.5).floor() {
+            continue;
+        }
+        if !(xy.iter().all(|p| p.is_finite())) {
+            continue;
+        }
+        out.push(ScreenTriangle {
+            xy,
+            inv_depth: v.map(|(c, _)| 1.0 / -c.z),
+            source_bary: v.map(|(_, b)| b),
+            triangle: id,
+            y_min: lo.y,
+            y_max: hi.y,
+        });
+    }
+}
+
+/// Scan-converts one triangle into a band of rows starting at image row `y0`.
+fn rasterize(t: &ScreenTriangle, rows: &mut [Fragment], width: usize, y0: usize) {
+    let [a, b, c] = t.xy;
+    let area = (b - a).perp_dot(c - a);
+    if area == 0.0 || !area.is_finite() {
+        return;
+    }
+    let inv_area = 1.0 / area;
+    let band_rows = rows.len() / width;
+    let (lo, hi) = (a.min(b).min(c), a.max(b).max(c));
+    let x_first = (lo.x - 0.5).ceil().max(0.0) as usize;
+    let x_last = ((hi.x - 0.5).floor().min(width as f32 - 1.0)).max(-1.0);
+    let y_first = ((lo.y - 0.5).ceil().max(y0 as f32)) as usize;
+    let y_last = (hi.y - 0.5).floor().min((y0 + band_rows) as f32 - 1.0);
+    if x_last < x_first as f32 || y_last < y_first as f32 {
+        return;
+    }
+    let (x_last, y_last) = (x_last as usize, y_last as usize);
+    // Edge functions scaled to barycentrics: w_i(p) = ((p - q) x (r - q)) / area for the opposite edge.
+    let edge = |q: Vec2, r: Vec2| {
+        let d = (r - q) * inv_area;
+        (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
+    };
+    let edges = [edge(b, c), edge(c, a), edge(a, b)];
+    for y in y_first..=y_last {
+        let py = y as f32 + 0.5;
+        let row = &mut rows[(y - y0) * width..(y - y0 + 1) * width];
+        for (x, fragment) in row.iter_mut().enumerate().take(x_last + 1).skip(x_first) {
+            let p = Vec2::new(x as f32 + 0.5, py);
+            let w = Vec3::new(
+                edges[0].0.dot(p) + edges[0].1,
+                edges[1].0.dot(p) + edges[1].1,
+                edges[2].0.dot(p) + edges[2].1,
+            );
+            if w.min_element() < 0.0 {
+                continue;
+            }
+            let weighted = w * Vec3::from_array(t.inv_depth);
+            let inv_depth = weighted.element_sum();
+            let depth = 1.0 / inv_depth;
+            if depth < fragment.depth {
+                let persp = weighted * depth;
+                let bary =
+                    persp.x * t.source_bary[0] + persp.y * t.source_bary[1] + persp.z * t.source_bary[2];
+                *fragment = Fragment { depth, triangle: t.triangle, bary };
+            }
+        }
+    }
+}
+
+/// Deferred pass: normals, shading and the output images from the visible fragments.
+fn shade(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions, fragments: &[Fragment]) -> Images {
+    let count = fragments.len();
+    let mut images = Images {
+        width: camera.width,
+        height: camera.height,
+        color: vec![options.background; count],
+        normal: vec![Vec3::ZERO; count],
+        depth: vec![f32::INFINITY; count],
+        mask: vec![false; count],
+        triangle: vec![NO_TRIANGLE; count],
+        barycentric: vec![Vec3::ZERO; count],
+    };
+    let eye = camera.eye;
+    let pixels: Vec<(Vec3, Vec3)> = fragments
+        .par_iter()
+        .map(|f| {
+            if f.triangle == NO_TRIANGLE {
+                return (options.background, Vec3::ZERO);
+            }
+            let tri = mesh.triangles[f.triangle as usize];
+            let [p0, p1, p2] = tri.map(|i| mesh.positions[i as usize]);
+            let face = (p1 - p0).cross(p2 - p0).normalize_or_zero();
+            let blend = |values: &[Vec3]| {
+                f.bary.x * values[tri[0] as usize]
+                    + f.bary.y * values[tri[1] as usize]
+                    + f.bary.z * values[tri[2] as usize]
+            };
+            let normal = mesh.normals.map(blend).map_or(face, |n| n.try_normalize().unwrap_or(face));
+            let base = mesh.colors.map_or(options.base_color, blend);
+            let color = if options.shaded {
+                let point = f.bary.x * p0 + f.bary.y * p1 + f.bary.z * p2;
+                let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
+                base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
+            } else {
+                base
+            };
+            (color.clamp(Vec3::ZERO, Vec3::ONE), normal)
+        })
+        .collect();
+    for (i, (f, (color, normal))) in fragments.iter().zip(pixels).enumerate() {
+        if f.triangle != NO_TRIANGLE {
+            images.color[i] = color;
+            images.normal[i] = normal;
+            images.depth[i] = f.depth;
+            images.mask[i] = true;
+            images.triangle[i] = f.triangle;
+            images.barycentric[i] = f.bary;
+        }
+    }
+    images
+}
+
+impl Images {
+    /// The colour image as 8-bit RGBA (alpha 255 on the surface, 0 elsewhere).
+    pub fn color_rgba8(&self) -> image::RgbaImage {
+        image::RgbaImage::from_fn(self.width, self.height, |x, y| {
+            let i = (y * self.width + x) as usize;
+            let c = (self.color[i] * 255.0).round();
+            image::Rgba([c.x as u8, c.y as u8, c.z as u8, if self.mask[i] { 255 } else { 0 }])
+        })
+    }
+
+    /// Number of covered pixels.
+    pub fn coverage(&self) -> usize {
+        self.mask.iter().filter(|&&m| m).count()
+    }
+}
