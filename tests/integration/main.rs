@@ -1,4 +1,5 @@
 //! The crate's one integration-test binary; each area of Rigel adds a module here.
 
+mod assets;
 mod cli;
 mod geometry;
