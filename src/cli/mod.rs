@@ -5,6 +5,8 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod info;
+mod pose;
+mod render;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -21,6 +23,10 @@ struct Cli {
 enum Command {
     /// Print the version, the instruction set in use and the thread count.
     Info(info::Args),
+    /// Render a preview PNG: front and side views, skin-weight colours, skeleton on top.
+    Render(render::Args),
+    /// Pose a rigged asset (preset or random) and write the posed asset.
+    Pose(pose::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -36,6 +42,8 @@ pub fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Info(args) => info::run(args),
+        Command::Render(args) => render::run(args),
+        Command::Pose(args) => pose::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,45 @@
+//! `rigel render`: a PNG preview of an asset: front and side views side by side, faces coloured by
+//! blended skin-weight colours, the skeleton drawn on top; optionally posed and with joint names.
+
+use super::pose::PoseArgs;
+use super::CliResult;
+use rigel::asset;
+use rigel::render::preview::preview_image;
+use std::path::PathBuf;
+
+const MIN_SIZE: u32 = 32;
+const MAX_SIZE: u32 = 4096;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Asset to show (.glb, .gltf, .obj or RigNet .txt).
+    file: PathBuf,
+    /// Output PNG.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Side of each of the two views, pixels.
+    #[arg(long, default_value_t = 512)]
+    size: u32,
+    /// Print joint names next to the joints.
+    #[arg(long)]
+    names: bool,
+    #[command(flatten)]
+    pose: PoseArgs,
+}
+
+pub fn run(args: Args) -> CliResult {
+    if !(MIN_SIZE..=MAX_SIZE).contains(&args.size) {
+        return Err(format!("--size must be between {MIN_SIZE} and {MAX_SIZE}, got {}", args.size).into());
+    }
+    let is_png = args.output.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !is_png {
+        return Err(format!("output {} must be a .png file", args.output.display()).into());
+    }
+    let asset = args.pose.apply(asset::load(&args.file)?)?;
+    let image = preview_image(&asset, args.size, args.names)?;
+    let mut png = Vec::new();
+    image::DynamicImage::ImageRgba8(image)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    asset::write_atomic(&args.output, &png)?;
+    Ok(())
+}
