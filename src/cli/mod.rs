@@ -4,7 +4,10 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod asset_args;
+mod convert;
 mod info;
+mod inspect;
 mod pose;
 mod render;
 
@@ -23,6 +26,10 @@ struct Cli {
 enum Command {
     /// Print the version, the instruction set in use and the thread count.
     Info(info::Args),
+    /// Print counts, the joint hierarchy, weight sanity and the deform-skeleton size of an asset file.
+    Inspect(inspect::Args),
+    /// Convert between .glb, .gltf, .obj and RigNet .txt through Rigel's data model.
+    Convert(convert::Args),
     /// Render a preview PNG: front and side views, skin-weight colours, skeleton on top.
     Render(render::Args),
     /// Pose a rigged asset (preset or random) and write the posed asset.
@@ -42,6 +49,8 @@ pub fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Info(args) => info::run(args),
+        Command::Inspect(args) => inspect::run(args),
+        Command::Convert(args) => convert::run(args),
         Command::Render(args) => render::run(args),
         Command::Pose(args) => pose::run(args),
     };

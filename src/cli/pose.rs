@@ -1,6 +1,7 @@
 //! `rigel pose`: deforms a rigged asset by a preset or seeded random pose (forward kinematics + linear
 //! blend skinning) and writes the posed asset, rig included, in the format of the output extension.
 
+use super::asset_args::{print_warnings, ImportArgs};
 use super::CliResult;
 use rigel::asset::{self, ExportOptions, RiggedAsset};
 use rigel::geometry::pose::{pose_asset, Pose};
@@ -15,9 +16,9 @@ const RANDOM_MAX_RADIANS: f32 = 0.6;
 pub enum PosePreset {
     /// The rest pose (no change).
     Rest,
-    /// Every joint swung by 0.35 rad across its bone, alternating by depth.
+    /// Every non-root joint swung by 0.35 rad across its bone, alternating by depth.
     Swing,
-    /// Seeded random rotations of up to 0.6 rad per joint.
+    /// Seeded random rotations of up to 0.6 rad per non-root joint.
     Random,
 }
 
@@ -44,7 +45,7 @@ impl PoseArgs {
         let pose = match preset {
             PosePreset::Rest => Pose::identity(skeleton.joints.len()),
             PosePreset::Swing => Pose::swing(skeleton, SWING_RADIANS)?,
-            PosePreset::Random => Pose::random(skeleton.joints.len(), self.seed, RANDOM_MAX_RADIANS),
+            PosePreset::Random => Pose::random(skeleton, self.seed, RANDOM_MAX_RADIANS),
         };
         Ok(pose_asset(&asset, &pose)?)
     }
@@ -57,14 +58,22 @@ pub struct Args {
     /// Output file (.glb, .gltf, .obj or RigNet .txt).
     #[arg(short, long)]
     output: PathBuf,
+    /// Keep only the deform skeleton (drop helper joints without skin weight).
+    #[arg(long)]
+    deform: bool,
+    /// Pose to apply (default: swing).
     #[command(flatten)]
     pose: PoseArgs,
+    #[command(flatten)]
+    import: ImportArgs,
 }
 
 pub fn run(args: Args) -> CliResult {
     let mut pose = args.pose;
     pose.pose.get_or_insert(PosePreset::Swing);
-    let asset = pose.apply(asset::load(&args.file)?)?;
+    let imported = asset::load_with(&args.file, &args.import.options(args.deform))?;
+    print_warnings(&imported.warnings);
+    let asset = pose.apply(imported.asset)?;
     asset::save(&args.output, &asset, &ExportOptions::default())?;
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `rigel render`: a PNG preview of an asset: front and side views side by side, faces coloured by
 //! blended skin-weight colours, the skeleton drawn on top; optionally posed and with joint names.
 
+use super::asset_args::{print_warnings, ImportArgs};
 use super::pose::PoseArgs;
 use super::CliResult;
 use rigel::asset;
@@ -23,8 +24,13 @@ pub struct Args {
     /// Print joint names next to the joints.
     #[arg(long)]
     names: bool,
+    /// Show only the deform skeleton (drop helper joints without skin weight).
+    #[arg(long)]
+    deform: bool,
     #[command(flatten)]
     pose: PoseArgs,
+    #[command(flatten)]
+    import: ImportArgs,
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -35,7 +41,9 @@ pub fn run(args: Args) -> CliResult {
     if !is_png {
         return Err(format!("output {} must be a .png file", args.output.display()).into());
     }
-    let asset = args.pose.apply(asset::load(&args.file)?)?;
+    let imported = asset::load_with(&args.file, &args.import.options(args.deform))?;
+    print_warnings(&imported.warnings);
+    let asset = args.pose.apply(imported.asset)?;
     let image = preview_image(&asset, args.size, args.names)?;
     let mut png = Vec::new();
     image::DynamicImage::ImageRgba8(image)

@@ -60,9 +60,10 @@ impl Pose {
         Pose { rotations: vec![Quat::IDENTITY; joints] }
     }
 
-    /// A gentle swing: every joint turns by `angle` radians about an axis across its bone (the bone
-    /// from its head to its first child, tail or, for leaves, away from its parent), alternating
-    /// direction by depth so chains curl in a zig-zag.
+    /// A gentle swing: every joint but the roots turns by `angle` radians about an axis across its
+    /// bone (the bone from its head to its first child, tail or, for leaves, away from its parent),
+    /// alternating direction by depth so chains curl in a zig-zag. Roots stay put, so the asset
+    /// keeps its placement.
     pub fn swing(skeleton: &Skeleton, angle: f32) -> Result<Pose, GeometryError> {
         let order = parents_first(skeleton)?;
         let depth = depths(skeleton, &order);
@@ -70,6 +71,9 @@ impl Pose {
         let joints = &skeleton.joints;
         let rotations = (0..joints.len())
             .map(|j| {
+                if joints[j].parent.is_none() {
+                    return Quat::IDENTITY;
+                }
                 let head = joints[j].rest_position;
                 let toward = children[j]
                     .first()
@@ -86,11 +90,14 @@ impl Pose {
         Ok(Pose { rotations })
     }
 
-    /// Random rotations: uniform axes, angles uniform in [-max_angle, max_angle]; fixed by `seed`.
-    pub fn random(joints: usize, seed: u64, max_angle: f32) -> Pose {
+    /// Random rotations of every joint but the roots: uniform axes, angles uniform in
+    /// [-max_angle, max_angle]; fixed by `seed`.
+    pub fn random(skeleton: &Skeleton, seed: u64, max_angle: f32) -> Pose {
         let mut rng = SplitMix64::new(seed);
-        let rotations = (0..joints)
-            .map(|_| {
+        let rotations = skeleton
+            .joints
+            .iter()
+            .map(|joint| {
                 let axis = loop {
                     let v = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0;
                     let len_sq = v.length_squared();
@@ -98,7 +105,12 @@ impl Pose {
                         break v / len_sq.sqrt();
                     }
                 };
-                Quat::from_axis_angle(axis, (2.0 * rng.next_f32() - 1.0) * max_angle)
+                let angle = (2.0 * rng.next_f32() - 1.0) * max_angle;
+                if joint.parent.is_none() {
+                    Quat::IDENTITY
+                } else {
+                    Quat::from_axis_angle(axis, angle)
+                }
             })
             .collect();
         Pose { rotations }

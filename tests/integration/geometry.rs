@@ -575,7 +575,7 @@ mod posing {
         #[test]
         fn posing_keeps_weights_normalised_and_lengths(n in 2usize..8, seed in 0u64..1000) {
             let asset = chain_asset(n);
-            let posed = pose_asset(&asset, &Pose::random(n, seed, 0.8)).unwrap();
+            let posed = pose_asset(&asset, &Pose::random(asset.skeleton.as_ref().unwrap(), seed, 0.8)).unwrap();
             prop_assert!(posed.skin == asset.skin);
             for influences in &posed.skin.as_ref().unwrap().influences {
                 let sum: f32 = influences.iter().map(|i| i.weight).sum();
@@ -630,9 +630,13 @@ mod posing {
         let asset = chain_asset(5);
         let skeleton = asset.skeleton.as_ref().unwrap();
         let swing = Pose::swing(skeleton, 0.3).unwrap();
-        assert!(swing.rotations.iter().all(|q| (q.angle_between(Quat::IDENTITY) - 0.3).abs() < 1e-4));
-        assert_eq!(Pose::random(5, 9, 0.5), Pose::random(5, 9, 0.5));
-        assert_ne!(Pose::random(5, 9, 0.5), Pose::random(5, 10, 0.5));
+        assert_eq!(swing.rotations[0], Quat::IDENTITY);
+        assert!(swing.rotations[1..].iter().all(|q| (q.angle_between(Quat::IDENTITY) - 0.3).abs() < 1e-4));
+        let random = Pose::random(skeleton, 9, 0.5);
+        assert_eq!(random, Pose::random(skeleton, 9, 0.5));
+        assert_ne!(random, Pose::random(skeleton, 10, 0.5));
+        assert_eq!(random.rotations[0], Quat::IDENTITY);
+        assert!(random.rotations[1..].iter().all(|q| q.angle_between(Quat::IDENTITY) <= 0.5 + 1e-4));
         assert_eq!(
             pose_asset(&asset, &Pose::identity(4)).unwrap_err(),
             GeometryError::PoseSizeMismatch { pose: 4, joints: 5 }
