@@ -38,7 +38,9 @@ impl PoseArgs {
     /// an asset without skeleton and skin.
     pub fn apply(&self, asset: RiggedAsset) -> Result<RiggedAsset, Box<dyn std::error::Error>> {
         let Some(preset) = self.pose else { return Ok(asset) };
-        let Some(skeleton) = &asset.skeleton else { return Err("--pose needs a rigged asset (it has no skeleton)".into()) };
+        let Some(skeleton) = &asset.skeleton else {
+            return Err("--pose needs a rigged asset (it has no skeleton)".into());
+        };
         if asset.skin.is_none() {
             return Err("--pose needs a rigged asset (it has no skin weights)".into());
         }

@@ -37,7 +37,8 @@ pub fn run(args: Args) -> CliResult {
     if !(MIN_SIZE..=MAX_SIZE).contains(&args.size) {
         return Err(format!("--size must be between {MIN_SIZE} and {MAX_SIZE}, got {}", args.size).into());
     }
-    let is_png = args.output.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    let is_png =
+        args.output.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
     if !is_png {
         return Err(format!("output {} must be a .png file", args.output.display()).into());
     }

@@ -652,3 +652,170 @@ mod posing {
         ));
     }
 }
+
+mod previews_and_posing_cli {
+    use rigel::asset;
+    use std::path::{Path, PathBuf};
+    use std::process::Command;
+
+    /// A file of the shared rigged data (beside the repository in CI, two levels up from a worktree).
+    fn data(file: &str) -> PathBuf {
+        let beside = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
+        let above = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
+        (if beside.is_dir() { beside } else { above }).join(file)
+    }
+
+    const HORSE: &str = "0ad/skeletal__horse.glb";
+    const HUMAN: &str = "mpfb/mpfb_game_engine_male_young_averagemuscle_averageweight.glb";
+
+    fn rigel(args: &[&std::ffi::OsStr]) -> std::process::Output {
+        Command::new(env!("CARGO_BIN_EXE_rigel")).args(args).output().unwrap()
+    }
+
+    fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
+        s.as_ref()
+    }
+
+    #[test]
+    fn render_writes_a_two_view_preview_of_a_real_rig() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("horse.png");
+        let run = rigel(&[
+            os("render"),
+            data(HORSE).as_os_str(),
+            os("-o"),
+            out.as_os_str(),
+            os("--size"),
+            os("160"),
+            os("--names"),
+        ]);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let image = image::open(&out).unwrap().to_rgba8();
+        assert_eq!(image.dimensions(), (320, 160));
+        // Both views show the mesh (many distinct skin colours) and white bones on a dark background.
+        for view in 0..2 {
+            let pixels: Vec<_> = (0..160)
+                .flat_map(|y| (0..160).map(move |x| (view * 160 + x, y)))
+                .map(|(x, y)| image.get_pixel(x, y).0)
+                .collect();
+            let background = pixels.iter().filter(|p| p[..3] == [41, 43, 48]).count();
+            let bone = pixels.iter().filter(|p| p[..3] == [245, 245, 245]).count();
+            assert!(
+                background > 160 * 160 / 4 && background < 160 * 160 * 9 / 10,
+                "view {view}: {background}"
+            );
+            assert!(bone > 50, "view {view}: {bone}");
+            let colours: std::collections::BTreeSet<[u8; 3]> =
+                pixels.iter().map(|p| [p[0], p[1], p[2]]).collect();
+            assert!(colours.len() > 200);
+        }
+        // Posed previews differ from the rest preview and are reproducible.
+        let posed = |seed: &str, name: &str| {
+            let path = dir.path().join(name);
+            let run = rigel(&[
+                os("render"),
+                data(HORSE).as_os_str(),
+                os("-o"),
+                path.as_os_str(),
+                os("--size"),
+                os("96"),
+                os("--pose"),
+                os("random"),
+                os("--seed"),
+                os(seed),
+            ]);
+            assert!(run.status.success());
+            std::fs::read(path).unwrap()
+        };
+        assert_eq!(posed("4", "a.png"), posed("4", "b.png"));
+        assert_ne!(posed("4", "a.png"), posed("5", "c.png"));
+    }
+
+    #[test]
+    fn pose_writes_a_reloadable_posed_rig() {
+        let dir = tempfile::tempdir().unwrap();
+        let rest = asset::load(data(HUMAN)).unwrap();
+        let out = dir.path().join("posed.glb");
+        let run = rigel(&[
+            os("pose"),
+            data(HUMAN).as_os_str(),
+            os("-o"),
+            out.as_os_str(),
+            os("--pose"),
+            os("random"),
+            os("--seed"),
+            os("2"),
+        ]);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let posed = asset::load(&out).unwrap();
+        let (a, b) = (rest.skeleton.as_ref().unwrap(), posed.skeleton.as_ref().unwrap());
+        assert_eq!(
+            a.joints.iter().map(|j| &j.name).collect::<Vec<_>>(),
+            b.joints.iter().map(|j| &j.name).collect::<Vec<_>>()
+        );
+        assert_eq!(posed.mesh.positions.len(), rest.mesh.positions.len());
+        let moved = rest
+            .mesh
+            .positions
+            .iter()
+            .zip(&posed.mesh.positions)
+            .filter(|(p, q)| (**p - **q).length() > 1e-3)
+            .count();
+        assert!(moved > rest.mesh.positions.len() / 2, "{moved}");
+        // Bones keep their lengths through the pose and the export.
+        for (j, joint) in a.joints.iter().enumerate() {
+            if let Some(p) = joint.parent {
+                let la = (joint.rest_position - a.joints[p].rest_position).length();
+                let lb = (b.joints[j].rest_position - b.joints[p].rest_position).length();
+                assert!((la - lb).abs() < 1e-3 * (1.0 + la), "{}: {la} vs {lb}", joint.name);
+            }
+        }
+        // The rest preset reproduces the input.
+        let rest_out = dir.path().join("rest.glb");
+        assert!(rigel(&[
+            os("pose"),
+            data(HUMAN).as_os_str(),
+            os("-o"),
+            rest_out.as_os_str(),
+            os("--pose"),
+            os("rest")
+        ])
+        .status
+        .success());
+        let again = asset::load(&rest_out).unwrap();
+        assert!(rest
+            .mesh
+            .positions
+            .iter()
+            .zip(&again.mesh.positions)
+            .all(|(p, q)| (*p - *q).length() < 1e-5));
+    }
+
+    #[test]
+    fn bad_render_and_pose_requests_fail_without_output() {
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("out.png");
+        let missing = dir.path().join("missing.glb");
+        let obj = dir.path().join("tri.obj");
+        std::fs::write(&obj, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+        let (horse, jpg, glb) = (data(HORSE), dir.path().join("out.jpg"), dir.path().join("out.glb"));
+        let cases: Vec<Vec<&std::ffi::OsStr>> = vec![
+            vec![os("render"), missing.as_os_str(), os("-o"), png.as_os_str()],
+            vec![os("render"), horse.as_os_str(), os("-o"), jpg.as_os_str()],
+            vec![os("render"), horse.as_os_str(), os("-o"), png.as_os_str(), os("--size"), os("4")],
+            vec![os("render"), obj.as_os_str(), os("-o"), png.as_os_str(), os("--pose"), os("swing")],
+            vec![os("pose"), obj.as_os_str(), os("-o"), glb.as_os_str()],
+        ];
+        for args in cases {
+            let run = rigel(&args);
+            assert!(!run.status.success(), "{args:?}");
+            assert!(String::from_utf8_lossy(&run.stderr).starts_with("error: "), "{args:?}");
+        }
+        let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("tri.obj")]);
+        // A static mesh still renders (neutral colour, no skeleton).
+        assert!(rigel(&[os("render"), obj.as_os_str(), os("-o"), png.as_os_str(), os("--size"), os("64")])
+            .status
+            .success());
+    }
+}
