@@ -7,11 +7,13 @@
 //! x-major (x, then y, then z).
 
 pub mod bvh;
+pub mod clean;
 pub mod pose;
 pub mod sample;
 pub mod voxel;
 
 pub use bvh::{Bvh, ClosestPoint, RayHit};
+pub use clean::{clean_mesh, CleanReport, CleanedMesh};
 pub use sample::{sample_surface, SurfaceSamples};
 pub use voxel::{rasterize_bones, rasterize_segment, skeleton_bones, voxelize_surface, BoneVoxel};
 
@@ -28,6 +30,8 @@ pub enum GeometryError {
     NonFinitePosition(usize),
     #[error("bone {0} has a NaN or infinite endpoint")]
     NonFiniteBone(usize),
+    #[error("merge tolerance must be finite and non-negative, got {0}")]
+    BadTolerance(f32),
     #[error("mesh has zero surface area")]
     ZeroArea,
     #[error("voxel resolution must be between 1 and {max}, got {got}")]

@@ -819,3 +819,69 @@ mod previews_and_posing_cli {
             .success());
     }
 }
+
+mod cleanup {
+    use super::cuboid;
+    use glam::Vec3;
+    use rigel::geometry::{clean_mesh, GeometryError};
+
+    /// A box whose six faces each carry their own four vertices (a "triangle soup" export).
+    fn split_box() -> (Vec<Vec3>, Vec<[u32; 3]>) {
+        let (positions, triangles) = cuboid(Vec3::splat(-0.5), Vec3::splat(0.5));
+        let mut split_positions = Vec::new();
+        let mut split_triangles = Vec::new();
+        for pair in triangles.chunks(2) {
+            let base = split_positions.len() as u32;
+            let quad = [pair[0][0], pair[0][1], pair[0][2], pair[1][2]];
+            split_positions.extend(quad.iter().map(|&v| positions[v as usize]));
+            split_triangles.push([base, base + 1, base + 2]);
+            split_triangles.push([base, base + 2, base + 3]);
+        }
+        (split_positions, split_triangles)
+    }
+
+    #[test]
+    fn split_box_welds_into_a_closed_manifold() {
+        let (positions, triangles) = split_box();
+        let cleaned = clean_mesh(&positions, &triangles, 0.0).unwrap();
+        assert_eq!((cleaned.positions.len(), cleaned.triangles.len()), (8, 12));
+        assert_eq!(cleaned.report.merged_vertices, 16);
+        assert_eq!(cleaned.report.boundary_edges, 0);
+        assert!(cleaned.report.non_manifold_edges.is_empty());
+        for (old, &new) in cleaned.vertex_map.iter().enumerate() {
+            assert_eq!(cleaned.positions[new as usize], positions[old]);
+        }
+    }
+
+    #[test]
+    fn degenerate_duplicate_and_fin_triangles_are_found() {
+        let (mut positions, mut triangles) = split_box();
+        triangles.push([triangles[3][2], triangles[3][1], triangles[3][0]]); // duplicate, flipped
+        triangles.push([0, 0, 5]); // repeated corner
+        let far = positions.len() as u32;
+        positions.push(Vec3::new(0.5, 0.5, 0.5) + Vec3::splat(1e-7)); // a near-copy of a corner
+        positions.push(Vec3::new(2.0, 0.0, 0.0));
+        positions.push(Vec3::new(3.0, 0.0, 0.0));
+        triangles.push([far + 1, far + 2, far + 1]); // repeated corner
+        triangles.push([0, 1, far + 1]); // a fin: a third triangle on edge (0, 1)
+        let exact = clean_mesh(&positions, &triangles, 0.0).unwrap();
+        assert_eq!(exact.report.duplicate_triangles, 1);
+        assert_eq!(exact.report.degenerate_triangles, 2);
+        assert_eq!(exact.triangles.len(), 13);
+        let (a, b) = (exact.vertex_map[0], exact.vertex_map[1]);
+        assert_eq!(exact.report.non_manifold_edges, vec![[a.min(b), a.max(b)]]);
+        assert_eq!(exact.report.boundary_edges, 2);
+        assert_eq!(exact.positions.len(), 8 + 3);
+        // With a tolerance the near-copy joins its corner.
+        let welded = clean_mesh(&positions, &triangles, 1e-5).unwrap();
+        assert_eq!(welded.positions.len(), 8 + 2);
+        let corner = positions.iter().position(|&p| p == Vec3::splat(0.5)).unwrap();
+        assert_eq!(welded.vertex_map[far as usize], welded.vertex_map[corner]);
+        assert_eq!(welded.positions[welded.vertex_map[far as usize] as usize], Vec3::splat(0.5));
+        // Zero-area (collinear) triangles are degenerate too.
+        let line = [Vec3::ZERO, Vec3::X, Vec3::X * 2.0];
+        assert_eq!(clean_mesh(&line, &[[0, 1, 2]], 0.0).unwrap().report.degenerate_triangles, 1);
+        assert_eq!(clean_mesh(&line, &[[0, 1, 2]], -1.0).unwrap_err(), GeometryError::BadTolerance(-1.0));
+        assert!(clean_mesh(&[Vec3::NAN], &[], 0.0).is_err());
+    }
+}
