@@ -10,3 +10,5 @@ pub mod nn;
 pub mod optim;
 pub mod rng;
 pub mod tensor;
+pub mod geometry;
+pub mod render;

@@ -9,6 +9,8 @@ mod asset_args;
 mod convert;
 mod info;
 mod inspect;
+mod pose;
+mod render;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -31,6 +33,10 @@ enum Command {
     Inspect(inspect::Args),
     /// Convert between .glb, .gltf, .obj and RigNet .txt through Rigel's data model.
     Convert(convert::Args),
+    /// Render a preview PNG: front and side views, skin-weight colours, skeleton on top.
+    Render(render::Args),
+    /// Pose a rigged asset (preset or random) and write the posed asset.
+    Pose(pose::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -49,6 +55,8 @@ pub fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Convert(args) => convert::run(args),
+        Command::Render(args) => render::run(args),
+        Command::Pose(args) => pose::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,3 +4,4 @@ mod bench;
 mod assets;
 mod cli;
 mod engine;
+mod geometry;
