@@ -6,3 +6,4 @@
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
+pub mod rig;

@@ -1,3 +1,4 @@
 //! The crate's one integration-test binary; each area of Rigel adds a module here.
 
 mod cli;
+mod rig;

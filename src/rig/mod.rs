@@ -1,0 +1,11 @@
+//! The rig side of Rigel: the skeleton tokenizer the autoregressive decoder is trained on, the rig metrics
+//! training and `rigel eval` report, and bone-heat skinning (the classical baseline and skin-only mode).
+//!
+//! Frame, for everything in this module: glTF's right-handed +Y-up frame with the asset normalised by
+//! [`crate::asset::RiggedAsset::normalize`] into [-0.5, 0.5]^3, longest bounding-box side 1. Axes: +X is the
+//! character's left, +Y is up, +Z is forward (characters face +Z). The tokenizer's (z, y, x) sort and every
+//! metric distance (J2J, J2B, B2B at a 0.005 bone-sampling step, joint matching at 0.05) are in this frame.
+
+pub mod assignment;
+pub mod metrics;
+pub mod tokenizer;
