@@ -7,3 +7,4 @@
 
 pub mod asset;
 pub mod rig;
+pub mod geometry;

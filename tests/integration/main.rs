@@ -3,3 +3,4 @@
 mod assets;
 mod cli;
 mod rig;
+mod geometry;
