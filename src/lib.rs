@@ -6,9 +6,10 @@
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
+pub mod geometry;
 pub mod nn;
 pub mod optim;
+pub mod render;
+pub mod rig;
 pub mod rng;
 pub mod tensor;
-pub mod geometry;
-pub mod render;

@@ -1,7 +1,8 @@
 //! The crate's one integration-test binary; each area of Rigel adds a module here.
 
-mod bench;
 mod assets;
+mod bench;
 mod cli;
 mod engine;
 mod geometry;
+mod rig;
