@@ -6,7 +6,7 @@
 //! place except parameters by the optimiser ([`Tensor::assign`]).
 //!
 //! Autodiff: while gradients are enabled ([`no_grad`] turns them off for the current thread) and an
-//! input requires grad, an op records a node (the op from the one primitive enum [`autograd::Op`], its
+//! input requires grad, an op records a node (the op from the one primitive enum `autograd::Op`, its
 //! inputs and what its backward needs). The nodes reachable from a loss are the tape; [`Tensor::backward`]
 //! walks it in reverse creation order and accumulates into leaf gradients until [`Tensor::zero_grad`].
 //! Composite ops (mean, RMS norm, group norm, GELU-based layers, losses) are compositions of primitives;
