@@ -47,24 +47,23 @@ fn normalised_scale(data_type: DataType) -> f64 {
 }
 
 impl Buffers {
+    /// The bytes of a buffer view, or `None` when it does not lie inside its buffer.
+    pub fn view(&self, view: &gltf::buffer::View) -> Option<&[u8]> {
+        let buffer = self.data.get(view.buffer().index())?;
+        buffer.get(view.offset()..view.offset().checked_add(view.length())?)
+    }
+
     /// The bytes of a buffer view, checked to lie inside its buffer.
     fn view_bytes(&self, view: &gltf::buffer::View, accessor: usize) -> Result<&[u8], AssetError> {
-        let buffer = self.data.get(view.buffer().index()).ok_or_else(|| AssetError::InvalidAccessor {
+        self.view(view).ok_or_else(|| AssetError::InvalidAccessor {
             index: accessor,
-            reason: format!("buffer view {} names a missing buffer", view.index()),
-        })?;
-        view.offset().checked_add(view.length()).and_then(|end| buffer.get(view.offset()..end)).ok_or_else(
-            || AssetError::InvalidAccessor {
-                index: accessor,
-                reason: format!(
-                    "buffer view {} (offset {}, length {}) runs past the end of its {}-byte buffer",
-                    view.index(),
-                    view.offset(),
-                    view.length(),
-                    buffer.len()
-                ),
-            },
-        )
+            reason: format!(
+                "buffer view {} (offset {}, length {}) runs past the end of its buffer",
+                view.index(),
+                view.offset(),
+                view.length()
+            ),
+        })
     }
 
     /// Reads `count` elements of `components` values each from `bytes` at `offset` with `stride`.

@@ -7,8 +7,9 @@
 //! - each inverse bind matrix is the exact affine inverse of the joint's global transform;
 //! - `JOINTS_0` u16 + `WEIGHTS_0` f32 hold the top 4 influences renormalised to sum to 1 (the residual
 //!   folded into the largest so the f32 sum is 1 to within half an ulp); unused slots are joint 0, weight 0;
-//! - optional vertex colours (`COLOR_0`, clamped to [0, 1]) and an optional 2-second clip swinging every
-//!   joint about its local X axis so viewers show the rig moving.
+//! - optional vertex colours (`COLOR_0`, clamped to [0, 1]), the base-colour texture (as an embedded PNG,
+//!   when the mesh has UVs), and an optional 2-second clip swinging every joint about its local X axis so
+//!   viewers show the rig moving.
 //!
 //! The asset is checked first ([`super::sanity::check_asset`]); anything that would make an invalid file
 //! (NaN, empty mesh, bad weights, a cyclic hierarchy) is an error and nothing is written.
@@ -54,16 +55,21 @@ struct BufferBuilder {
 }
 
 impl BufferBuilder {
-    /// Appends one accessor over a fresh, 4-byte aligned buffer view; returns the accessor index.
-    fn accessor(&mut self, bytes: &[u8], target: Option<u32>, mut accessor: Value) -> usize {
+    /// Appends a 4-byte aligned buffer view; returns its index.
+    fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
         self.bin.resize(self.bin.len().next_multiple_of(4), 0);
         let mut view = json!({ "buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len() });
         if let Some(t) = target {
             view["target"] = json!(t);
         }
         self.bin.extend_from_slice(bytes);
-        accessor["bufferView"] = json!(self.views.len());
         self.views.push(view);
+        self.views.len() - 1
+    }
+
+    /// Appends one accessor over a fresh buffer view; returns the accessor index.
+    fn accessor(&mut self, bytes: &[u8], target: Option<u32>, mut accessor: Value) -> usize {
+        accessor["bufferView"] = json!(self.view(bytes, target));
         self.accessors.push(accessor);
         self.accessors.len() - 1
     }
@@ -204,6 +210,25 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
         )
     };
 
+    let mut primitive = json!({ "attributes": attributes, "indices": indices, "mode": 4 });
+    let mut texture_arrays = None;
+    if let Some(texture) = asset.mesh.base_color_texture.as_ref().filter(|t| t.width() > 0 && t.height() > 0)
+    {
+        if !asset.mesh.uvs.is_empty() {
+            let mut png = Vec::new();
+            image::DynamicImage::ImageRgba8(texture.clone())
+                .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                .map_err(|e| AssetError::Export(format!("cannot encode the base colour texture: {e}")))?;
+            let view = buffers.view(&png, None);
+            texture_arrays = Some(json!({
+                "images": [{ "bufferView": view, "mimeType": "image/png" }],
+                "textures": [{ "source": 0 }],
+                "materials": [{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 }, "metallicFactor": 0.0 } }],
+            }));
+            primitive["material"] = json!(0);
+        }
+    }
+
     let mut mesh_node = json!({ "name": "mesh", "mesh": 0 });
     let mut nodes = vec![];
     let mut scene_nodes = vec![json!(0)];
@@ -305,7 +330,7 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
         "scene": 0,
         "scenes": [{ "nodes": scene_nodes }],
         "nodes": nodes,
-        "meshes": [{ "name": "mesh", "primitives": [{ "attributes": attributes, "indices": indices, "mode": 4 }] }],
+        "meshes": [{ "name": "mesh", "primitives": [primitive] }],
         "bufferViews": buffers.views,
         "accessors": buffers.accessors,
     });
@@ -314,6 +339,11 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
     }
     if !animations.is_empty() {
         root["animations"] = json!(animations);
+    }
+    if let Some(Value::Object(arrays)) = texture_arrays {
+        for (key, value) in arrays {
+            root[key] = value;
+        }
     }
     Ok((root, buffers.bin))
 }

@@ -11,6 +11,7 @@
 //!   with the most joints wins (with a warning) and meshes bound to the others are left out. Joint `k`'s rest
 //!   frame is the inverse of its inverse bind matrix (its global node transform when the skin has none);
 //!   its parent is the nearest ancestor node that is also a joint.
+//! - the base-colour texture of the first textured material (PNG or JPEG), decoded to RGBA8.
 //! - the skin from JOINTS_n / WEIGHTS_n (all sets). Static meshes in a rigged scene are bound rigidly to
 //!   their nearest ancestor joint, or to the first root joint (with a warning).
 
@@ -40,7 +41,8 @@ pub fn import(
     };
     let root: gltf::json::Root = gltf::json::deserialize::from_slice(json)
         .map_err(|e| AssetError::InvalidGltf(format!("JSON: {e}")))?;
-    let document = Document::from_json(root).map_err(|e| AssetError::InvalidGltf(describe_gltf_error(e)))?;
+    check_references(&root)?;
+    let document = Document::from_json_without_validation(root);
     if let Some(ext) = document.extensions_required().next() {
         return Err(AssetError::InvalidGltf(format!("requires the unsupported extension {ext}")));
     }
@@ -55,6 +57,7 @@ pub fn import(
     let rig =
         Rig::build(&gltf_nodes, &gltf_skins, &joint_nodes_of_skin, &nodes, &scene_nodes, &buffers, warnings)?;
     let mut builder = MeshBuilder::default();
+    let mut texture_used = None;
     for &node_index in &scene_nodes {
         let node = &gltf_nodes[node_index];
         let Some(mesh) = node.mesh() else { continue };
@@ -65,6 +68,19 @@ pub fn import(
             continue;
         }
         for primitive in mesh.primitives() {
+            if let Some((index, image)) =
+                base_color_texture(&document, &primitive, &buffers, base_dir, warnings)
+            {
+                match texture_used {
+                    None => {
+                        texture_used = Some(index);
+                        builder.mesh.base_color_texture = Some(image);
+                    }
+                    Some(first) if first != index => warnings
+                        .push(format!("primitives use several base colour textures; kept texture {first}")),
+                    Some(_) => {}
+                }
+            }
             builder.add_primitive(
                 &primitive,
                 node_index,
@@ -82,14 +98,85 @@ pub fn import(
     Ok(asset)
 }
 
-fn describe_gltf_error(error: gltf::Error) -> String {
-    match error {
-        gltf::Error::Validation(errors) => {
-            let list: Vec<String> = errors.iter().take(5).map(|(path, e)| format!("{path}: {e}")).collect();
-            format!("{} validation error(s): {}", errors.len(), list.join("; "))
+/// Checks every reference and enum the import reads, so the gltf crate's document API (which unwraps
+/// them) cannot panic. The crate's own validation is not used: it indexes unchecked references itself.
+fn check_references(root: &gltf::json::Root) -> Result<(), AssetError> {
+    use gltf::json::validation::Checked;
+    let check = |what: &str, index: usize, len: usize, at: String| {
+        if index < len {
+            Ok(())
+        } else {
+            Err(AssetError::InvalidGltf(format!("{at} refers to {what} {index}, but there are {len}")))
         }
-        other => other.to_string(),
+    };
+    let invalid = |at: String| Err(AssetError::InvalidGltf(format!("{at} has an invalid value")));
+    if let Some(scene) = root.scene {
+        check("scene", scene.value(), root.scenes.len(), "the default scene".into())?;
     }
+    for (s, scene) in root.scenes.iter().enumerate() {
+        for n in &scene.nodes {
+            check("node", n.value(), root.nodes.len(), format!("scene {s}"))?;
+        }
+    }
+    for (n, node) in root.nodes.iter().enumerate() {
+        for c in node.children.iter().flatten() {
+            check("node", c.value(), root.nodes.len(), format!("node {n} children"))?;
+        }
+        if let Some(mesh) = node.mesh {
+            check("mesh", mesh.value(), root.meshes.len(), format!("node {n}"))?;
+        }
+        if let Some(skin) = node.skin {
+            check("skin", skin.value(), root.skins.len(), format!("node {n}"))?;
+        }
+    }
+    for (s, skin) in root.skins.iter().enumerate() {
+        for j in &skin.joints {
+            check("node", j.value(), root.nodes.len(), format!("skin {s} joints"))?;
+        }
+        if let Some(ibm) = skin.inverse_bind_matrices {
+            check("accessor", ibm.value(), root.accessors.len(), format!("skin {s}"))?;
+        }
+    }
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let at = || format!("mesh {m} primitive {p}");
+            for accessor in primitive.attributes.values().chain(primitive.indices.iter()) {
+                check("accessor", accessor.value(), root.accessors.len(), at())?;
+            }
+            if let Some(material) = primitive.material {
+                check("material", material.value(), root.materials.len(), at())?;
+            }
+            if matches!(primitive.mode, Checked::Invalid) {
+                return invalid(format!("{} mode", at()));
+            }
+        }
+    }
+    for (m, material) in root.materials.iter().enumerate() {
+        if let Some(info) = &material.pbr_metallic_roughness.base_color_texture {
+            check("texture", info.index.value(), root.textures.len(), format!("material {m}"))?;
+        }
+    }
+    for (a, accessor) in root.accessors.iter().enumerate() {
+        let at = || format!("accessor {a}");
+        if matches!(accessor.component_type, Checked::Invalid) || matches!(accessor.type_, Checked::Invalid) {
+            return invalid(format!("{} componentType or type", at()));
+        }
+        let views = accessor.buffer_view.iter().copied().chain(
+            accessor.sparse.iter().flat_map(|sparse| [sparse.indices.buffer_view, sparse.values.buffer_view]),
+        );
+        for view in views {
+            check("buffer view", view.value(), root.buffer_views.len(), at())?;
+        }
+        if let Some(sparse) = &accessor.sparse {
+            if matches!(sparse.indices.component_type, Checked::Invalid) {
+                return invalid(format!("{} sparse index componentType", at()));
+            }
+        }
+    }
+    for (v, view) in root.buffer_views.iter().enumerate() {
+        check("buffer", view.buffer.value(), root.buffers.len(), format!("buffer view {v}"))?;
+    }
+    Ok(())
 }
 
 fn load_buffers(
@@ -105,24 +192,7 @@ fn load_buffers(
             gltf::buffer::Source::Bin => {
                 bin.ok_or_else(|| missing("the file has no GLB BIN chunk".into()))?.to_vec()
             }
-            gltf::buffer::Source::Uri(uri) => match decode_data_uri(uri) {
-                Some(decoded) => decoded.map_err(missing)?,
-                None => {
-                    if uri.contains("://") {
-                        return Err(missing(format!("remote URI {uri} is not fetched")));
-                    }
-                    let Some(dir) = base_dir else {
-                        return Err(missing(format!(
-                            "external file {uri} cannot be resolved from bytes alone"
-                        )));
-                    };
-                    let relative =
-                        percent_decode(uri).ok_or_else(|| missing(format!("malformed URI {uri}")))?;
-                    let path = dir.join(relative);
-                    std::fs::read(&path)
-                        .map_err(|e| missing(format!("cannot read {}: {e}", path.display())))?
-                }
-            },
+            gltf::buffer::Source::Uri(uri) => read_uri(uri, base_dir).map_err(missing)?,
         };
         if bytes.len() < buffer.length() {
             return Err(missing(format!(
@@ -134,6 +204,53 @@ fn load_buffers(
         data.push(bytes);
     }
     Ok(Buffers { data })
+}
+
+/// The bytes behind a buffer or image URI: a base64 data URI, or a file relative to `base_dir`.
+fn read_uri(uri: &str, base_dir: Option<&Path>) -> Result<Vec<u8>, String> {
+    if let Some(decoded) = decode_data_uri(uri) {
+        return decoded;
+    }
+    if uri.contains("://") {
+        return Err(format!("remote URI {uri} is not fetched"));
+    }
+    let Some(dir) = base_dir else {
+        return Err(format!("external file {uri} cannot be resolved from bytes alone"));
+    };
+    let relative = percent_decode(uri).ok_or_else(|| format!("malformed URI {uri}"))?;
+    let path = dir.join(relative);
+    std::fs::read(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))
+}
+
+/// The decoded base-colour texture of a primitive's material, if it has one. A texture that cannot be
+/// read or decoded is left out with a warning: the geometry and rig are still usable.
+fn base_color_texture(
+    document: &Document,
+    primitive: &gltf::Primitive,
+    buffers: &Buffers,
+    base_dir: Option<&Path>,
+    warnings: &mut Vec<String>,
+) -> Option<(usize, image::RgbaImage)> {
+    let texture = primitive.material().pbr_metallic_roughness().base_color_texture()?.texture();
+    // The image's JSON is read directly: the document API panics on an image without a source.
+    let json = document.as_json();
+    let image = json.images.get(json.textures.get(texture.index())?.source.value());
+    let bytes = match image.map(|i| (i.buffer_view, i.uri.as_deref())) {
+        Some((Some(view), _)) => document
+            .views()
+            .nth(view.value())
+            .and_then(|view| buffers.view(&view).map(<[u8]>::to_vec))
+            .ok_or_else(|| format!("buffer view {} is missing or runs past its buffer", view.value())),
+        Some((None, Some(uri))) => read_uri(uri, base_dir),
+        _ => Err("the image has neither a buffer view nor a URI".to_string()),
+    };
+    match bytes.and_then(|b| image::load_from_memory(&b).map_err(|e| e.to_string())) {
+        Ok(decoded) => Some((texture.index(), decoded.to_rgba8())),
+        Err(reason) => {
+            warnings.push(format!("left out base colour texture {}: {reason}", texture.index()));
+            None
+        }
+    }
 }
 
 /// The node forest: parents, children and global (scene-space) transforms, checked to be acyclic strict

@@ -319,6 +319,8 @@ fn strip_rig() -> RiggedAsset {
             }
         })
         .collect();
+    mesh.base_color_texture =
+        Some(image::RgbaImage::from_fn(4, 4, |x, y| image::Rgba([(x * 60) as u8, (y * 80) as u8, 200, 255])));
     RiggedAsset {
         mesh,
         skeleton: Some(skeleton),
@@ -408,6 +410,7 @@ fn strip_rig_round_trips_through_glb_gltf_rignet_and_validates() {
     assert_same_rig(&rig, &back, 1e-6, "glb");
     assert_eq!(back.mesh.colors.len(), rig.mesh.colors.len());
     assert_eq!(back.mesh.uvs, rig.mesh.uvs);
+    assert_eq!(back.mesh.base_color_texture, rig.mesh.base_color_texture);
     // glTF JSON with a data URI buffer.
     let gltf = dir.path().join("strip.gltf");
     asset::save(&gltf, &rig, &ExportOptions::default()).unwrap();
@@ -432,6 +435,18 @@ fn strip_rig_round_trips_through_glb_gltf_rignet_and_validates() {
     if let Some(reports) = validate(&[truncated]) {
         assert!(reports[0].errors > 0, "{:?}", reports[0]);
     }
+}
+
+#[test]
+fn an_undecodable_texture_is_left_out_with_a_warning() {
+    let mut parts = GlbParts::of(&strip_rig());
+    let view = parts.json["images"][0]["bufferView"].as_u64().unwrap() as usize;
+    let start = parts.json["bufferViews"][view]["byteOffset"].as_u64().unwrap() as usize;
+    parts.bin[start..start + 8].copy_from_slice(b"notapng!");
+    let imported = asset::load_gltf_bytes(&parts.bytes(), None, &ImportOptions::default()).unwrap();
+    assert!(imported.asset.mesh.base_color_texture.is_none());
+    assert!(imported.warnings.iter().any(|w| w.contains("base colour texture")), "{:?}", imported.warnings);
+    assert_same_rig(&strip_rig(), &imported.asset, 1e-6, "broken texture");
 }
 
 #[test]
@@ -591,7 +606,7 @@ fn truncated_and_corrupt_glbs_give_errors_not_panics() {
         }
         // Deterministic byte corruption anywhere in the file: an error or a valid asset, never a panic.
         let mut state = 0x9E37_79B9_7F4A_7C15u64;
-        for _ in 0..300 {
+        for _ in 0..1500 {
             let mut corrupt = bytes.clone();
             for _ in 0..3 {
                 state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
