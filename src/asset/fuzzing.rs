@@ -42,7 +42,9 @@ pub fn invariants(asset: &RiggedAsset) -> Result<(), String> {
         for (v, influences) in skin.influences.iter().enumerate() {
             let sum: f32 = influences.iter().map(|i| i.weight).sum();
             if (sum - 1.0).abs() > 1e-4
-                || influences.iter().any(|i| !(i.weight > 0.0) || i.joint as usize >= joints)
+                || influences
+                    .iter()
+                    .any(|i| i.weight.is_nan() || i.weight <= 0.0 || i.joint as usize >= joints)
             {
                 return Err(format!("vertex {v} has invalid influences {influences:?}"));
             }

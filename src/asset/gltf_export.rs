@@ -100,7 +100,7 @@ fn min_max(values: &[f32], width: usize) -> (Vec<f32>, Vec<f32>) {
 fn unit_normals(asset: &RiggedAsset) -> Vec<Vec3> {
     let mesh = &asset.mesh;
     let mut normals: Vec<Vec3> = mesh.normals.iter().map(|n| n.normalize_or_zero()).collect();
-    if normals.iter().any(|n| *n == Vec3::ZERO) {
+    if normals.contains(&Vec3::ZERO) {
         let mut face = vec![Vec3::ZERO; mesh.positions.len()];
         for t in &mesh.triangles {
             let [a, b, c] = t.map(|i| mesh.positions[i as usize]);

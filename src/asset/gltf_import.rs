@@ -1,7 +1,8 @@
 //! glTF 2.0 / GLB import into a [`RiggedAsset`].
 //!
-//! The gltf crate parses and validates the JSON document (indices in range); the GLB container, buffers and
-//! accessor data are read by this crate's bounds-checked code ([`super::container`], [`super::accessor`]).
+//! The gltf crate parses the JSON into typed structs; every reference the import follows is checked here
+//! first ([`check_references`]), and the GLB container, buffers and accessor data are read by this crate's
+//! bounds-checked code ([`super::container`], [`super::accessor`]), so bad input is an error, never a panic.
 //!
 //! What comes out, for the default scene (else the first, else every parentless node):
 //! - every triangle primitive of every mesh node, merged into one mesh. Static meshes have their node's
@@ -68,13 +69,13 @@ pub fn import(
             continue;
         }
         for primitive in mesh.primitives() {
-            if let Some((index, image)) =
-                base_color_texture(&document, &primitive, &buffers, base_dir, warnings)
-            {
+            let texture = primitive.material().pbr_metallic_roughness().base_color_texture();
+            if let Some(index) = texture.map(|info| info.texture().index()) {
                 match texture_used {
                     None => {
                         texture_used = Some(index);
-                        builder.mesh.base_color_texture = Some(image);
+                        builder.mesh.base_color_texture =
+                            decode_texture(&document, index, &buffers, base_dir, warnings);
                     }
                     Some(first) if first != index => warnings
                         .push(format!("primitives use several base colour textures; kept texture {first}")),
@@ -222,19 +223,18 @@ fn read_uri(uri: &str, base_dir: Option<&Path>) -> Result<Vec<u8>, String> {
     std::fs::read(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))
 }
 
-/// The decoded base-colour texture of a primitive's material, if it has one. A texture that cannot be
-/// read or decoded is left out with a warning: the geometry and rig are still usable.
-fn base_color_texture(
+/// Texture `index` decoded to RGBA8. A texture that cannot be read or decoded is left out with a warning:
+/// the geometry and rig are still usable.
+fn decode_texture(
     document: &Document,
-    primitive: &gltf::Primitive,
+    index: usize,
     buffers: &Buffers,
     base_dir: Option<&Path>,
     warnings: &mut Vec<String>,
-) -> Option<(usize, image::RgbaImage)> {
-    let texture = primitive.material().pbr_metallic_roughness().base_color_texture()?.texture();
+) -> Option<image::RgbaImage> {
     // The image's JSON is read directly: the document API panics on an image without a source.
     let json = document.as_json();
-    let image = json.images.get(json.textures.get(texture.index())?.source.value());
+    let image = json.images.get(json.textures.get(index)?.source.value());
     let bytes = match image.map(|i| (i.buffer_view, i.uri.as_deref())) {
         Some((Some(view), _)) => document
             .views()
@@ -245,9 +245,9 @@ fn base_color_texture(
         _ => Err("the image has neither a buffer view nor a URI".to_string()),
     };
     match bytes.and_then(|b| image::load_from_memory(&b).map_err(|e| e.to_string())) {
-        Ok(decoded) => Some((texture.index(), decoded.to_rgba8())),
+        Ok(decoded) => Some(decoded.to_rgba8()),
         Err(reason) => {
-            warnings.push(format!("left out base colour texture {}: {reason}", texture.index()));
+            warnings.push(format!("left out base colour texture {index}: {reason}"));
             None
         }
     }

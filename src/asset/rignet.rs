@@ -14,6 +14,9 @@ use std::collections::{HashMap, HashSet};
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
+/// A parsed `skin` record: line number, vertex, and (joint name, weight) pairs.
+type SkinLine<'a> = (usize, usize, Vec<(&'a str, f32)>);
+
 fn parse_error(line: usize, reason: impl Into<String>) -> AssetError {
     AssetError::Parse { format: "RigNet", line, reason: reason.into() }
 }
@@ -49,7 +52,7 @@ pub fn import(
     let mut index_of: HashMap<&str, usize> = HashMap::new();
     let mut root: Option<(usize, &str)> = None;
     let mut edges: Vec<(usize, &str, &str)> = Vec::new();
-    let mut skin_lines: Vec<(usize, usize, Vec<(&str, f32)>)> = Vec::new();
+    let mut skin_lines: Vec<SkinLine> = Vec::new();
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
         let fields: Vec<&str> = raw.split_whitespace().collect();
