@@ -5,6 +5,7 @@
 //! the validation steps print a skip notice, unless `RIGEL_REQUIRE_VALIDATOR=1` (set by `.ci/run`) makes
 //! them fail.
 
+use crate::cli::rigel;
 use glam::{Mat4, Vec3};
 use rigel::asset::{self, AssetError, ExportOptions, ImportOptions, RiggedAsset};
 use std::path::{Path, PathBuf};
@@ -21,10 +22,6 @@ fn data_dir() -> PathBuf {
     } else {
         above.to_path_buf()
     }
-}
-
-fn rigel() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_rigel"))
 }
 
 /// Every `.glb` in the shared data, sorted, with its manifest row.
