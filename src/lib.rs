@@ -6,5 +6,5 @@
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
-pub mod rig;
 pub mod geometry;
+pub mod rig;

@@ -4,7 +4,9 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod eval;
 mod info;
+mod skin;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -21,6 +23,10 @@ struct Cli {
 enum Command {
     /// Print the version, the instruction set in use and the thread count.
     Info(info::Args),
+    /// Bind a mesh to a skeleton with bone-heat skinning weights (skin-only mode).
+    Skin(skin::Args),
+    /// Compare predicted rigs with reference rigs (skeleton, skinning and mesh metrics).
+    Eval(eval::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -36,6 +42,8 @@ pub fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Info(args) => info::run(args),
+        Command::Skin(args) => skin::run(args),
+        Command::Eval(args) => eval::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

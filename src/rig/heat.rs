@@ -23,6 +23,7 @@
 
 use super::sparse::{conjugate_gradient, CsrMatrix};
 use crate::asset::{Influence, Mesh, Skeleton, Skin};
+use crate::geometry::Bvh;
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -33,6 +34,13 @@ pub const MAX_COTANGENT: f64 = 1e3;
 pub trait Visibility: Sync {
     /// True when the open segment from `from` to `to` crosses no surface.
     fn segment_is_clear(&self, from: Vec3, to: Vec3) -> bool;
+}
+
+/// The mesh's own BVH: a segment is clear when no triangle meets it.
+impl Visibility for Bvh {
+    fn segment_is_clear(&self, from: Vec3, to: Vec3) -> bool {
+        !self.ray_any_hit(from, to - from, 1.0)
+    }
 }
 
 /// Visibility that ignores occlusion: plain nearest-bone heat (for tests and for point-like meshes).

@@ -18,11 +18,16 @@
 //! - Different skeletons ([`align_weights_ot`]): the exact optimal transport plan T between uniform
 //!   measures on the predicted and reference skin carriers (joint positions), cost the Euclidean distance;
 //!   the predicted weights become W_pred * M with M = |A| T, whose rows still sum to 1 (rigging.md 1.10).
+//! - Weight transfer ([`transfer_weights`]): when meshes differ, weights at reference points come from the
+//!   closest point of the other mesh's surface, blending its triangle's corner weights barycentrically.
 //! - Labels ([`label_accuracy`]): top-1 / top-3 accuracy of ranked predictions.
+//! - Meshes ([`mesh_distance`]): Chamfer distance (not squared, same convention as J2J) and F-score at a
+//!   threshold, from seeded surface samples on each mesh and exact point-to-surface distances (BVH).
 
 use super::assignment::{hungarian, uniform_transport};
 use super::tokenizer::MERGE_TOLERANCE;
-use crate::asset::{Skeleton, Skin};
+use crate::asset::{Mesh, Skeleton, Skin};
+use crate::geometry::{sample_surface, Bvh, GeometryError};
 use glam::Vec3;
 
 /// Bone sampling step (RigNet), in the longest-side-1 frame.
@@ -35,7 +40,7 @@ pub const INFLUENCE_THRESHOLD: f32 = 0.05;
 pub const KL_EPSILON: f64 = 1e-6;
 
 /// Why a metric cannot be computed.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, PartialEq, thiserror::Error)]
 pub enum MetricError {
     #[error("weights have shape {pred:?} and {gt:?}; they must match")]
     ShapeMismatch { pred: (usize, usize), gt: (usize, usize) },
@@ -43,6 +48,10 @@ pub enum MetricError {
     InfluenceOutOfRange { vertex: usize, joint: usize, joints: usize },
     #[error("{carriers} skin carriers for {joints} weight columns")]
     CarrierCount { carriers: usize, joints: usize },
+    #[error("{weights} weight rows for a mesh of {vertices} vertices")]
+    WeightRows { weights: usize, vertices: usize },
+    #[error(transparent)]
+    Geometry(#[from] GeometryError),
 }
 
 /// Joint positions and bones (parent, child) of a skeleton, the input of the skeleton distances.
@@ -310,6 +319,69 @@ pub fn align_weights_ot(
     Ok(OtAlignment { weights, w1: plan.cost })
 }
 
+/// Weights of `source` (rows = vertices of `source_mesh`) at each of `targets`, by the closest point on
+/// `source_mesh` (its BVH) and barycentric interpolation of the three corner rows.
+pub fn transfer_weights(
+    source_mesh: &Mesh,
+    source_bvh: &Bvh,
+    source: &DenseWeights,
+    targets: &[Vec3],
+) -> Result<DenseWeights, MetricError> {
+    if source.points != source_mesh.positions.len() {
+        return Err(MetricError::WeightRows {
+            weights: source.points,
+            vertices: source_mesh.positions.len(),
+        });
+    }
+    let mut out = DenseWeights::zeros(targets.len(), source.joints);
+    for (t, &p) in targets.iter().enumerate() {
+        let closest = source_bvh.closest_point(p);
+        let Some(tri) = source_mesh.triangles.get(closest.triangle as usize) else { continue };
+        let row = &mut out.values[t * source.joints..(t + 1) * source.joints];
+        for (&corner, b) in tri.iter().zip(closest.barycentric.to_array()) {
+            for (o, &w) in row.iter_mut().zip(source.row(corner as usize)) {
+                *o += b * w;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Surface distance between two meshes.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct MeshDistance {
+    pub chamfer: f64,
+    /// Fraction of samples on the prediction within the threshold of the reference surface.
+    pub precision: f64,
+    /// Fraction of samples on the reference within the threshold of the predicted surface.
+    pub recall: f64,
+    pub fscore: f64,
+}
+
+/// Chamfer distance and F-score at `threshold` between `pred` and `gt`, from `samples` seeded surface
+/// samples per mesh and exact distances to the other surface.
+pub fn mesh_distance(
+    pred: &Mesh,
+    gt: &Mesh,
+    samples: usize,
+    threshold: f32,
+    seed: u64,
+) -> Result<MeshDistance, MetricError> {
+    let pred_bvh = Bvh::build(&pred.positions, &pred.triangles)?;
+    let gt_bvh = Bvh::build(&gt.positions, &gt.triangles)?;
+    let on_pred = sample_surface(&pred.positions, &pred.triangles, samples, seed)?;
+    let on_gt = sample_surface(&gt.positions, &gt.triangles, samples, seed.wrapping_add(1))?;
+    let distances = |points: &[Vec3], bvh: &Bvh| -> Vec<f32> {
+        points.iter().map(|&p| bvh.closest_point(p).distance).collect()
+    };
+    let (to_gt, to_pred) = (distances(&on_pred.points, &gt_bvh), distances(&on_gt.points, &pred_bvh));
+    let mean = |d: &[f32]| d.iter().map(|&x| x as f64).sum::<f64>() / d.len().max(1) as f64;
+    let within = |d: &[f32]| d.iter().filter(|&&x| x <= threshold).count() as f64 / d.len().max(1) as f64;
+    let (precision, recall) = (within(&to_gt), within(&to_pred));
+    let fscore = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
+    Ok(MeshDistance { chamfer: 0.5 * (mean(&to_gt) + mean(&to_pred)), precision, recall, fscore })
+}
+
 /// Top-1 and top-3 accuracy: `ranked[j]` lists joint j's predicted labels, best first.
 pub fn label_accuracy(ranked: &[Vec<String>], truth: &[String]) -> (f64, f64) {
     let n = ranked.len().min(truth.len());
@@ -457,6 +529,40 @@ mod tests {
         let aligned = align_weights_ot(&pred3, &[Vec3::ZERO, Vec3::X * 0.5, Vec3::X], &gt_carriers).unwrap();
         assert!((aligned.weights.values.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert!(aligned.w1 > 0.0);
+    }
+
+    fn quad(offset: Vec3) -> Mesh {
+        let positions =
+            vec![Vec3::ZERO, Vec3::X, Vec3::X + Vec3::Y, Vec3::Y].into_iter().map(|p| p + offset).collect();
+        Mesh { positions, triangles: vec![[0, 1, 2], [0, 2, 3]], ..Default::default() }
+    }
+
+    #[test]
+    fn transferred_weights_interpolate_barycentrically() {
+        let mesh = quad(Vec3::ZERO);
+        let bvh = Bvh::build(&mesh.positions, &mesh.triangles).unwrap();
+        // Joint 0's weight is x, joint 1's is 1 - x: linear, so interpolation reproduces it exactly.
+        let source = weights(&[&[0.0, 1.0], &[1.0, 0.0], &[1.0, 0.0], &[0.0, 1.0]]);
+        let targets = [Vec3::new(0.25, 0.5, 0.1), Vec3::new(0.9, 0.2, -0.3), Vec3::new(2.0, 0.5, 0.0)];
+        let moved = transfer_weights(&mesh, &bvh, &source, &targets).unwrap();
+        for (t, expected) in [0.25f32, 0.9, 1.0].iter().enumerate() {
+            assert!(
+                (moved.row(t)[0] - expected).abs() < 1e-5
+                    && (moved.row(t)[1] - (1.0 - expected)).abs() < 1e-5
+            );
+        }
+    }
+
+    #[test]
+    fn mesh_distance_is_zero_for_identical_meshes_and_sees_a_shift() {
+        let a = quad(Vec3::ZERO);
+        let same = mesh_distance(&a, &a, 2000, 0.01, 7).unwrap();
+        assert!(same.chamfer < 1e-6 && same.fscore == 1.0, "{same:?}");
+        let shifted = mesh_distance(&quad(Vec3::Z * 0.02), &a, 2000, 0.01, 7).unwrap();
+        assert!((shifted.chamfer - 0.02).abs() < 1e-5 && shifted.fscore == 0.0, "{shifted:?}");
+        let ab = mesh_distance(&quad(Vec3::X * 0.5), &a, 2000, 0.01, 7).unwrap();
+        let ba = mesh_distance(&a, &quad(Vec3::X * 0.5), 2000, 0.01, 7).unwrap();
+        assert!((ab.precision - ba.recall).abs() < 0.05 && ab.chamfer > 0.0);
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! metric distance (J2J, J2B, B2B at a 0.005 bone-sampling step, joint matching at 0.05) are in this frame.
 
 pub mod assignment;
+pub mod evaluate;
 pub mod heat;
 pub mod metrics;
 pub mod sparse;

@@ -2,5 +2,5 @@
 
 mod assets;
 mod cli;
-mod rig;
 mod geometry;
+mod rig;

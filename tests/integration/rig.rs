@@ -24,3 +24,169 @@ fn skeleton_token_fuzz_corpus_replays() {
     }
     assert!(files >= 10, "corpus has {files} files");
 }
+
+use rigel::asset::{load, ImportOptions};
+use rigel::rig::evaluate::evaluate_asset;
+use rigel::rig::metrics::{skin_metrics, DenseWeights};
+use rigel::rig::tokenizer::{dequantise, quantise, Tokenizer};
+use std::process::Command;
+
+/// The shared rigged data: `../shared` beside the repository (CI), or two levels up from a worktree.
+fn real(path: &str) -> std::path::PathBuf {
+    let beside = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
+    let above = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
+    if beside.is_dir() { beside } else { above }.join(path)
+}
+
+fn real_assets() -> Vec<std::path::PathBuf> {
+    let manifest = std::fs::read_to_string(real("manifest.jsonl")).unwrap();
+    manifest
+        .lines()
+        .map(|l| real(serde_json::from_str::<serde_json::Value>(l).unwrap()["path"].as_str().unwrap()))
+        .collect()
+}
+
+/// Every real deform skeleton that is one tree tokenises, and decodes to its quantised self.
+#[test]
+fn real_skeletons_round_trip_through_the_tokenizer() {
+    let tokenizer = Tokenizer::new(128);
+    let options = ImportOptions { deform_only: true, ..ImportOptions::default() };
+    let (mut encoded, mut total) = (0, 0);
+    for path in real_assets() {
+        let mut asset = rigel::asset::load_with(&path, &options).unwrap().asset;
+        asset.normalize();
+        let skeleton = asset.skeleton.unwrap();
+        total += 1;
+        let Ok(tokens) = tokenizer.encode(&skeleton) else { continue };
+        encoded += 1;
+        let decoded = tokenizer.decode(&tokens.tokens).unwrap();
+        for (k, &j) in tokens.order.iter().enumerate() {
+            let p = skeleton.joints[j].rest_position;
+            let q = decoded.joints[k].rest_position;
+            assert_eq!(q.to_array(), [p.x, p.y, p.z].map(|c| dequantise(quantise(c))), "{}", path.display());
+        }
+    }
+    assert_eq!(total, 157);
+    assert!(encoded * 10 >= total * 9, "only {encoded} of {total} real skeletons are single trees");
+}
+
+fn rigel() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_rigel"))
+}
+
+/// A real asset against itself scores zero everywhere; with every joint moved it does not.
+#[test]
+fn evaluate_asset_is_zero_on_itself_and_sees_moved_joints() {
+    let gt = load(real("0ad/skeletal__Croc.glb")).unwrap();
+    let same = evaluate_asset(&gt, &gt);
+    for (name, value) in
+        [("j2j", same.j2j), ("j2b", same.j2b), ("b2b", same.b2b), ("l1", same.skin_l1), ("kl", same.skin_kl)]
+    {
+        assert_eq!(value, Some(0.0), "{name}");
+    }
+    assert_eq!((same.joint_iou, same.skin_precision, same.skin_recall), (Some(1.0), Some(1.0), Some(1.0)));
+    assert!(same.ot_w1.is_none() && !same.weights_transferred);
+    let mut moved = gt.clone();
+    let extent = {
+        let (lo, hi) = gt.bounds().unwrap();
+        (hi - lo).max_element()
+    };
+    for joint in &mut moved.skeleton.as_mut().unwrap().joints {
+        joint.rest_position.y += 0.01 * extent;
+    }
+    let d = evaluate_asset(&moved, &gt);
+    assert!((d.j2j.unwrap() - 1.0).abs() < 0.2, "{d:?}"); // every joint 0.01 away, nearest neighbours mostly themselves
+    assert!(d.ot_w1.unwrap() > 0.0 && d.skin_l1.unwrap() < 0.05, "{d:?}");
+}
+
+/// `rigel skin` re-skins a real asset with its own skeleton: valid weights on every vertex, close to the
+/// artist's weights on this simple rig.
+#[test]
+fn skin_cli_reskins_a_real_asset() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("croc.glb");
+    let src = real("0ad/skeletal__Croc.glb");
+    let status =
+        rigel().arg("skin").arg(&src).arg("--skeleton").arg(&src).arg("-o").arg(&out).status().unwrap();
+    assert!(status.success());
+    let (ours, theirs) = (load(&out).unwrap(), load(&src).unwrap());
+    let (a, b) = (&ours.skeleton.as_ref().unwrap().joints, &theirs.skeleton.as_ref().unwrap().joints);
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(b) {
+        assert!(x.name == y.name && x.parent == y.parent && x.rest_position.distance(y.rest_position) < 1e-4);
+    }
+    let joints = theirs.skeleton.as_ref().unwrap().joints.len();
+    let skin = ours.skin.as_ref().unwrap();
+    assert_eq!(skin.influences.len(), ours.mesh.positions.len());
+    for row in &skin.influences {
+        assert!(row.iter().all(|i| i.weight >= 0.0 && i.weight.is_finite()));
+        assert!((row.iter().map(|i| i.weight).sum::<f32>() - 1.0).abs() < 1e-5);
+    }
+    let m = skin_metrics(
+        &DenseWeights::from_skin(skin, joints).unwrap(),
+        &DenseWeights::from_skin(theirs.skin.as_ref().unwrap(), joints).unwrap(),
+    )
+    .unwrap();
+    assert!(m.l1_point < 0.8 && m.recall > 0.5, "{m:?}");
+    // Bad input: a missing mesh fails with a message and writes nothing.
+    let missing = dir.path().join("missing.glb");
+    let bad = dir.path().join("bad.glb");
+    let output =
+        rigel().arg("skin").arg(&missing).arg("--skeleton").arg(&src).arg("-o").arg(&bad).output().unwrap();
+    assert!(!output.status.success() && !bad.exists());
+    assert!(String::from_utf8_lossy(&output.stderr).starts_with("error:"));
+}
+
+/// `rigel eval` on a small real set: all zeros against itself, non-zero against a copy with moved joints,
+/// both methods side by side in one report; a missing prediction directory is an error.
+#[test]
+fn eval_cli_reports_zeros_on_itself_and_errors_on_a_perturbed_copy() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gt, moved) = (dir.path().join("gt"), dir.path().join("moved"));
+    std::fs::create_dir_all(gt.join("0ad")).unwrap();
+    std::fs::create_dir_all(moved.join("0ad")).unwrap();
+    let names = ["0ad/skeletal__Croc.glb", "0ad/skeletal__animal_tuna.glb"];
+    let mut manifest = String::new();
+    for (k, name) in names.iter().enumerate() {
+        std::fs::copy(real(name), gt.join(name)).unwrap();
+        let mut asset = load(real(name)).unwrap();
+        for joint in &mut asset.skeleton.as_mut().unwrap().joints {
+            joint.rest_position.x += 0.05;
+        }
+        rigel::asset::save(moved.join(name), &asset, &Default::default()).unwrap();
+        manifest
+            .push_str(&format!("{{\"path\": \"{name}\", \"category\": \"{}\"}}\n", ["quadruped", "fish"][k]));
+    }
+    std::fs::write(gt.join("manifest.jsonl"), manifest).unwrap();
+    let (json, md) = (dir.path().join("report.json"), dir.path().join("report.md"));
+    let output = rigel()
+        .args(["eval", "--pred"])
+        .arg(&gt)
+        .arg("--pred")
+        .arg(&moved)
+        .arg("--gt")
+        .arg(&gt)
+        .arg("--json")
+        .arg(&json)
+        .arg("--markdown")
+        .arg(&md)
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let (itself, perturbed) = (&report["methods"][0], &report["methods"][1]);
+    for key in ["j2j", "j2b", "b2b", "skin_l1", "skin_l2", "skin_kl"] {
+        assert_eq!(itself["mean"][key], 0.0, "{key}");
+    }
+    assert!(itself["mean"]["mesh_chamfer"].as_f64().unwrap() < 1e-6); // closest-point round-off only
+    for key in ["skin_precision", "skin_recall", "joint_iou"] {
+        assert_eq!(itself["mean"][key], 1.0, "{key}");
+    }
+    assert!(perturbed["mean"]["j2j"].as_f64().unwrap() > 0.5);
+    assert!(perturbed["mean"]["ot_w1"].as_f64().unwrap() > 0.0);
+    assert_eq!(perturbed["per_category"]["fish"]["assets"], 1);
+    let table = std::fs::read_to_string(&md).unwrap();
+    assert!(table.contains("| quadruped | 1 |") && table.contains("skeletal__animal_tuna.glb"));
+    let missing = rigel().args(["eval", "--pred", "/no/such/dir", "--gt"]).arg(&gt).output().unwrap();
+    assert!(!missing.status.success());
+}

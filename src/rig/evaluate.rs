@@ -1,0 +1,145 @@
+//! One prediction against one reference asset: every rig metric of [`super::metrics`], as `rigel eval`
+//! reports them (rigging.md section 1.12).
+//!
+//! Protocol:
+//! 1. Both assets are reduced to their deform skeletons (joints carrying weight and their connectors), then
+//!    moved into the frame of [`crate::rig`] by the reference's normalisation (the same map for both).
+//! 2. Skeleton: J2J / J2B / B2B (x100, merged at 0.0025, bones sampled every 0.005), Hungarian joint
+//!    precision / recall / IoU at [`JOINT_THRESHOLD`], joint and bone counts.
+//! 3. Skinning on the reference vertices. Weights of a prediction on a different mesh (other vertex count or
+//!    positions) are transferred first by closest surface point. When the deform skeletons differ (count or
+//!    positions beyond [`SAME_POSITION_TOLERANCE`]) the predicted weights are aligned by optimal transport
+//!    and `ot_w1` is its cost; otherwise columns correspond by index and `ot_w1` is absent.
+//! 4. Mesh: Chamfer distance and F-score at [`MESH_FSCORE_THRESHOLD`] from [`MESH_SAMPLES`] samples per mesh.
+//!
+//! Metrics that cannot be computed (no skeleton, no bones, no skin) are `None`, counted as failures.
+
+use super::metrics::{
+    align_weights_ot, match_joints, mesh_distance, skeleton_distances, skin_metrics, transfer_weights,
+    DenseWeights, SkeletonPoints, JOINT_THRESHOLD,
+};
+use crate::asset::RiggedAsset;
+use crate::geometry::Bvh;
+use glam::Vec3;
+
+/// Positions closer than this are "the same" when deciding whether meshes or skeletons coincide.
+pub const SAME_POSITION_TOLERANCE: f32 = 1e-5;
+/// Surface samples per mesh for the Chamfer distance and F-score.
+pub const MESH_SAMPLES: usize = 10_000;
+/// F-score distance threshold in the longest-side-1 frame (the paper leaves it open).
+pub const MESH_FSCORE_THRESHOLD: f32 = 0.01;
+
+/// Metrics of one asset; field names are the JSON report's keys.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct AssetMetrics {
+    pub j2j: Option<f64>,
+    pub j2b: Option<f64>,
+    pub b2b: Option<f64>,
+    pub joint_precision: Option<f64>,
+    pub joint_recall: Option<f64>,
+    pub joint_iou: Option<f64>,
+    pub pred_joints: usize,
+    pub gt_joints: usize,
+    pub pred_bones: usize,
+    pub gt_bones: usize,
+    /// Mean over points of the summed |p - g| over joints.
+    pub skin_l1: Option<f64>,
+    /// Mean over point x joint entries of |p - g|.
+    pub skin_l1_element: Option<f64>,
+    /// Mean over points of the Euclidean norm of p - g.
+    pub skin_l2: Option<f64>,
+    /// Mean over point x joint entries of (p - g)^2.
+    pub skin_l2_element: Option<f64>,
+    pub skin_kl: Option<f64>,
+    pub skin_precision: Option<f64>,
+    pub skin_recall: Option<f64>,
+    /// Mean distance between the skin-weighted joint centroids of each vertex (no correspondence needed).
+    pub skin_centroid: Option<f64>,
+    /// W1 cost of the OT alignment, when the skeletons differ.
+    pub ot_w1: Option<f64>,
+    /// Whether predicted weights were moved onto the reference mesh by closest point.
+    pub weights_transferred: bool,
+    pub mesh_chamfer: Option<f64>,
+    pub mesh_fscore: Option<f64>,
+}
+
+fn same_positions(a: &[Vec3], b: &[Vec3]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.distance(*q) <= SAME_POSITION_TOLERANCE)
+}
+
+fn joint_positions(asset: &RiggedAsset) -> Vec<Vec3> {
+    asset.skeleton.iter().flat_map(|s| s.joints.iter().map(|j| j.rest_position)).collect()
+}
+
+/// Weighted joint centroid of every row.
+fn centroids(weights: &DenseWeights, joints: &[Vec3]) -> Vec<Vec3> {
+    (0..weights.points).map(|p| weights.row(p).iter().zip(joints).map(|(&w, &j)| j * w).sum()).collect()
+}
+
+/// Evaluates `pred` against `gt` (both in their import space) by the protocol in the module docs.
+pub fn evaluate_asset(pred: &RiggedAsset, gt: &RiggedAsset) -> AssetMetrics {
+    let mut gt = gt.deform_skeleton();
+    let mut pred = pred.deform_skeleton();
+    let frame = gt.normalize();
+    pred.transform(frame);
+    let mut out = AssetMetrics::default();
+
+    let gt_points = gt.skeleton.as_ref().map(SkeletonPoints::from_skeleton).unwrap_or_default();
+    let pred_points = pred.skeleton.as_ref().map(SkeletonPoints::from_skeleton).unwrap_or_default();
+    (out.pred_joints, out.gt_joints) = (pred_points.joints.len(), gt_points.joints.len());
+    (out.pred_bones, out.gt_bones) = (pred_points.bones.len(), gt_points.bones.len());
+    if let Some(d) = skeleton_distances(&pred_points, &gt_points) {
+        (out.j2j, out.j2b, out.b2b) = (Some(d.j2j), Some(d.j2b), Some(d.b2b));
+    }
+    if !pred_points.joints.is_empty() && !gt_points.joints.is_empty() {
+        let m = match_joints(&pred_points.joints, &gt_points.joints, JOINT_THRESHOLD);
+        (out.joint_precision, out.joint_recall, out.joint_iou) =
+            (Some(m.precision), Some(m.recall), Some(m.iou));
+    }
+
+    if let Ok(d) = mesh_distance(&pred.mesh, &gt.mesh, MESH_SAMPLES, MESH_FSCORE_THRESHOLD, 0) {
+        (out.mesh_chamfer, out.mesh_fscore) = (Some(d.chamfer), Some(d.fscore));
+    }
+
+    let (Some(pred_skin), Some(gt_skin)) = (&pred.skin, &gt.skin) else { return out };
+    let Ok(gt_weights) = DenseWeights::from_skin(gt_skin, gt_points.joints.len()) else { return out };
+    let Ok(mut pred_weights) = DenseWeights::from_skin(pred_skin, pred_points.joints.len()) else {
+        return out;
+    };
+    if gt_weights.points != gt.mesh.positions.len() || pred_weights.points != pred.mesh.positions.len() {
+        return out;
+    }
+    if !same_positions(&pred.mesh.positions, &gt.mesh.positions) {
+        let Ok(bvh) = Bvh::build(&pred.mesh.positions, &pred.mesh.triangles) else { return out };
+        match transfer_weights(&pred.mesh, &bvh, &pred_weights, &gt.mesh.positions) {
+            Ok(moved) => pred_weights = moved,
+            Err(_) => return out,
+        }
+        out.weights_transferred = true;
+    }
+    let (pred_joints, gt_joints) = (joint_positions(&pred), joint_positions(&gt));
+    let pred_centroids = centroids(&pred_weights, &pred_joints);
+    let gt_centroids = centroids(&gt_weights, &gt_joints);
+    let n = gt_centroids.len().max(1) as f64;
+    out.skin_centroid =
+        Some(pred_centroids.iter().zip(&gt_centroids).map(|(p, g)| p.distance(*g) as f64).sum::<f64>() / n);
+    if !same_positions(&pred_joints, &gt_joints) {
+        match align_weights_ot(&pred_weights, &pred_joints, &gt_joints) {
+            Ok(aligned) => {
+                pred_weights = aligned.weights;
+                out.ot_w1 = Some(aligned.w1);
+            }
+            Err(_) => return out,
+        }
+    }
+    if let Ok(s) = skin_metrics(&pred_weights, &gt_weights) {
+        out.skin_l1 = Some(s.l1_point);
+        out.skin_l1_element = Some(s.l1_element);
+        out.skin_l2 = Some(s.l2_point);
+        out.skin_l2_element = Some(s.l2_element);
+        out.skin_kl = Some(s.kl);
+        out.skin_precision = Some(s.precision);
+        out.skin_recall = Some(s.recall);
+    }
+    out
+}
