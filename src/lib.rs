@@ -8,3 +8,4 @@
 pub mod asset;
 pub mod geometry;
 pub mod rig;
+pub mod synth;

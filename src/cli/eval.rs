@@ -228,10 +228,10 @@ pub fn run(args: Args) -> CliResult {
         }
     }
 
-    println!("{:<40} {}", "method", TABLE_KEYS.map(|k| format!("{k:>15}")).join(""));
+    println!("{:<40}{}", "method", TABLE_KEYS.map(|k| format!(" {k:>15}")).join(""));
     for (name, mean, errors, _) in &summary_rows {
-        let cells: String = TABLE_KEYS.iter().map(|k| format!("{:>15}", cell(&mean[*k]))).collect();
-        println!("{name:<40} {cells}");
+        let cells: String = TABLE_KEYS.iter().map(|k| format!(" {:>15}", cell(&mean[*k]))).collect();
+        println!("{name:<40}{cells}");
         if *errors > 0 {
             println!("  ({errors} assets could not be read; see the JSON report)");
         }

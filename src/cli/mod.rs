@@ -7,6 +7,7 @@ use std::process::ExitCode;
 mod eval;
 mod info;
 mod skin;
+mod synth;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -27,6 +28,8 @@ enum Command {
     Skin(skin::Args),
     /// Compare predicted rigs with reference rigs (skeleton, skinning and mesh metrics).
     Eval(eval::Args),
+    /// Generate procedural rigged creatures (GLB + manifest.jsonl) for training.
+    Synth(synth::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -44,6 +47,7 @@ pub fn main() -> ExitCode {
         Command::Info(args) => info::run(args),
         Command::Skin(args) => skin::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Synth(args) => synth::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -2,21 +2,23 @@
 //! reports them (rigging.md section 1.12).
 //!
 //! Protocol:
-//! 1. Both assets are reduced to their deform skeletons (joints carrying weight and their connectors), then
-//!    moved into the frame of [`crate::rig`] by the reference's normalisation (the same map for both).
+//! 1. Both assets are moved into the frame of [`crate::rig`] by the reference's normalisation (the same map
+//!    for both) and reduced to their deform skeletons (joints carrying weight and their connectors).
 //! 2. Skeleton: J2J / J2B / B2B (x100, merged at 0.0025, bones sampled every 0.005), Hungarian joint
 //!    precision / recall / IoU at [`JOINT_THRESHOLD`], joint and bone counts.
 //! 3. Skinning on the reference vertices. Weights of a prediction on a different mesh (other vertex count or
-//!    positions) are transferred first by closest surface point. When the deform skeletons differ (count or
-//!    positions beyond [`SAME_POSITION_TOLERANCE`]) the predicted weights are aligned by optimal transport
-//!    and `ot_w1` is its cost; otherwise columns correspond by index and `ot_w1` is absent.
+//!    positions) are transferred first by closest surface point. When the two full skeletons coincide (count
+//!    and positions within [`SAME_POSITION_TOLERANCE`], e.g. a re-skin of the reference rig) columns
+//!    correspond by index, over the reference's deform joints plus any joint the prediction weights, and
+//!    `ot_w1` is absent. Otherwise the predicted deform weights are aligned to the reference deform joints
+//!    by optimal transport and `ot_w1` is its cost.
 //! 4. Mesh: Chamfer distance and F-score at [`MESH_FSCORE_THRESHOLD`] from [`MESH_SAMPLES`] samples per mesh.
 //!
 //! Metrics that cannot be computed (no skeleton, no bones, no skin) are `None`, counted as failures.
 
 use super::metrics::{
     align_weights_ot, match_joints, mesh_distance, skeleton_distances, skin_metrics, transfer_weights,
-    DenseWeights, SkeletonPoints, JOINT_THRESHOLD,
+    DenseWeights, SkeletonPoints, SkinMetrics, JOINT_THRESHOLD,
 };
 use crate::asset::RiggedAsset;
 use crate::geometry::Bvh;
@@ -78,10 +80,12 @@ fn centroids(weights: &DenseWeights, joints: &[Vec3]) -> Vec<Vec3> {
 
 /// Evaluates `pred` against `gt` (both in their import space) by the protocol in the module docs.
 pub fn evaluate_asset(pred: &RiggedAsset, gt: &RiggedAsset) -> AssetMetrics {
-    let mut gt = gt.deform_skeleton();
-    let mut pred = pred.deform_skeleton();
-    let frame = gt.normalize();
-    pred.transform(frame);
+    let (mut gt_full, mut pred_full) = (gt.clone(), pred.clone());
+    let frame = gt_full.normalize();
+    pred_full.transform(frame);
+    let same_skeleton = pred_full.skeleton.is_some()
+        && same_positions(&joint_positions(&pred_full), &joint_positions(&gt_full));
+    let (gt, pred) = (gt_full.deform_skeleton(), pred_full.deform_skeleton());
     let mut out = AssetMetrics::default();
 
     let gt_points = gt.skeleton.as_ref().map(SkeletonPoints::from_skeleton).unwrap_or_default();
@@ -96,50 +100,74 @@ pub fn evaluate_asset(pred: &RiggedAsset, gt: &RiggedAsset) -> AssetMetrics {
         (out.joint_precision, out.joint_recall, out.joint_iou) =
             (Some(m.precision), Some(m.recall), Some(m.iou));
     }
-
     if let Ok(d) = mesh_distance(&pred.mesh, &gt.mesh, MESH_SAMPLES, MESH_FSCORE_THRESHOLD, 0) {
         (out.mesh_chamfer, out.mesh_fscore) = (Some(d.chamfer), Some(d.fscore));
     }
+    if let Some(skin) = skin_comparison(&pred_full, &gt_full, &pred, &gt, same_skeleton) {
+        out.skin_l1 = Some(skin.metrics.l1_point);
+        out.skin_l1_element = Some(skin.metrics.l1_element);
+        out.skin_l2 = Some(skin.metrics.l2_point);
+        out.skin_l2_element = Some(skin.metrics.l2_element);
+        out.skin_kl = Some(skin.metrics.kl);
+        out.skin_precision = Some(skin.metrics.precision);
+        out.skin_recall = Some(skin.metrics.recall);
+        out.skin_centroid = Some(skin.centroid);
+        out.ot_w1 = skin.ot_w1;
+        out.weights_transferred = skin.transferred;
+    }
+    out
+}
 
-    let (Some(pred_skin), Some(gt_skin)) = (&pred.skin, &gt.skin) else { return out };
-    let Ok(gt_weights) = DenseWeights::from_skin(gt_skin, gt_points.joints.len()) else { return out };
-    let Ok(mut pred_weights) = DenseWeights::from_skin(pred_skin, pred_points.joints.len()) else {
-        return out;
-    };
+struct SkinComparison {
+    metrics: SkinMetrics,
+    centroid: f64,
+    ot_w1: Option<f64>,
+    transferred: bool,
+}
+
+/// Step 3 of the protocol; `None` when either side has no usable skin.
+fn skin_comparison(
+    pred_full: &RiggedAsset,
+    gt_full: &RiggedAsset,
+    pred: &RiggedAsset,
+    gt: &RiggedAsset,
+    same_skeleton: bool,
+) -> Option<SkinComparison> {
+    // Columns and their carriers: full-skeleton indices when the rigs coincide, else each deform skeleton.
+    let (pred_source, gt_source) = if same_skeleton { (pred_full, gt_full) } else { (pred, gt) };
+    let gt_joints_all = joint_positions(gt_source);
+    let pred_joints_all = joint_positions(pred_source);
+    let mut pred_weights = DenseWeights::from_skin(pred_source.skin.as_ref()?, pred_joints_all.len()).ok()?;
+    let mut gt_weights = DenseWeights::from_skin(gt_source.skin.as_ref()?, gt_joints_all.len()).ok()?;
     if gt_weights.points != gt.mesh.positions.len() || pred_weights.points != pred.mesh.positions.len() {
-        return out;
+        return None;
     }
-    if !same_positions(&pred.mesh.positions, &gt.mesh.positions) {
-        let Ok(bvh) = Bvh::build(&pred.mesh.positions, &pred.mesh.triangles) else { return out };
-        match transfer_weights(&pred.mesh, &bvh, &pred_weights, &gt.mesh.positions) {
-            Ok(moved) => pred_weights = moved,
-            Err(_) => return out,
-        }
-        out.weights_transferred = true;
+    let (mut pred_joints, mut gt_joints) = (pred_joints_all, gt_joints_all);
+    if same_skeleton {
+        let (gt_used, pred_used) = (gt_full.deform_joints(), pred_full.weighted_joints());
+        let columns: Vec<usize> =
+            (0..gt_joints.len()).filter(|&j| gt_used.contains(&j) || pred_used[j]).collect();
+        pred_weights = pred_weights.select_columns(&columns);
+        gt_weights = gt_weights.select_columns(&columns);
+        gt_joints = columns.iter().map(|&j| gt_joints[j]).collect();
+        pred_joints = gt_joints.clone();
     }
-    let (pred_joints, gt_joints) = (joint_positions(&pred), joint_positions(&gt));
+    let transferred = !same_positions(&pred.mesh.positions, &gt.mesh.positions);
+    if transferred {
+        let bvh = Bvh::build(&pred.mesh.positions, &pred.mesh.triangles).ok()?;
+        pred_weights = transfer_weights(&pred.mesh, &bvh, &pred_weights, &gt.mesh.positions).ok()?;
+    }
     let pred_centroids = centroids(&pred_weights, &pred_joints);
     let gt_centroids = centroids(&gt_weights, &gt_joints);
     let n = gt_centroids.len().max(1) as f64;
-    out.skin_centroid =
-        Some(pred_centroids.iter().zip(&gt_centroids).map(|(p, g)| p.distance(*g) as f64).sum::<f64>() / n);
-    if !same_positions(&pred_joints, &gt_joints) {
-        match align_weights_ot(&pred_weights, &pred_joints, &gt_joints) {
-            Ok(aligned) => {
-                pred_weights = aligned.weights;
-                out.ot_w1 = Some(aligned.w1);
-            }
-            Err(_) => return out,
-        }
+    let centroid =
+        pred_centroids.iter().zip(&gt_centroids).map(|(p, g)| p.distance(*g) as f64).sum::<f64>() / n;
+    let mut ot_w1 = None;
+    if !same_skeleton {
+        let aligned = align_weights_ot(&pred_weights, &pred_joints, &gt_joints).ok()?;
+        pred_weights = aligned.weights;
+        ot_w1 = Some(aligned.w1);
     }
-    if let Ok(s) = skin_metrics(&pred_weights, &gt_weights) {
-        out.skin_l1 = Some(s.l1_point);
-        out.skin_l1_element = Some(s.l1_element);
-        out.skin_l2 = Some(s.l2_point);
-        out.skin_l2_element = Some(s.l2_element);
-        out.skin_kl = Some(s.kl);
-        out.skin_precision = Some(s.precision);
-        out.skin_recall = Some(s.recall);
-    }
-    out
+    let metrics = skin_metrics(&pred_weights, &gt_weights).ok()?;
+    Some(SkinComparison { metrics, centroid, ot_w1, transferred })
 }

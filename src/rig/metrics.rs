@@ -100,9 +100,16 @@ impl SkeletonPoints {
     }
 
     /// RigNet's `sample_bone` for every bone: n = round(length / step), the n + 1 points at i / n of the
-    /// way from head to tail (a bone shorter than step / 2 gives its head only).
+    /// way from head to tail (a bone shorter than step / 2 gives its head only). A joint on no bone (an
+    /// isolated root of a forest) adds its own position, so that J2B(S, S) = 0 also for forests; RigNet's
+    /// trees never have one, so this does not change its numbers.
     pub fn bone_samples(&self) -> Vec<Vec3> {
-        let mut samples = Vec::new();
+        let mut on_bone = vec![false; self.joints.len()];
+        for &[a, b] in &self.bones {
+            (on_bone[a], on_bone[b]) = (true, true);
+        }
+        let mut samples: Vec<Vec3> =
+            (0..self.joints.len()).filter(|&j| !on_bone[j]).map(|j| self.joints[j]).collect();
         for &[head, tail] in &self.bones {
             let (p, c) = (self.joints[head], self.joints[tail]);
             let n = (p.distance(c) / BONE_STEP).round() as usize;
@@ -143,7 +150,7 @@ pub struct SkeletonDistances {
 }
 
 /// Skeleton distances after merging both sides within [`MERGE_TOLERANCE`]; `None` when either side has
-/// no joints or no bones (a failure case, to be counted as such).
+/// no joints (a failure case, to be counted as such).
 pub fn skeleton_distances(pred: &SkeletonPoints, gt: &SkeletonPoints) -> Option<SkeletonDistances> {
     let (pred, gt) = (pred.merged(MERGE_TOLERANCE), gt.merged(MERGE_TOLERANCE));
     let (pred_samples, gt_samples) = (pred.bone_samples(), gt.bone_samples());
