@@ -1,7 +1,8 @@
 //! glTF 2.0 / GLB import into a [`RiggedAsset`].
 //!
-//! The gltf crate parses and validates the JSON document (indices in range); the GLB container, buffers and
-//! accessor data are read by this crate's bounds-checked code ([`super::container`], [`super::accessor`]).
+//! The gltf crate parses the JSON into typed structs; every reference the import follows is checked here
+//! first ([`check_references`]), and the GLB container, buffers and accessor data are read by this crate's
+//! bounds-checked code ([`super::container`], [`super::accessor`]), so bad input is an error, never a panic.
 //!
 //! What comes out, for the default scene (else the first, else every parentless node):
 //! - every triangle primitive of every mesh node, merged into one mesh. Static meshes have their node's
@@ -11,6 +12,7 @@
 //!   with the most joints wins (with a warning) and meshes bound to the others are left out. Joint `k`'s rest
 //!   frame is the inverse of its inverse bind matrix (its global node transform when the skin has none);
 //!   its parent is the nearest ancestor node that is also a joint.
+//! - the base-colour texture of the first textured material (PNG or JPEG), decoded to RGBA8.
 //! - the skin from JOINTS_n / WEIGHTS_n (all sets). Static meshes in a rigged scene are bound rigidly to
 //!   their nearest ancestor joint, or to the first root joint (with a warning).
 
@@ -40,17 +42,25 @@ pub fn import(
     };
     let root: gltf::json::Root = gltf::json::deserialize::from_slice(json)
         .map_err(|e| AssetError::InvalidGltf(format!("JSON: {e}")))?;
-    let document = Document::from_json(root).map_err(|e| AssetError::InvalidGltf(describe_gltf_error(e)))?;
+    check_references(&root)?;
+    let document = Document::from_json_without_validation(root);
     if let Some(ext) = document.extensions_required().next() {
         return Err(AssetError::InvalidGltf(format!("requires the unsupported extension {ext}")));
     }
     let buffers = load_buffers(&document, bin, base_dir)?;
     let nodes = NodeGraph::new(&document)?;
     let scene_nodes = nodes.scene_nodes(&document)?;
-    let rig = Rig::build(&document, &nodes, &scene_nodes, &buffers, warnings)?;
+    let gltf_nodes: Vec<gltf::Node> = document.nodes().collect();
+    let gltf_skins: Vec<gltf::Skin> = document.skins().collect();
+    // Joint node indices per skin, from the JSON (the document API's joint iterator is linear per joint).
+    let joint_nodes_of_skin: Vec<Vec<usize>> =
+        document.as_json().skins.iter().map(|s| s.joints.iter().map(|j| j.value()).collect()).collect();
+    let rig =
+        Rig::build(&gltf_nodes, &gltf_skins, &joint_nodes_of_skin, &nodes, &scene_nodes, &buffers, warnings)?;
     let mut builder = MeshBuilder::default();
+    let mut texture_used = None;
     for &node_index in &scene_nodes {
-        let Some(node) = document.nodes().nth(node_index) else { continue };
+        let node = &gltf_nodes[node_index];
         let Some(mesh) = node.mesh() else { continue };
         let skin = node.skin().map(|s| s.index());
         if let Some(s) = skin.filter(|s| !rig.as_ref().is_some_and(|r| r.skins.contains(s))) {
@@ -59,6 +69,19 @@ pub fn import(
             continue;
         }
         for primitive in mesh.primitives() {
+            let texture = primitive.material().pbr_metallic_roughness().base_color_texture();
+            if let Some(index) = texture.map(|info| info.texture().index()) {
+                match texture_used {
+                    None => {
+                        texture_used = Some(index);
+                        builder.mesh.base_color_texture =
+                            decode_texture(&document, index, &buffers, base_dir, warnings);
+                    }
+                    Some(first) if first != index => warnings
+                        .push(format!("primitives use several base colour textures; kept texture {first}")),
+                    Some(_) => {}
+                }
+            }
             builder.add_primitive(
                 &primitive,
                 node_index,
@@ -76,14 +99,85 @@ pub fn import(
     Ok(asset)
 }
 
-fn describe_gltf_error(error: gltf::Error) -> String {
-    match error {
-        gltf::Error::Validation(errors) => {
-            let list: Vec<String> = errors.iter().take(5).map(|(path, e)| format!("{path}: {e}")).collect();
-            format!("{} validation error(s): {}", errors.len(), list.join("; "))
+/// Checks every reference and enum the import reads, so the gltf crate's document API (which unwraps
+/// them) cannot panic. The crate's own validation is not used: it indexes unchecked references itself.
+fn check_references(root: &gltf::json::Root) -> Result<(), AssetError> {
+    use gltf::json::validation::Checked;
+    let check = |what: &str, index: usize, len: usize, at: String| {
+        if index < len {
+            Ok(())
+        } else {
+            Err(AssetError::InvalidGltf(format!("{at} refers to {what} {index}, but there are {len}")))
         }
-        other => other.to_string(),
+    };
+    let invalid = |at: String| Err(AssetError::InvalidGltf(format!("{at} has an invalid value")));
+    if let Some(scene) = root.scene {
+        check("scene", scene.value(), root.scenes.len(), "the default scene".into())?;
     }
+    for (s, scene) in root.scenes.iter().enumerate() {
+        for n in &scene.nodes {
+            check("node", n.value(), root.nodes.len(), format!("scene {s}"))?;
+        }
+    }
+    for (n, node) in root.nodes.iter().enumerate() {
+        for c in node.children.iter().flatten() {
+            check("node", c.value(), root.nodes.len(), format!("node {n} children"))?;
+        }
+        if let Some(mesh) = node.mesh {
+            check("mesh", mesh.value(), root.meshes.len(), format!("node {n}"))?;
+        }
+        if let Some(skin) = node.skin {
+            check("skin", skin.value(), root.skins.len(), format!("node {n}"))?;
+        }
+    }
+    for (s, skin) in root.skins.iter().enumerate() {
+        for j in &skin.joints {
+            check("node", j.value(), root.nodes.len(), format!("skin {s} joints"))?;
+        }
+        if let Some(ibm) = skin.inverse_bind_matrices {
+            check("accessor", ibm.value(), root.accessors.len(), format!("skin {s}"))?;
+        }
+    }
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let at = || format!("mesh {m} primitive {p}");
+            for accessor in primitive.attributes.values().chain(primitive.indices.iter()) {
+                check("accessor", accessor.value(), root.accessors.len(), at())?;
+            }
+            if let Some(material) = primitive.material {
+                check("material", material.value(), root.materials.len(), at())?;
+            }
+            if matches!(primitive.mode, Checked::Invalid) {
+                return invalid(format!("{} mode", at()));
+            }
+        }
+    }
+    for (m, material) in root.materials.iter().enumerate() {
+        if let Some(info) = &material.pbr_metallic_roughness.base_color_texture {
+            check("texture", info.index.value(), root.textures.len(), format!("material {m}"))?;
+        }
+    }
+    for (a, accessor) in root.accessors.iter().enumerate() {
+        let at = || format!("accessor {a}");
+        if matches!(accessor.component_type, Checked::Invalid) || matches!(accessor.type_, Checked::Invalid) {
+            return invalid(format!("{} componentType or type", at()));
+        }
+        let views = accessor.buffer_view.iter().copied().chain(
+            accessor.sparse.iter().flat_map(|sparse| [sparse.indices.buffer_view, sparse.values.buffer_view]),
+        );
+        for view in views {
+            check("buffer view", view.value(), root.buffer_views.len(), at())?;
+        }
+        if let Some(sparse) = &accessor.sparse {
+            if matches!(sparse.indices.component_type, Checked::Invalid) {
+                return invalid(format!("{} sparse index componentType", at()));
+            }
+        }
+    }
+    for (v, view) in root.buffer_views.iter().enumerate() {
+        check("buffer", view.buffer.value(), root.buffers.len(), format!("buffer view {v}"))?;
+    }
+    Ok(())
 }
 
 fn load_buffers(
@@ -99,24 +193,7 @@ fn load_buffers(
             gltf::buffer::Source::Bin => {
                 bin.ok_or_else(|| missing("the file has no GLB BIN chunk".into()))?.to_vec()
             }
-            gltf::buffer::Source::Uri(uri) => match decode_data_uri(uri) {
-                Some(decoded) => decoded.map_err(missing)?,
-                None => {
-                    if uri.contains("://") {
-                        return Err(missing(format!("remote URI {uri} is not fetched")));
-                    }
-                    let Some(dir) = base_dir else {
-                        return Err(missing(format!(
-                            "external file {uri} cannot be resolved from bytes alone"
-                        )));
-                    };
-                    let relative =
-                        percent_decode(uri).ok_or_else(|| missing(format!("malformed URI {uri}")))?;
-                    let path = dir.join(relative);
-                    std::fs::read(&path)
-                        .map_err(|e| missing(format!("cannot read {}: {e}", path.display())))?
-                }
-            },
+            gltf::buffer::Source::Uri(uri) => read_uri(uri, base_dir).map_err(missing)?,
         };
         if bytes.len() < buffer.length() {
             return Err(missing(format!(
@@ -130,9 +207,57 @@ fn load_buffers(
     Ok(Buffers { data })
 }
 
-/// The node forest: parents and global (scene-space) transforms, checked to be acyclic strict trees.
+/// The bytes behind a buffer or image URI: a base64 data URI, or a file relative to `base_dir`.
+fn read_uri(uri: &str, base_dir: Option<&Path>) -> Result<Vec<u8>, String> {
+    if let Some(decoded) = decode_data_uri(uri) {
+        return decoded;
+    }
+    if uri.contains("://") {
+        return Err(format!("remote URI {uri} is not fetched"));
+    }
+    let Some(dir) = base_dir else {
+        return Err(format!("external file {uri} cannot be resolved from bytes alone"));
+    };
+    let relative = percent_decode(uri).ok_or_else(|| format!("malformed URI {uri}"))?;
+    let path = dir.join(relative);
+    std::fs::read(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))
+}
+
+/// Texture `index` decoded to RGBA8. A texture that cannot be read or decoded is left out with a warning:
+/// the geometry and rig are still usable.
+fn decode_texture(
+    document: &Document,
+    index: usize,
+    buffers: &Buffers,
+    base_dir: Option<&Path>,
+    warnings: &mut Vec<String>,
+) -> Option<image::RgbaImage> {
+    // The image's JSON is read directly: the document API panics on an image without a source.
+    let json = document.as_json();
+    let image = json.images.get(json.textures.get(index)?.source.value());
+    let bytes = match image.map(|i| (i.buffer_view, i.uri.as_deref())) {
+        Some((Some(view), _)) => document
+            .views()
+            .nth(view.value())
+            .and_then(|view| buffers.view(&view).map(<[u8]>::to_vec))
+            .ok_or_else(|| format!("buffer view {} is missing or runs past its buffer", view.value())),
+        Some((None, Some(uri))) => read_uri(uri, base_dir),
+        _ => Err("the image has neither a buffer view nor a URI".to_string()),
+    };
+    match bytes.and_then(|b| image::load_from_memory(&b).map_err(|e| e.to_string())) {
+        Ok(decoded) => Some(decoded.to_rgba8()),
+        Err(reason) => {
+            warnings.push(format!("left out base colour texture {index}: {reason}"));
+            None
+        }
+    }
+}
+
+/// The node forest: parents, children and global (scene-space) transforms, checked to be acyclic strict
+/// trees. Read from the JSON directly: the document API's child iterators are linear per child.
 struct NodeGraph {
     parent: Vec<Option<usize>>,
+    children: Vec<Vec<usize>>,
     global: Vec<Mat4>,
 }
 
@@ -141,6 +266,12 @@ impl NodeGraph {
         let count = document.nodes().len();
         let mut parent = vec![None; count];
         let mut local = Vec::with_capacity(count);
+        let children: Vec<Vec<usize>> = document
+            .as_json()
+            .nodes
+            .iter()
+            .map(|node| node.children.iter().flatten().map(|c| c.value()).collect())
+            .collect();
         for node in document.nodes() {
             let matrix = Mat4::from_cols_array_2d(&node.transform().matrix());
             if !matrix.is_finite() {
@@ -150,12 +281,9 @@ impl NodeGraph {
                 )));
             }
             local.push(matrix);
-            for child in node.children() {
-                if parent[child.index()].replace(node.index()).is_some() {
-                    return Err(AssetError::InvalidGltf(format!(
-                        "node {} has more than one parent",
-                        child.index()
-                    )));
+            for &child in &children[node.index()] {
+                if parent[child].replace(node.index()).is_some() {
+                    return Err(AssetError::InvalidGltf(format!("node {child} has more than one parent")));
                 }
             }
         }
@@ -178,7 +306,8 @@ impl NodeGraph {
                 }
             }
         }
-        Ok(NodeGraph { parent, global: global.into_iter().map(|m| m.unwrap_or(Mat4::IDENTITY)).collect() })
+        let global = global.into_iter().map(|m| m.unwrap_or(Mat4::IDENTITY)).collect();
+        Ok(NodeGraph { parent, children, global })
     }
 
     fn tree_root(&self, mut node: usize) -> usize {
@@ -197,13 +326,15 @@ impl NodeGraph {
         if let Some(&n) = roots.iter().find(|&&n| self.parent[n].is_some()) {
             return Err(AssetError::InvalidGltf(format!("scene root node {n} has a parent")));
         }
-        let children: Vec<Vec<usize>> =
-            document.nodes().map(|node| node.children().map(|c| c.index()).collect()).collect();
         let mut order = Vec::new();
+        let mut listed = vec![false; self.parent.len()];
         let mut stack: Vec<usize> = roots.into_iter().rev().collect();
         while let Some(n) = stack.pop() {
-            order.push(n);
-            stack.extend(children[n].iter().rev());
+            // A root listed twice in the scene is visited once.
+            if !std::mem::replace(&mut listed[n], true) {
+                order.push(n);
+                stack.extend(self.children[n].iter().rev());
+            }
         }
         Ok(order)
     }
@@ -221,7 +352,9 @@ struct Rig {
 
 impl Rig {
     fn build(
-        document: &Document,
+        gltf_nodes: &[gltf::Node],
+        gltf_skins: &[gltf::Skin],
+        joint_nodes_of_skin: &[Vec<usize>],
         nodes: &NodeGraph,
         scene_nodes: &[usize],
         buffers: &Buffers,
@@ -230,18 +363,15 @@ impl Rig {
         // Skins used by mesh nodes of the scene, grouped by the node tree holding their joints.
         let mut used: Vec<usize> = Vec::new();
         for &n in scene_nodes {
-            if let Some(node) = document.nodes().nth(n) {
-                if let (Some(_), Some(skin)) = (node.mesh(), node.skin()) {
-                    if !used.contains(&skin.index()) {
-                        used.push(skin.index());
-                    }
+            if let (Some(_), Some(skin)) = (gltf_nodes[n].mesh(), gltf_nodes[n].skin()) {
+                if !used.contains(&skin.index()) {
+                    used.push(skin.index());
                 }
             }
         }
         let mut groups: Vec<(usize, Vec<usize>)> = Vec::new(); // (tree root, skins)
         for &s in &used {
-            let Some(skin) = document.skins().nth(s) else { continue };
-            let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+            let joints = &joint_nodes_of_skin[s];
             let Some(&first) = joints.first() else {
                 return Err(AssetError::InvalidGltf(format!("skin {s} has no joints")));
             };
@@ -257,11 +387,8 @@ impl Rig {
             }
         }
         let joint_count = |skins: &[usize]| {
-            let mut all: Vec<usize> = skins
-                .iter()
-                .filter_map(|&s| document.skins().nth(s))
-                .flat_map(|s| s.joints().map(|j| j.index()))
-                .collect();
+            let mut all: Vec<usize> =
+                skins.iter().flat_map(|&s| joint_nodes_of_skin[s].iter().copied()).collect();
             all.sort_unstable();
             all.dedup();
             all.len()
@@ -285,9 +412,9 @@ impl Rig {
         let mut joint_of_node = HashMap::new();
         let mut skin_joints = HashMap::new();
         for &s in &skins {
-            let Some(skin) = document.skins().nth(s) else { continue };
-            let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
-            let inverse_binds = match skin.inverse_bind_matrices() {
+            let skin = &gltf_skins[s];
+            let joints = &joint_nodes_of_skin[s];
+            let binds = match skin.inverse_bind_matrices() {
                 Some(accessor) => {
                     if accessor.count() < joints.len() {
                         return Err(AssetError::InvalidAccessor {
@@ -303,13 +430,14 @@ impl Rig {
                     let mut matrices = Vec::with_capacity(joints.len());
                     for k in 0..joints.len() {
                         let m = Mat4::from_cols_slice(&values[16 * k..16 * k + 16]);
-                        if !m.is_finite() || m.determinant().abs() < 1e-12 {
+                        let bind = m.inverse();
+                        if !m.is_finite() || m.determinant() == 0.0 || !bind.is_finite() {
                             return Err(AssetError::InvalidAccessor {
                                 index: accessor.index(),
                                 reason: format!("inverse bind matrix {k} is not finite and invertible"),
                             });
                         }
-                        matrices.push(Some(m));
+                        matrices.push(Some(bind));
                     }
                     matrices
                 }
@@ -319,7 +447,7 @@ impl Rig {
             for (k, &node) in joints.iter().enumerate() {
                 let joint = *joint_of_node.entry(node).or_insert_with(|| {
                     joint_nodes.push(node);
-                    bind.push(inverse_binds[k].map_or(nodes.global[node], |m| m.inverse()));
+                    bind.push(binds[k].unwrap_or(nodes.global[node]));
                     joint_nodes.len() - 1
                 });
                 mapping.push(joint);
@@ -338,7 +466,7 @@ impl Rig {
                 up = nodes.parent[p];
             }
             let (_, rotation, translation) = bind[k].to_scale_rotation_translation();
-            let name = document.nodes().nth(node).and_then(|n| n.name()).unwrap_or_default();
+            let name = gltf_nodes[node].name().unwrap_or_default();
             skeleton.joints.push(Joint {
                 name: if name.is_empty() { format!("joint_{k}") } else { name.to_string() },
                 parent,

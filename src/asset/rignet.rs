@@ -14,6 +14,9 @@ use std::collections::{HashMap, HashSet};
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
+/// A parsed `skin` record: line number, vertex, and (joint name, weight) pairs.
+type SkinLine<'a> = (usize, usize, Vec<(&'a str, f32)>);
+
 fn parse_error(line: usize, reason: impl Into<String>) -> AssetError {
     AssetError::Parse { format: "RigNet", line, reason: reason.into() }
 }
@@ -23,6 +26,17 @@ pub fn obj_path_for(rig: &Path) -> PathBuf {
     let stem = rig.file_stem().and_then(|s| s.to_str()).unwrap_or("mesh");
     let stem = stem.strip_suffix("_rig").unwrap_or(stem);
     rig.with_file_name(format!("{stem}.obj"))
+}
+
+/// Reads an OBJ mesh and its RigNet rig text.
+pub fn import_pair(
+    obj_bytes: &[u8],
+    rig_bytes: &[u8],
+    limits: &Limits,
+    warnings: &mut Vec<String>,
+) -> Result<RiggedAsset, AssetError> {
+    let mesh = super::obj::import(obj_bytes, limits, warnings)?;
+    import(rig_bytes, mesh, limits, warnings)
 }
 
 /// Adds the rig in `bytes` to `mesh` (an unrigged asset read from the paired OBJ).
@@ -38,7 +52,7 @@ pub fn import(
     let mut index_of: HashMap<&str, usize> = HashMap::new();
     let mut root: Option<(usize, &str)> = None;
     let mut edges: Vec<(usize, &str, &str)> = Vec::new();
-    let mut skin_lines: Vec<(usize, usize, Vec<(&str, f32)>)> = Vec::new();
+    let mut skin_lines: Vec<SkinLine> = Vec::new();
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
         let fields: Vec<&str> = raw.split_whitespace().collect();

@@ -4,8 +4,11 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod asset_args;
+mod convert;
 mod eval;
 mod info;
+mod inspect;
 mod skin;
 mod synth;
 
@@ -30,6 +33,10 @@ enum Command {
     Eval(eval::Args),
     /// Generate procedural rigged creatures (GLB + manifest.jsonl) for training.
     Synth(synth::Args),
+    /// Print counts, the joint hierarchy, weight sanity and the deform-skeleton size of an asset file.
+    Inspect(inspect::Args),
+    /// Convert between .glb, .gltf, .obj and RigNet .txt through Rigel's data model.
+    Convert(convert::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -48,6 +55,8 @@ pub fn main() -> ExitCode {
         Command::Skin(args) => skin::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Synth(args) => synth::run(args),
+        Command::Inspect(args) => inspect::run(args),
+        Command::Convert(args) => convert::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
