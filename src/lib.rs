@@ -13,3 +13,5 @@ pub mod render;
 pub mod rig;
 pub mod rng;
 pub mod tensor;
+pub mod rig;
+pub mod synth;

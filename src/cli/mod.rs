@@ -7,10 +7,13 @@ use std::process::ExitCode;
 mod bench;
 mod asset_args;
 mod convert;
+mod eval;
 mod info;
 mod inspect;
 mod pose;
 mod render;
+mod skin;
+mod synth;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -29,6 +32,12 @@ enum Command {
     Info(info::Args),
     /// Time a kernel (gemm, attention, gathered-gemm, ...) on representative shapes: median and GFLOP/s.
     Bench(bench::Args),
+    /// Bind a mesh to a skeleton with bone-heat skinning weights (skin-only mode).
+    Skin(skin::Args),
+    /// Compare predicted rigs with reference rigs (skeleton, skinning and mesh metrics).
+    Eval(eval::Args),
+    /// Generate procedural rigged creatures (GLB + manifest.jsonl) for training.
+    Synth(synth::Args),
     /// Print counts, the joint hierarchy, weight sanity and the deform-skeleton size of an asset file.
     Inspect(inspect::Args),
     /// Convert between .glb, .gltf, .obj and RigNet .txt through Rigel's data model.
@@ -53,6 +62,9 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Info(args) => info::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Skin(args) => skin::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Synth(args) => synth::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Convert(args) => convert::run(args),
         Command::Render(args) => render::run(args),
