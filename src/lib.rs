@@ -12,4 +12,5 @@ pub mod optim;
 pub mod render;
 pub mod rig;
 pub mod rng;
+pub mod sparse;
 pub mod tensor;

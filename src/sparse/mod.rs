@@ -1,0 +1,46 @@
+//! Sparse voxel tensors and the ops of TRELLIS's sparse networks.
+//!
+//! Conventions (trellis.md §1, §3): a coordinate is `(b, x, y, z)` as `[i32; 4]`, every component in
+//! `0..=65535`; features are a `[N, C]` tensor whose row `i` belongs to coordinate `i`; rows of one batch
+//! item are contiguous and `layout[b]` is that item's row range. Coordinate sets are shared (`Arc`) and
+//! immutable, and carry their caches (voxel hash, kernel maps), so every layer on the same coordinates
+//! reuses one kernel map.
+//!
+//! - [`hash`]: the voxel hash, keyed by the exact packed coordinate.
+//! - [`tensor`]: [`SparseTensor`] and its coordinate set [`SparseCoords`].
+
+pub mod hash;
+pub mod tensor;
+
+pub use hash::VoxelHash;
+pub use tensor::{SparseCoords, SparseTensor};
+
+use crate::tensor::TensorError;
+
+/// A voxel coordinate `(batch, x, y, z)`.
+pub type Coord = [i32; 4];
+
+/// Errors of sparse-tensor construction and ops.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SparseError {
+    #[error("voxel coordinate {0:?} has a component outside 0..=65535")]
+    CoordOutOfRange(Coord),
+    #[error("voxel coordinate {coord:?} appears at rows {first} and {second}")]
+    DuplicateCoord { coord: Coord, first: usize, second: usize },
+    #[error("{0} voxels exceed the 32-bit row index")]
+    TooManyVoxels(usize),
+    #[error(
+        "row {row}: batch index {batch} breaks the contiguous ascending item order (batch size {batch_size})"
+    )]
+    BatchOrder { row: usize, batch: i32, batch_size: usize },
+    #[error("{op}: {detail}")]
+    Shape { op: &'static str, detail: String },
+    #[error(transparent)]
+    Tensor(#[from] TensorError),
+}
+
+pub type Result<T> = std::result::Result<T, SparseError>;
+
+pub(crate) fn shape_err<T>(op: &'static str, detail: impl Into<String>) -> Result<T> {
+    Err(SparseError::Shape { op, detail: detail.into() })
+}
