@@ -8,11 +8,29 @@
 //!
 //! - [`hash`]: the voxel hash, keyed by the exact packed coordinate.
 //! - [`tensor`]: [`SparseTensor`] and its coordinate set [`SparseCoords`].
+//! - [`kernel_map`]: cached rulebooks; [`conv`]: submanifold convolution (forward and backward).
+//! - [`spatial`]: downsample / upsample / subdivide; [`norm`]: per-item GroupNorm, per-voxel LayerNorm.
+//! - [`attention`]: swin-window and per-item partitions for the fused attention; [`serialize`]: z-order.
+//! - [`dense`]: channels-last dense Conv3d (k3 pad 1, k2 stride 2), 3D pixel shuffle, channel LayerNorm.
 
+pub mod attention;
+pub mod conv;
+pub mod dense;
 pub mod hash;
+pub mod kernel_map;
+pub mod norm;
+pub mod serialize;
+pub mod spatial;
 pub mod tensor;
+#[cfg(test)]
+mod tests;
 
+pub use attention::{full_self_attention, swin_shift, windowed_self_attention, Partition};
+pub use conv::{submanifold_conv, SparseConv3d};
 pub use hash::VoxelHash;
+pub use kernel_map::KernelMap;
+pub use norm::{sparse_group_norm, sparse_layer_norm};
+pub use spatial::{downsample, subdivide, upsample};
 pub use tensor::{SparseCoords, SparseTensor};
 
 use crate::tensor::TensorError;
@@ -35,6 +53,8 @@ pub enum SparseError {
     BatchOrder { row: usize, batch: i32, batch_size: usize },
     #[error("{op}: {detail}")]
     Shape { op: &'static str, detail: String },
+    #[error("upsample: the tensor's coordinates do not come from a downsample")]
+    NoDownsampleLink,
     #[error(transparent)]
     Tensor(#[from] TensorError),
 }

@@ -5,10 +5,13 @@
 //! ([`SparseTensor::with_feats`]) share the same `Arc<SparseCoords>`, so caches attached to it (kernel
 //! maps) are built once for a whole stack of layers.
 
+use std::collections::HashMap;
 use std::ops::Range;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 
 use super::hash::VoxelHash;
+use super::kernel_map::KernelMap;
 use super::{shape_err, Coord, Result, SparseError};
 use crate::tensor::Tensor;
 
@@ -18,6 +21,20 @@ pub struct SparseCoords {
     coords: Vec<Coord>,
     layout: Vec<Range<usize>>,
     hash: VoxelHash,
+    /// Kernel maps by kernel size, built on first use.
+    maps: Mutex<HashMap<usize, Arc<KernelMap>>>,
+    map_builds: AtomicUsize,
+    /// Set on the output of a downsample: how to get back to the finer coordinates.
+    link: Option<DownsampleLink>,
+}
+
+/// What a downsampled coordinate set remembers of its finer source.
+#[derive(Debug)]
+pub struct DownsampleLink {
+    pub fine: Arc<SparseCoords>,
+    pub factor: usize,
+    /// Row of each fine voxel's parent.
+    pub parent: Vec<u32>,
 }
 
 impl SparseCoords {
@@ -41,7 +58,28 @@ impl SparseCoords {
             layout[item] = coords.len()..coords.len();
         }
         let hash = VoxelHash::from_coords(&coords)?;
-        Ok(SparseCoords { coords, layout, hash })
+        Ok(SparseCoords {
+            coords,
+            layout,
+            hash,
+            maps: Mutex::default(),
+            map_builds: AtomicUsize::new(0),
+            link: None,
+        })
+    }
+
+    /// A coarse coordinate set produced by a downsample of `link.fine`.
+    pub(crate) fn with_link(
+        coords: Vec<Coord>,
+        batch_size: usize,
+        link: DownsampleLink,
+    ) -> Result<SparseCoords> {
+        Ok(SparseCoords { link: Some(link), ..SparseCoords::new(coords, batch_size)? })
+    }
+
+    /// The child -> parent link when these coordinates came from a downsample.
+    pub fn downsample_link(&self) -> Option<&DownsampleLink> {
+        self.link.as_ref()
     }
 
     pub fn coords(&self) -> &[Coord] {
@@ -67,6 +105,24 @@ impl SparseCoords {
 
     pub fn batch_size(&self) -> usize {
         self.layout.len()
+    }
+
+    /// The submanifold kernel map of `kernel` on these coordinates, built on the first request and
+    /// shared by every later one.
+    pub fn kernel_map(&self, kernel: usize) -> Result<Arc<KernelMap>> {
+        let mut maps = self.maps.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(map) = maps.get(&kernel) {
+            return Ok(Arc::clone(map));
+        }
+        let map = Arc::new(KernelMap::build(self, kernel)?);
+        self.map_builds.fetch_add(1, Ordering::Relaxed);
+        maps.insert(kernel, Arc::clone(&map));
+        Ok(map)
+    }
+
+    /// How many kernel maps have been built on this coordinate set (cache hits build none).
+    pub fn kernel_map_builds(&self) -> usize {
+        self.map_builds.load(Ordering::Relaxed)
     }
 
     /// Row offsets `[0, end of item 0, .., N]` (the segment offsets of per-item attention).

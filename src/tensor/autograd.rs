@@ -152,6 +152,33 @@ pub(crate) enum Op {
         axis: usize,
         index: IndexTensor,
     },
+    /// A fused op defined outside this module (sparse convolution, dense conv3d, ...).
+    Custom(Box<dyn CustomBackward>),
+}
+
+/// The backward of a fused op defined outside the tensor module: maps the gradient of its output to
+/// the gradients of its inputs (`None` for inputs that need none). It runs with recording off.
+pub trait CustomBackward: Send + Sync {
+    fn backward(&self, inputs: &[Tensor], grad: &Tensor) -> Result<Vec<Option<Tensor>>>;
+}
+
+impl Tensor {
+    /// Wraps the output `data` (row-major, `shape`) of a fused op and records `backward` as its node
+    /// when gradients are on and an input tracks them.
+    pub fn from_custom_op(
+        data: Vec<f32>,
+        shape: &[usize],
+        backward: impl CustomBackward + 'static,
+        inputs: Vec<Tensor>,
+    ) -> Result<Tensor> {
+        if data.len() != shape.iter().product::<usize>() {
+            return super::shape_err("from_custom_op", format!("{} values for shape {shape:?}", data.len()));
+        }
+        if !(is_grad_enabled() && inputs.iter().any(Tensor::tracks_grad)) {
+            return Ok(Tensor::from_parts(data, shape.to_vec()));
+        }
+        Ok(Tensor::record(data, shape.to_vec(), Op::Custom(Box::new(backward)), inputs))
+    }
 }
 
 /// A zero tensor of `shape` with `g` added at entries `[o, start + j, i]` of the `[outer, size, inner]`
@@ -311,6 +338,7 @@ impl Op {
                 let src_grad = need(1).then(|| g.gather(*axis as isize, index)).transpose()?;
                 Ok(vec![Some(g.clone()), src_grad])
             }
+            Op::Custom(op) => op.backward(inputs, g),
         }
     }
 }

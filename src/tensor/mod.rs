@@ -17,7 +17,7 @@
 
 pub mod autograd;
 #[cfg(test)]
-mod harness;
+pub(crate) mod harness;
 pub mod layout;
 #[cfg(test)]
 mod op_tests;

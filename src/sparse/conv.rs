@@ -1,0 +1,206 @@
+//! Submanifold sparse convolution (spconv `SubMConv3d`, trellis.md §3.2): output sites equal input
+//! sites and `y_p = b + Σ_δ W_δ x_{p+δ}` over the active neighbours `p + δ`, `δ ∈ {-r..r}^3`.
+//!
+//! Shapes: features `x: [N, C_in]`, weight `[k^3, C_in, C_out]` (one `C_in x C_out` matrix per offset of
+//! the kernel map's order, x-major), bias `[C_out]`, output `[N, C_out]` on the same coordinate set.
+//!
+//! Forward: the centre tap is one plain GEMM over all rows (`Y = X W_c`), then every other offset runs
+//! the kernels crate's gathered GEMM over its pairs (gather -> GEMM -> scatter-add), then the bias.
+//! Backward (the same map, transposed by mirroring the offset):
+//! `dX = dY W_cᵀ + Σ_δ scatter(gather(dY) W_δᵀ)`, `dW_δ = gather(X)ᵀ gather(dY)`, `db = Σ_rows dY`.
+//! Every sum runs in a fixed order over fixed chunks, so results are bit-identical for any thread count.
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use rigel_kernels::gathered::gathered_gemm;
+use rigel_kernels::gemm::{sgemm, Accum, MatMut, MatRef};
+use rigel_kernels::Par;
+
+use super::kernel_map::KernelMap;
+use super::{shape_err, Result, SparseTensor};
+use crate::nn::{child, Init, Module, Param};
+use crate::rng::Rng;
+use crate::tensor::autograd::CustomBackward;
+use crate::tensor::Tensor;
+
+/// Pairs per gathered block in the weight gradient (bounds the scratch to a few MiB).
+const WEIGHT_GRAD_CHUNK: usize = 8192;
+
+/// Submanifold convolution of `x` by `weight: [k^3, C_in, C_out]` (`k` odd) and an optional bias; the
+/// kernel map comes from (and is cached on) `x`'s coordinate set.
+pub fn submanifold_conv(x: &SparseTensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<SparseTensor> {
+    let taps = weight.shape().first().copied().unwrap_or(0);
+    let kernel = (1..=super::kernel_map::MAX_KERNEL).step_by(2).find(|k| k * k * k == taps);
+    let (Some(kernel), 3) = (kernel, weight.rank()) else {
+        return shape_err(
+            "submanifold_conv",
+            format!("weight {:?} is not [k^3, C_in, C_out]", weight.shape()),
+        );
+    };
+    let (c_in, c_out) = (weight.shape()[1], weight.shape()[2]);
+    if x.channels() != c_in {
+        return shape_err(
+            "submanifold_conv",
+            format!("features {:?} for weight {:?}", x.feats().shape(), weight.shape()),
+        );
+    }
+    if let Some(b) = bias {
+        if b.shape() != [c_out] {
+            return shape_err(
+                "submanifold_conv",
+                format!("bias {:?} for {c_out} output channels", b.shape()),
+            );
+        }
+    }
+    let map = x.coord_set().kernel_map(kernel)?;
+    let n = x.len();
+    let xv = x.feats().values();
+    let wv = weight.values();
+    let mut y = vec![0.0f32; n * c_out];
+    let centre = map.centre();
+    sgemm(
+        Accum::Replace,
+        MatRef::row_major(&xv, n, c_in),
+        MatRef::row_major(tap(&wv, centre, c_in, c_out), c_in, c_out),
+        MatMut::row_major(&mut y, n, c_out),
+        Par::Rayon,
+    );
+    for o in (0..map.taps()).filter(|&o| o != centre) {
+        gathered_gemm(&xv, c_in, tap(&wv, o, c_in, c_out), c_out, map.pairs(o), &mut y, Par::Rayon);
+    }
+    if let Some(b) = bias {
+        let bv = b.values();
+        y.chunks_exact_mut(c_out).for_each(|row| row.iter_mut().zip(bv.iter()).for_each(|(v, b)| *v += b));
+    }
+    let mut inputs = vec![x.feats().clone(), weight.clone()];
+    inputs.extend(bias.cloned());
+    let out = Tensor::from_custom_op(y, &[n, c_out], SubmConvBackward { map }, inputs)?;
+    x.with_feats(out)
+}
+
+/// Weight matrix of offset `o`.
+fn tap(w: &[f32], o: usize, c_in: usize, c_out: usize) -> &[f32] {
+    &w[o * c_in * c_out..][..c_in * c_out]
+}
+
+struct SubmConvBackward {
+    map: Arc<KernelMap>,
+}
+
+impl CustomBackward for SubmConvBackward {
+    fn backward(&self, inputs: &[Tensor], grad: &Tensor) -> crate::tensor::Result<Vec<Option<Tensor>>> {
+        let (x, weight) = (&inputs[0], &inputs[1]);
+        let (n, c_in, c_out) = (x.shape()[0], weight.shape()[1], weight.shape()[2]);
+        let map = &self.map;
+        let centre = map.centre();
+        let (xv, wv, gv) = (x.values(), weight.values(), grad.values());
+        let mut grads = Vec::with_capacity(inputs.len());
+
+        grads.push(x.tracks_grad().then(|| {
+            let mut dx = vec![0.0f32; n * c_in];
+            let w_c = MatRef::row_major(tap(&wv, centre, c_in, c_out), c_in, c_out).t();
+            sgemm(
+                Accum::Replace,
+                MatRef::row_major(&gv, n, c_out),
+                w_c,
+                MatMut::row_major(&mut dx, n, c_in),
+                Par::Rayon,
+            );
+            let mut w_t = vec![0.0f32; c_out * c_in];
+            for o in (0..map.taps()).filter(|&o| o != centre) {
+                transpose_into(tap(&wv, o, c_in, c_out), c_in, c_out, &mut w_t);
+                gathered_gemm(&gv, c_out, &w_t, c_in, map.transposed_pairs(o), &mut dx, Par::Rayon);
+            }
+            Tensor::from_vec(dx, &[n, c_in]).expect("dx has the input's shape")
+        }));
+
+        grads.push(weight.tracks_grad().then(|| {
+            let per_tap: Vec<Vec<f32>> = (0..map.taps())
+                .into_par_iter()
+                .map(|o| {
+                    let mut dw = vec![0.0f32; c_in * c_out];
+                    if o == centre {
+                        sgemm(
+                            Accum::Replace,
+                            MatRef::row_major(&xv, n, c_in).t(),
+                            MatRef::row_major(&gv, n, c_out),
+                            MatMut::row_major(&mut dw, c_in, c_out),
+                            Par::Seq,
+                        );
+                        return dw;
+                    }
+                    let (mut xs, mut gs) = (Vec::new(), Vec::new());
+                    for chunk in map.pairs(o).chunks(WEIGHT_GRAD_CHUNK) {
+                        xs.clear();
+                        gs.clear();
+                        for &(i, out) in chunk {
+                            xs.extend_from_slice(&xv[i as usize * c_in..][..c_in]);
+                            gs.extend_from_slice(&gv[out as usize * c_out..][..c_out]);
+                        }
+                        sgemm(
+                            Accum::Add,
+                            MatRef::row_major(&xs, chunk.len(), c_in).t(),
+                            MatRef::row_major(&gs, chunk.len(), c_out),
+                            MatMut::row_major(&mut dw, c_in, c_out),
+                            Par::Seq,
+                        );
+                    }
+                    dw
+                })
+                .collect();
+            Tensor::from_vec(per_tap.concat(), weight.shape()).expect("dW has the weight's shape")
+        }));
+
+        if let Some(bias) = inputs.get(2) {
+            grads.push(bias.tracks_grad().then(|| {
+                let mut db = vec![0.0f32; c_out];
+                gv.chunks_exact(c_out).for_each(|row| db.iter_mut().zip(row).for_each(|(d, g)| *d += g));
+                Tensor::from_vec(db, &[c_out]).expect("db has the bias's shape")
+            }));
+        }
+        Ok(grads)
+    }
+}
+
+/// `dst [cols, rows] = src [rows, cols]ᵀ`, row-major.
+fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    for r in 0..rows {
+        for c in 0..cols {
+            dst[c * rows + r] = src[r * cols + c];
+        }
+    }
+}
+
+/// A submanifold convolution layer (`SparseConv3d(in, out, k)` of TRELLIS with stride 1).
+pub struct SparseConv3d {
+    /// `[k^3, C_in, C_out]`.
+    pub weight: Param,
+    pub bias: Option<Param>,
+}
+
+impl SparseConv3d {
+    /// Kaiming-uniform-like init (spconv's default: bound `1 / sqrt(fan_in)` for weight and bias).
+    pub fn new(c_in: usize, c_out: usize, kernel: usize, rng: &mut Rng) -> SparseConv3d {
+        let taps = kernel * kernel * kernel;
+        let bound = 1.0 / ((c_in * taps).max(1) as f32).sqrt();
+        SparseConv3d {
+            weight: Init::Uniform { bound }.param(&[taps, c_in, c_out], rng),
+            bias: Some(Init::Uniform { bound }.param(&[c_out], rng)),
+        }
+    }
+
+    pub fn forward(&self, x: &SparseTensor) -> Result<SparseTensor> {
+        let bias = self.bias.as_ref().map(Param::get);
+        submanifold_conv(x, &self.weight.get(), bias.as_ref())
+    }
+}
+
+impl Module for SparseConv3d {
+    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
+        f(&child(prefix, "weight"), &self.weight);
+        if let Some(b) = &self.bias {
+            f(&child(prefix, "bias"), b);
+        }
+    }
+}
