@@ -14,10 +14,11 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Kernel to run: gemm, attention, attention-backward, gathered-gemm.
+    /// Kernel to run: gemm, attention, attention-backward, gathered-gemm, sparse-conv, conv3d.
     kernel: String,
     /// Shapes (repeatable or comma-separated); the kernel's representative shapes when absent.
-    /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC.
+    /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC;
+    /// sparse-conv: C or ASSET_ID:C (a rigged asset voxelised at 64^3, C -> C, k = 3); conv3d: RxC.
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -33,6 +34,8 @@ struct Prepared {
     shape: String,
     flops: f64,
     run: Box<dyn FnMut()>,
+    /// Further report fields (voxel counts, comparisons), in order.
+    extra: Vec<(&'static str, serde_json::Value)>,
 }
 
 /// One entry of the registry.
@@ -55,6 +58,8 @@ const KERNELS: &[BenchKernel] = &[
         prepare: prepare_attention_backward,
     },
     BenchKernel { name: "gathered-gemm", default_sizes: &["20000x64"], prepare: prepare_gathered },
+    BenchKernel { name: "sparse-conv", default_sizes: &["32", "64"], prepare: prepare_sparse_conv },
+    BenchKernel { name: "conv3d", default_sizes: &["64x32"], prepare: prepare_conv3d },
 ];
 
 /// Parses `AxBx...` into exactly one of the accepted arities, filling missing dimensions by `expand`.
@@ -89,6 +94,7 @@ fn prepare_gemm(size: &str) -> Result<Prepared, String> {
             let (a, b) = (MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n));
             sgemm(Accum::Replace, a, b, MatMut::row_major(&mut c, m, n), Par::Rayon)
         }),
+        extra: vec![],
     })
 }
 
@@ -142,6 +148,7 @@ fn prepare_attention_forward(size: &str) -> Result<Prepared, String> {
         run: Box::new(move || {
             attention_forward(&data.shape(), &data.q, &data.k, &data.v, &mut out, &mut lse, Par::Rayon)
         }),
+        extra: vec![],
     })
 }
 
@@ -173,6 +180,7 @@ fn prepare_attention_backward(size: &str) -> Result<Prepared, String> {
                 Par::Rayon,
             )
         }),
+        extra: vec![],
     })
 }
 
@@ -192,6 +200,7 @@ fn prepare_gathered(size: &str) -> Result<Prepared, String> {
         shape: format!("{rows}x{c}x{c}"),
         flops: 2.0 * (rows * c * c) as f64,
         run: Box::new(move || gathered_gemm(&x, c, &w, c, &pairs, &mut y, Par::Rayon)),
+        extra: vec![],
     })
 }
 
@@ -201,6 +210,98 @@ fn gcd(a: usize, b: usize) -> usize {
     } else {
         gcd(b, a % b)
     }
+}
+
+/// The rigged assets shipped beside the repository (`shared/data/rigged`).
+const RIGGED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged");
+/// The asset sparse-conv uses when the size names none.
+const DEFAULT_SPARSE_ASSET: &str = "0ad/skeletal__animal_lion";
+
+/// Median GFLOP/s of a plain `m x k` by `k x n` SGEMM (the yardstick of the convolution benchmarks).
+fn sgemm_gflops(m: usize, n: usize, k: usize) -> f64 {
+    let (a, b, mut c) = (inputs(m * k, 11), inputs(k * n, 12), vec![0.0f32; m * n]);
+    let mut plain = Prepared {
+        shape: String::new(),
+        flops: 2.0 * (m * n * k) as f64,
+        run: Box::new(move || {
+            let (a, b) = (MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n));
+            sgemm(Accum::Replace, a, b, MatMut::row_major(&mut c, m, n), Par::Rayon)
+        }),
+        extra: vec![],
+    };
+    plain.flops / median_time(&mut plain, 5).as_secs_f64() / 1e9
+}
+
+/// Submanifold k = 3 convolution, C -> C, on a rigged asset's 64^3 surface voxels; reports the voxel
+/// and pair counts, the kernel-map build time and the ratio to a plain SGEMM of the per-tap shape.
+fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
+    let (asset_id, channels) = match size.rsplit_once(':') {
+        Some((id, c)) => (id, c),
+        None => (DEFAULT_SPARSE_ASSET, size),
+    };
+    let c = dims(channels, |d| (d.len() == 1).then(|| d.to_vec()))?[0];
+    let path = std::path::Path::new(RIGGED_DATA).join(format!("{asset_id}.glb"));
+    let mut asset = rigel::asset::load(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    asset.normalize();
+    let voxels = rigel::geometry::voxel::voxelize_surface(&asset.mesh.positions, &asset.mesh.triangles, 64)
+        .map_err(|e| format!("{asset_id}: {e}"))?;
+    let coords: Vec<[i32; 4]> = voxels.iter().map(|v| [0, v[0] as i32, v[1] as i32, v[2] as i32]).collect();
+    let n = coords.len();
+    let feats = rigel::tensor::Tensor::from_vec(inputs(n * c, 13), &[n, c]).map_err(|e| e.to_string())?;
+    let weight =
+        rigel::tensor::Tensor::from_vec(inputs(27 * c * c, 14), &[27, c, c]).map_err(|e| e.to_string())?;
+    let x = rigel::sparse::SparseTensor::new(coords, feats, 1).map_err(|e| e.to_string())?;
+    let build_start = Instant::now();
+    let map = rigel::sparse::KernelMap::build(x.coord_set(), 3).map_err(|e| e.to_string())?;
+    let build_ms = build_start.elapsed().as_secs_f64() * 1e3;
+    let pairs = map.total_pairs(n);
+    let mut prepared = Prepared {
+        shape: format!("{asset_id}@64^3:N{n}:C{c}->{c}:k3"),
+        flops: 2.0 * (pairs * c * c) as f64,
+        run: Box::new(move || {
+            rigel::sparse::submanifold_conv(&x, &weight, None).expect("benchmark shapes are valid");
+        }),
+        extra: vec![],
+    };
+    let per_tap_sgemm = sgemm_gflops(n, c, c);
+    let median = median_time(&mut prepared, 3).as_secs_f64();
+    prepared.extra = vec![
+        ("voxels", n.into()),
+        ("pairs", pairs.into()),
+        ("kernel_map_build_ms", build_ms.into()),
+        ("sgemm_gflops", per_tap_sgemm.into()),
+        ("ratio_to_sgemm", (prepared.flops / median / 1e9 / per_tap_sgemm).into()),
+    ];
+    Ok(prepared)
+}
+
+/// Dense kernel-3 padding-1 convolution of a `R^3 x C` channels-last grid, C -> C.
+fn prepare_conv3d(size: &str) -> Result<Prepared, String> {
+    let d = dims(size, |d| match d {
+        [r] => Some(vec![*r, 32]),
+        [r, c] => Some(vec![*r, *c]),
+        _ => None,
+    })?;
+    let (r, c) = (d[0], d[1]);
+    let x = rigel::tensor::Tensor::from_vec(inputs(r * r * r * c, 15), &[1, r, r, r, c])
+        .map_err(|e| e.to_string())?;
+    let weight =
+        rigel::tensor::Tensor::from_vec(inputs(27 * c * c, 16), &[27, c, c]).map_err(|e| e.to_string())?;
+    let mut prepared = Prepared {
+        shape: format!("{r}^3:C{c}->{c}:k3"),
+        flops: 2.0 * (27 * r * r * r * c * c) as f64,
+        run: Box::new(move || {
+            rigel::sparse::dense::conv3d(&x, &weight, None).expect("benchmark shapes are valid");
+        }),
+        extra: vec![],
+    };
+    let per_tap_sgemm = sgemm_gflops(r * r * r, c, c);
+    let median = median_time(&mut prepared, 3).as_secs_f64();
+    prepared.extra = vec![
+        ("sgemm_gflops", per_tap_sgemm.into()),
+        ("ratio_to_sgemm", (prepared.flops / median / 1e9 / per_tap_sgemm).into()),
+    ];
+    Ok(prepared)
 }
 
 /// Runs `prepared` until warm (at least one run and 0.2 s), then `repeats` timed runs; the median.
@@ -242,7 +343,7 @@ pub fn run(args: Args) -> CliResult {
         let median_ms = median.as_secs_f64() * 1e3;
         let gflops = p.flops / median.as_secs_f64() / 1e9;
         if args.json {
-            let report = serde_json::json!({
+            let mut report = serde_json::json!({
                 "name": kernel.name,
                 "shape": p.shape,
                 "threads": threads,
@@ -250,9 +351,13 @@ pub fn run(args: Args) -> CliResult {
                 "gflops": gflops,
                 "isa": isa,
             });
+            for (key, value) in &p.extra {
+                report[*key] = value.clone();
+            }
             println!("{report}");
         } else {
-            println!("  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s", p.shape);
+            let extra: Vec<String> = p.extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            println!("  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s  {}", p.shape, extra.join(" "));
         }
     }
     Ok(())

@@ -6,3 +6,4 @@ mod cli;
 mod engine;
 mod geometry;
 mod rig;
+mod sparse;
