@@ -212,8 +212,12 @@ fn gcd(a: usize, b: usize) -> usize {
     }
 }
 
-/// The rigged assets shipped beside the repository (`shared/data/rigged`).
-const RIGGED_DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged");
+/// The shared rigged assets: `../shared` beside the repository (CI), or two levels up from a worktree.
+fn rigged_data() -> std::path::PathBuf {
+    let beside = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
+    let above = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
+    if beside.is_dir() { beside } else { above }.to_path_buf()
+}
 /// The asset sparse-conv uses when the size names none.
 const DEFAULT_SPARSE_ASSET: &str = "0ad/skeletal__animal_lion";
 
@@ -240,7 +244,7 @@ fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
         None => (DEFAULT_SPARSE_ASSET, size),
     };
     let c = dims(channels, |d| (d.len() == 1).then(|| d.to_vec()))?[0];
-    let path = std::path::Path::new(RIGGED_DATA).join(format!("{asset_id}.glb"));
+    let path = rigged_data().join(format!("{asset_id}.glb"));
     let mut asset = rigel::asset::load(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     asset.normalize();
     let voxels = rigel::geometry::voxel::voxelize_surface(&asset.mesh.positions, &asset.mesh.triangles, 64)

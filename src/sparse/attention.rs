@@ -38,7 +38,7 @@ impl Partition {
 
     /// Swin windows of size `window` shifted by `shift` over `coords`.
     pub fn windows(coords: &SparseCoords, window: usize, shift: usize) -> Result<Partition> {
-        if window == 0 || shift >= window.max(1) * 2 {
+        if window == 0 || shift >= window {
             return shape_err("window partition", format!("window {window}, shift {shift}"));
         }
         let (w, s) = (window as i32, shift as i32);

@@ -39,7 +39,7 @@ pub fn submanifold_conv(x: &SparseTensor, weight: &Tensor, bias: Option<&Tensor>
         );
     };
     let (c_in, c_out) = (weight.shape()[1], weight.shape()[2]);
-    if x.channels() != c_in {
+    if x.channels() != c_in || c_in == 0 || c_out == 0 {
         return shape_err(
             "submanifold_conv",
             format!("features {:?} for weight {:?}", x.feats().shape(), weight.shape()),

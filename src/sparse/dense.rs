@@ -86,7 +86,7 @@ pub fn conv3d(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
     let (&[27, wc_in, c_out], true) = (weight.shape(), weight.rank() == 3) else {
         return shape_err("conv3d", format!("weight {:?} is not [27, C_in, C_out]", weight.shape()));
     };
-    if wc_in != c_in || bias.is_some_and(|b| b.shape() != [c_out]) {
+    if wc_in != c_in || c_in == 0 || c_out == 0 || bias.is_some_and(|b| b.shape() != [c_out]) {
         return shape_err("conv3d", format!("input {:?}, weight {:?}", x.shape(), weight.shape()));
     }
     let mut out_shape = dims;

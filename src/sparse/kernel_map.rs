@@ -97,7 +97,7 @@ impl KernelMap {
 
     /// Pairs over all offsets, the centre's identity pairs included (`rows` voxels).
     pub fn total_pairs(&self, rows: usize) -> usize {
-        rows * (self.kernel > 0) as usize + self.pairs.iter().map(Vec::len).sum::<usize>()
+        rows + self.pairs.iter().map(Vec::len).sum::<usize>()
     }
 }
 

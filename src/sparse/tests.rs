@@ -384,10 +384,12 @@ fn windowed_self_attention_layer_keeps_coordinates() {
     let attn = crate::nn::MultiHeadAttention::self_attention(8, 2, true, &mut rng).unwrap();
     let y = windowed_self_attention(&attn, &x, 8, 4).unwrap();
     assert!(Arc::ptr_eq(y.coord_set(), x.coord_set()));
-    // Row order is the original one: permuting the input rows per window must not change a row's result.
-    let y_full = full_self_attention(&attn, &x).unwrap();
-    assert_eq!(y_full.feats().shape(), y.feats().shape());
+    // One window covering each whole item keeps every row in place: exactly the per-item attention.
+    let one_window = windowed_self_attention(&attn, &x, 16, 0).unwrap();
+    let full = full_self_attention(&attn, &x).unwrap();
+    assert!(one_window.feats().bit_eq(full.feats()));
     assert!(y.feats().values().iter().all(|v| v.is_finite()));
+    assert!(!y.feats().bit_eq(full.feats()), "8^3 windows differ from whole-item attention");
 }
 
 #[test]
