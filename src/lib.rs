@@ -12,6 +12,7 @@ pub mod optim;
 pub mod render;
 pub mod rig;
 pub mod rng;
+pub mod sparse;
 pub mod tensor;
 pub mod rig;
 pub mod synth;
