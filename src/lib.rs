@@ -6,6 +6,7 @@
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
+pub mod flexicubes;
 pub mod geometry;
 pub mod nn;
 pub mod optim;

@@ -4,8 +4,8 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
-mod bench;
 mod asset_args;
+mod bench;
 mod convert;
 mod info;
 mod inspect;
