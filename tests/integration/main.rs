@@ -4,5 +4,6 @@ mod assets;
 mod bench;
 mod cli;
 mod engine;
+mod flexicubes;
 mod geometry;
 mod rig;

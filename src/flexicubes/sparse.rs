@@ -1,0 +1,159 @@
+//! Sparse FlexiCubes on active voxels in the TRELLIS per-voxel layout (trellis.md §6.2-§6.4).
+//!
+//! Each active voxel carries `53 + 8 K` raw channels: sdf (8 corners), deform (8 x 3), weights (21),
+//! colour (8 x K). Corner attributes `[sdf, deform, colour]` are averaged over the voxels sharing the
+//! grid vertex (scatter mean; the consistency loss is the mean squared deviation from that average).
+//! Extraction then runs over the one-ring (3^3) dilation of the active set, clipped to the grid: a cube
+//! sharing a corner with an active voxel can be a surface cube, and its unowned corners take the
+//! defaults (sdf +1, deform 0, colour 0) and its weights the defaults (raw 0). Without the dilation the
+//! surface has holes.
+
+use std::collections::HashMap;
+
+use super::extract::{extract_surface, pack, Fields, FlexiMesh, SurfaceCubes};
+use super::tables::corner_offset;
+use super::{FlexiError, Result, WEIGHT_CHANNELS};
+use crate::tensor::{IndexTensor, Tensor};
+
+/// Active voxels with their decoder outputs.
+pub struct SparseVoxels {
+    /// Cubes per axis of the grid.
+    pub res: usize,
+    /// Distinct voxel coordinates in `0..res`.
+    pub coords: Vec<[i32; 3]>,
+    /// `[M, 53 + 8 * color_channels]` raw per-voxel channels.
+    pub features: Tensor,
+    pub color_channels: usize,
+    /// Added to every corner sdf before averaging (TRELLIS: `-1 / res`).
+    pub sdf_bias: f32,
+}
+
+/// The mesh plus the sparse-path by-products.
+pub struct SparseExtraction {
+    pub mesh: FlexiMesh,
+    /// Consistency loss of the shared corners (scalar).
+    pub con_loss: Tensor,
+    /// `[V, 3]` deformed positions and `[V]` averaged sdf of the touched vertices (TRELLIS tsdf outputs).
+    pub tsdf_v: Tensor,
+    pub tsdf_s: Tensor,
+    /// `[M, 21]` raw cube weights of the active voxels (for the L1 term of [`SparseExtraction::reg_loss`]).
+    pub weights: Tensor,
+}
+
+impl SparseExtraction {
+    /// TRELLIS `reg_loss`: `con_loss + 0.5 mean(L_dev) (non-empty mesh) + 0.2 mean(|beta, alpha|)`.
+    pub fn reg_loss(&self) -> Result<Tensor> {
+        let mut loss = self.con_loss.add(&self.weights.narrow(1, 0, 20)?.abs().mean_all().scale(0.2))?;
+        if self.mesh.l_dev.numel() > 0 {
+            loss = loss.add(&self.mesh.l_dev.mean_all().scale(0.5))?;
+        }
+        Ok(loss)
+    }
+}
+
+/// Runs FlexiCubes over the dilated active set.
+pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExtraction> {
+    let (res, m, k) = (voxels.res, voxels.coords.len(), voxels.color_channels);
+    let channels = 32 + WEIGHT_CHANNELS + 8 * k;
+    if res == 0 || res >= 1 << 20 {
+        return Err(FlexiError::Input(format!("resolution {res} out of range")));
+    }
+    if voxels.features.shape() != [m, channels] {
+        return Err(FlexiError::Input(format!(
+            "features: shape {:?}, expected [{m}, {channels}]",
+            voxels.features.shape()
+        )));
+    }
+    let mut voxel_rows: HashMap<u64, usize> = HashMap::with_capacity(m);
+    for (row, c) in voxels.coords.iter().enumerate() {
+        if c.iter().any(|&v| v < 0 || v as usize >= res) {
+            return Err(FlexiError::Input(format!("voxel {c:?} outside the {res}^3 grid")));
+        }
+        if voxel_rows.insert(pack(*c), row).is_some() {
+            return Err(FlexiError::Input(format!("voxel {c:?} listed twice")));
+        }
+    }
+
+    // Shared corners: vertex rows in x-major order, attributes averaged over the voxels touching them.
+    let corner_coord = |c: [i32; 3], corner: usize| {
+        let o = corner_offset(corner);
+        [c[0] + o[0], c[1] + o[1], c[2] + o[2]]
+    };
+    let mut vertex_keys: Vec<u64> =
+        voxels.coords.iter().flat_map(|&c| (0..8).map(move |j| pack(corner_coord(c, j)))).collect();
+    vertex_keys.sort_unstable();
+    vertex_keys.dedup();
+    let vertex_rows: HashMap<u64, usize> = vertex_keys.iter().enumerate().map(|(i, &key)| (key, i)).collect();
+    let touched = vertex_keys.len();
+    let corner_rows: Vec<usize> = voxels
+        .coords
+        .iter()
+        .flat_map(|&c| (0..8).map(move |j| corner_coord(c, j)))
+        .map(|v| vertex_rows[&pack(v)])
+        .collect();
+    let f = &voxels.features;
+    let mut parts = vec![
+        f.narrow(1, 0, 8)?.add_scalar(voxels.sdf_bias).reshape(&[m * 8, 1])?,
+        f.narrow(1, 8, 24)?.reshape(&[m * 8, 3])?,
+    ];
+    if k > 0 {
+        parts.push(f.narrow(1, 32 + WEIGHT_CHANNELS, 8 * k)?.reshape(&[m * 8, k])?);
+    }
+    let attributes = Tensor::concat(&parts, 1)?;
+    let width = 4 + k;
+    let row_index = |rows: &[usize]| IndexTensor {
+        data: rows.iter().flat_map(|&r| std::iter::repeat(r).take(width)).collect(),
+        shape: vec![rows.len(), width],
+    };
+    let mut per_vertex = vec![0.0f32; touched];
+    corner_rows.iter().for_each(|&r| per_vertex[r] += 1.0);
+    let averaged = Tensor::zeros(&[touched, width])
+        .scatter_add(0, &row_index(&corner_rows), &attributes)?
+        .div(&Tensor::from_vec(per_vertex, &[touched, 1])?)?;
+    let deviation = attributes.sub(&averaged.index_select(0, &IndexTensor::from_slice(&corner_rows))?)?;
+    let con_loss = deviation.mul(&deviation)?.mean_all();
+
+    // One extra row holds the defaults of every unowned vertex.
+    let mut default_row = vec![0.0; width];
+    default_row[0] = 1.0;
+    let table = Tensor::concat(&[averaged.clone(), Tensor::from_vec(default_row, &[1, width])?], 0)?;
+    let sdf = table.narrow(1, 0, 1)?.reshape(&[touched + 1])?;
+    let deform = table.narrow(1, 1, 3)?;
+    let color = if k > 0 { Some(table.narrow(1, 4, k)?) } else { None };
+    let sdf_values = sdf.to_vec();
+
+    let r = res as i32;
+    let mut cube_keys: Vec<u64> = voxels
+        .coords
+        .iter()
+        .flat_map(|&c| {
+            (0..27).filter_map(move |n| {
+                let d = [n / 9 - 1, n / 3 % 3 - 1, n % 3 - 1];
+                let q = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
+                q.iter().all(|&v| (0..r).contains(&v)).then(|| pack(q))
+            })
+        })
+        .collect();
+    cube_keys.sort_unstable();
+    cube_keys.dedup();
+    let unpack = |key: u64| [(key >> 42) as i32, (key >> 21 & 0x1f_ffff) as i32, (key & 0x1f_ffff) as i32];
+    let cubes = SurfaceCubes::collect(
+        res,
+        cube_keys.iter().map(|&key| unpack(key)),
+        |v| match vertex_rows.get(&pack(v)) {
+            Some(&row) => (row, sdf_values[row]),
+            None => (touched, sdf_values[touched]),
+        },
+        |c| voxel_rows.get(&pack(c)).copied(),
+    );
+    let weights = f.narrow(1, 32, WEIGHT_CHANNELS)?;
+    let fields = Fields { sdf: &sdf, deform: Some(&deform), color: color.as_ref(), weights: Some(&weights) };
+    let mesh = extract_surface(&cubes, &fields, training)?;
+
+    let base: Vec<f32> =
+        vertex_keys.iter().flat_map(|&key| unpack(key).map(|v| v as f32 / res as f32 - 0.5)).collect();
+    let tsdf_v = Tensor::from_vec(base, &[touched, 3])?
+        .add(&averaged.narrow(1, 1, 3)?.tanh().scale(0.5 / res as f32))?;
+    let tsdf_s = averaged.narrow(1, 0, 1)?.reshape(&[touched])?;
+    Ok(SparseExtraction { mesh, con_loss, tsdf_v, tsdf_s, weights })
+}
