@@ -401,3 +401,108 @@ pub(crate) fn extract_surface(cubes: &SurfaceCubes, fields: &Fields, training: b
     };
     Ok(FlexiMesh { vertices, faces, colors, l_dev, dual_vertices: dual_count })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A 3^3-cube field with a positive border (a closed surface around the interior vertices), inputs
+    /// well away from the sign change so finite differences never change the topology.
+    fn random_fields(seed: u64) -> [Vec<f32>; 4] {
+        let mut rng = Rng::new(seed);
+        let (res, n) = (3, 4);
+        let mut sdf = Vec::new();
+        for x in 0..n {
+            for y in 0..n {
+                for z in 0..n {
+                    let border = [x, y, z].iter().any(|&v| v == 0 || v == res);
+                    let magnitude = rng.uniform_range(0.2, 1.0);
+                    let inside = !border && rng.uniform() < 0.6;
+                    sdf.push(if inside { -magnitude } else { magnitude });
+                }
+            }
+        }
+        let mut draw = |len: usize| (0..len).map(|_| 0.7 * rng.normal()).collect::<Vec<f32>>();
+        [sdf, draw(n * n * n * 3), draw(res * res * res * WEIGHT_CHANNELS), draw(n * n * n * 2)]
+    }
+
+    fn shapes() -> [Vec<usize>; 4] {
+        [vec![64], vec![64, 3], vec![27, WEIGHT_CHANNELS], vec![64, 2]]
+    }
+
+    fn run(inputs: &[Tensor; 4], training: bool) -> FlexiMesh {
+        let fields = DenseFields {
+            res: 3,
+            sdf: inputs[0].clone(),
+            deform: Some(inputs[1].clone()),
+            weights: Some(inputs[2].clone()),
+            color: Some(inputs[3].clone()),
+        };
+        extract_dense(&fields, training).unwrap()
+    }
+
+    /// Fixed pseudo-random projection weights for the outputs.
+    fn projection(len: usize, salt: u64) -> Vec<f64> {
+        let mut rng = Rng::new(1000 + salt);
+        (0..len).map(|_| rng.uniform_range(-1.0, 1.0) as f64).collect()
+    }
+
+    /// `sum(w_v * vertices) + sum(w_c * colors) + sum(w_l * l_dev)` in f64 from values.
+    fn loss_value(mesh: &FlexiMesh) -> f64 {
+        let dot = |t: &Tensor, salt| {
+            t.values().iter().zip(projection(t.numel(), salt)).map(|(&a, b)| a as f64 * b).sum::<f64>()
+        };
+        dot(&mesh.vertices, 0) + dot(mesh.colors.as_ref().unwrap(), 1) + dot(&mesh.l_dev, 2)
+    }
+
+    fn loss_tensor(mesh: &FlexiMesh) -> Tensor {
+        let dot = |t: &Tensor, salt| {
+            let w: Vec<f32> = projection(t.numel(), salt).iter().map(|&v| v as f32).collect();
+            t.mul(&Tensor::from_vec(w, t.shape()).unwrap()).unwrap().sum_all()
+        };
+        dot(&mesh.vertices, 0)
+            .add(&dot(mesh.colors.as_ref().unwrap(), 1))
+            .unwrap()
+            .add(&dot(&mesh.l_dev, 2))
+            .unwrap()
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        for (seed, training) in [(3, false), (4, true), (5, true)] {
+            let values = random_fields(seed);
+            let shapes = shapes();
+            let inputs: [Tensor; 4] = std::array::from_fn(|i| {
+                Tensor::from_vec(values[i].clone(), &shapes[i]).unwrap().requires_grad()
+            });
+            let mesh = run(&inputs, training);
+            assert!(mesh.faces.len() >= 8, "seed {seed}: the field has a surface");
+            loss_tensor(&mesh).backward().unwrap();
+            let names = ["sdf", "deform", "weights", "color"];
+            for (i, name) in names.iter().enumerate() {
+                let grad = inputs[i].grad().expect("every input receives a gradient").to_vec();
+                assert!(grad.iter().any(|&g| g != 0.0), "{name}: all-zero gradient");
+                let h = 1e-3f32;
+                for j in 0..values[i].len() {
+                    let perturbed = |delta: f32| {
+                        let ins: [Tensor; 4] = std::array::from_fn(|k| {
+                            let mut v = values[k].clone();
+                            if k == i {
+                                v[j] += delta;
+                            }
+                            Tensor::from_vec(v, &shapes[k]).unwrap()
+                        });
+                        loss_value(&run(&ins, training))
+                    };
+                    let numeric = (perturbed(h) - perturbed(-h)) / (2.0 * h as f64);
+                    let analytic = grad[j] as f64;
+                    assert!(
+                        (numeric - analytic).abs() <= 2e-3 + 2e-2 * numeric.abs(),
+                        "seed {seed} training {training}: d/d{name}[{j}] autodiff {analytic} vs fd {numeric}"
+                    );
+                }
+            }
+        }
+    }
+}
