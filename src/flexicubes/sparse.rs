@@ -157,3 +157,87 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
     let tsdf_s = averaged.narrow(1, 0, 1)?.reshape(&[touched])?;
     Ok(SparseExtraction { mesh, con_loss, tsdf_v, tsdf_s, weights })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A 2x2x1 block of active voxels in a 4^3 grid with random per-voxel channels (corner sdf away
+    /// from zero, a negative core so the surface exists).
+    fn voxels(features: Vec<f32>) -> SparseVoxels {
+        let coords = vec![[1, 1, 1], [1, 2, 1], [2, 1, 1], [2, 2, 1]];
+        let features = Tensor::from_vec(features, &[4, 53 + 8]).unwrap();
+        SparseVoxels { res: 4, coords, features, color_channels: 1, sdf_bias: -0.25 }
+    }
+
+    fn random_features(seed: u64) -> Vec<f32> {
+        let mut rng = Rng::new(seed);
+        let mut out = Vec::new();
+        for _ in 0..4 {
+            for corner in 0..8 {
+                let magnitude = rng.uniform_range(0.3, 1.0);
+                // Corners at z = 1 (the block's lower face) inside; per-voxel values differ.
+                out.push(if corner < 4 { -magnitude } else { magnitude });
+            }
+            out.extend((0..45 + 8).map(|_| 0.5 * rng.normal()));
+        }
+        out
+    }
+
+    fn loss(result: &SparseExtraction) -> Tensor {
+        let v = &result.mesh.vertices;
+        let w: Vec<f32> = (0..v.numel()).map(|i| ((i * 7 % 11) as f32 - 5.0) / 5.0).collect();
+        let colors = result.mesh.colors.as_ref().unwrap().sum_all();
+        v.mul(&Tensor::from_vec(w, v.shape()).unwrap())
+            .unwrap()
+            .sum_all()
+            .add(&colors)
+            .unwrap()
+            .add(&result.reg_loss().unwrap())
+            .unwrap()
+            .add(&result.tsdf_v.sum_all().add(&result.tsdf_s.sum_all()).unwrap())
+            .unwrap()
+    }
+
+    #[test]
+    fn sparse_gradients_match_finite_differences() {
+        for training in [false, true] {
+            let values = random_features(11);
+            let input = Tensor::from_vec(values.clone(), &[4, 61]).unwrap().requires_grad();
+            let mut sparse = voxels(values.clone());
+            sparse.features = input.clone();
+            let result = extract_sparse(&sparse, training).unwrap();
+            // The block's surface closes only through the dilated (default) cubes around it.
+            assert!(super::super::surface_stats(&result.mesh.positions(), &result.mesh.faces).watertight);
+            loss(&result).backward().unwrap();
+            let grad = input.grad().unwrap().to_vec();
+            let h = 1e-3f32;
+            for j in 0..values.len() {
+                let at = |delta: f32| {
+                    let mut v = values.clone();
+                    v[j] += delta;
+                    loss(&extract_sparse(&voxels(v), training).unwrap()).item().unwrap() as f64
+                };
+                let numeric = (at(h) - at(-h)) / (2.0 * h as f64);
+                let analytic = grad[j] as f64;
+                assert!(
+                    (numeric - analytic).abs() <= 3e-3 + 2e-2 * numeric.abs(),
+                    "training {training}: channel {j}: autodiff {analytic} vs fd {numeric}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn bad_voxels_are_rejected() {
+        let mut v = voxels(random_features(1));
+        v.coords[3] = [1, 1, 1];
+        assert!(matches!(extract_sparse(&v, false), Err(FlexiError::Input(_))));
+        v.coords[3] = [4, 0, 0];
+        assert!(matches!(extract_sparse(&v, false), Err(FlexiError::Input(_))));
+        v.coords[3] = [2, 2, 1];
+        v.features = Tensor::zeros(&[4, 60]);
+        assert!(matches!(extract_sparse(&v, false), Err(FlexiError::Input(_))));
+    }
+}
