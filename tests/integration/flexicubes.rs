@@ -210,3 +210,62 @@ fn random_fields_give_closed_manifold_meshes() {
         }
     }
 }
+
+/// Nearest point of `to` for every point of `from` (brute force; small sets).
+fn nearest(from: &[glam::Vec3], to: &[glam::Vec3]) -> Vec<usize> {
+    from.iter()
+        .map(|a| {
+            (0..to.len())
+                .min_by(|&i, &j| a.distance_squared(to[i]).total_cmp(&a.distance_squared(to[j])))
+                .unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn gradient_descent_on_sdf_values_fits_a_target_shape() {
+    use rigel::nn::Param;
+    use rigel::optim::{AdamW, AdamWConfig};
+    use rigel::tensor::IndexTensor;
+    // Target: points on an ellipsoid; start: the sdf of a smaller sphere on a 16^3 grid.
+    let res = 16;
+    let n = res + 1;
+    let radii = glam::Vec3::new(0.33, 0.27, 0.24);
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    let target: Vec<glam::Vec3> = (0..600)
+        .map(|i| {
+            let y = 1.0 - 2.0 * (i as f32 + 0.5) / 600.0;
+            let r = (1.0 - y * y).sqrt();
+            let t = golden * i as f32;
+            glam::Vec3::new(r * t.cos(), y, r * t.sin()) * radii
+        })
+        .collect();
+    let target_tensor =
+        Tensor::from_vec(target.iter().flat_map(|p| p.to_array()).collect(), &[target.len(), 3]).unwrap();
+    let sdf = Param::new(Tensor::from_vec(sample(res, &|p| length(p) - 0.2), &[n * n * n]).unwrap());
+    let mut optimiser = AdamW::new(AdamWConfig { weight_decay: 0.0, ..AdamWConfig::default() });
+    let mut chamfers = Vec::new();
+    for _ in 0..40 {
+        let fields = DenseFields { res, sdf: sdf.get(), deform: None, weights: None, color: None };
+        let mesh = extract_dense(&fields, false).unwrap();
+        let points: Vec<glam::Vec3> = mesh.positions().iter().map(|&p| glam::Vec3::from_array(p)).collect();
+        chamfers.push(rigel::rig::metrics::chamfer(&points, &target).unwrap());
+        // Differentiable Chamfer (squared): nearest pairs fixed per step, distances through the vertices.
+        let to_target =
+            target_tensor.index_select(0, &IndexTensor::from_slice(&nearest(&points, &target))).unwrap();
+        let from_target =
+            mesh.vertices.index_select(0, &IndexTensor::from_slice(&nearest(&target, &points))).unwrap();
+        let d1 = mesh.vertices.sub(&to_target).unwrap();
+        let d2 = from_target.sub(&target_tensor).unwrap();
+        let loss = d1.mul(&d1).unwrap().mean_all().add(&d2.mul(&d2).unwrap().mean_all()).unwrap();
+        sdf.zero_grad();
+        loss.backward().unwrap();
+        optimiser.step(&sdf, 3e-3);
+    }
+    let (first, last) = (chamfers[0], *chamfers.last().unwrap());
+    eprintln!("chamfer {first:.5} -> {last:.5}");
+    assert!(last < 0.5 * first, "chamfer {first} -> {last}");
+    let fields = DenseFields { res, sdf: sdf.get(), deform: None, weights: None, color: None };
+    let mesh = extract_dense(&fields, false).unwrap();
+    assert!(surface_stats(&mesh.positions(), &mesh.faces).watertight);
+}
