@@ -4,6 +4,7 @@ mod assets;
 mod bench;
 mod cli;
 mod engine;
+mod flexicubes;
 mod geometry;
 mod rig;
 mod sparse;
