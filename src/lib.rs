@@ -14,6 +14,5 @@ pub mod render;
 pub mod rig;
 pub mod rng;
 pub mod sparse;
-pub mod tensor;
-pub mod rig;
 pub mod synth;
+pub mod tensor;
