@@ -179,12 +179,51 @@ fn repair_influences(
     });
     // Decreasing weight, ties by joint index, so the order is canonical.
     influences.sort_by(|a, b| b.weight.total_cmp(&a.weight).then(a.joint.cmp(&b.joint)));
-    let sum: f32 = influences.iter().map(|inf| inf.weight).sum();
-    if !(sum > 0.0 && sum.is_finite()) {
+    // In f64 so that huge weights cannot overflow the sum.
+    let sum: f64 = influences.iter().map(|inf| inf.weight as f64).sum();
+    if sum <= 0.0 {
         return Err(AssetError::UnweightedVertex { vertex });
     }
     for inf in influences.iter_mut() {
-        inf.weight /= sum;
+        inf.weight = (inf.weight as f64 / sum) as f32;
     }
-    Ok(sum)
+    // A weight tiny next to the others can round to 0 here; it carries nothing.
+    influences.retain(|inf| inf.weight > 0.0);
+    Ok(sum as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn repair_merges_sorts_renormalises_and_drops_weights_that_round_to_zero() {
+        let inf = |joint, weight| Influence { joint, weight };
+        let mut influences = vec![inf(2, 0.25), inf(1, 0.5), inf(2, 0.25), inf(0, 0.0)];
+        assert_eq!(repair_influences(0, &mut influences, 3).unwrap(), 1.0);
+        assert_eq!(influences, vec![inf(1, 0.5), inf(2, 0.5)]);
+        // Found by the fuzzer: a weight tiny next to a huge one becomes 0 after dividing.
+        let mut influences = vec![inf(0, 3e38), inf(1, 3e38), inf(2, 1e-30)];
+        repair_influences(0, &mut influences, 3).unwrap();
+        assert_eq!(influences, vec![inf(0, 0.5), inf(1, 0.5)]);
+        assert!(matches!(
+            repair_influences(4, &mut vec![inf(0, 0.0)], 3),
+            Err(AssetError::UnweightedVertex { vertex: 4 })
+        ));
+        assert!(matches!(
+            repair_influences(4, &mut vec![inf(3, 1.0)], 3),
+            Err(AssetError::JointIndexOutOfRange { .. })
+        ));
+        assert!(matches!(
+            repair_influences(4, &mut vec![inf(0, f32::NAN)], 3),
+            Err(AssetError::InvalidWeight { .. })
+        ));
+    }
+
+    #[test]
+    fn cycles_are_found_whatever_the_order() {
+        assert_eq!(find_cycle(&[None, Some(0), Some(1)]), None);
+        assert_eq!(find_cycle(&[Some(2), None, Some(0)]).map(|j| j == 0 || j == 2), Some(true));
+        assert_eq!(find_cycle(&[Some(0)]), Some(0));
+    }
 }
