@@ -19,6 +19,10 @@ pub struct Args {
     import: ImportArgs,
 }
 
+/// Most joints the tree view prints, and the deepest level it indents (deeper ones stay at that level).
+const MAX_TREE_LINES: usize = 2000;
+const MAX_TREE_INDENT: usize = 48;
+
 /// The hierarchy drawn with box characters, one joint per line, children in index order.
 fn tree_lines(asset: &RiggedAsset) -> Vec<String> {
     let Some(skeleton) = &asset.skeleton else { return Vec::new() };
@@ -29,13 +33,22 @@ fn tree_lines(asset: &RiggedAsset) -> Vec<String> {
     let mut stack: Vec<(usize, String, String)> =
         skeleton.roots().into_iter().rev().map(|r| (r, String::new(), String::new())).collect();
     while let Some((j, prefix, connector)) = stack.pop() {
+        if lines.len() == MAX_TREE_LINES {
+            lines.push(format!("... ({} more joints not shown)", skeleton.joints.len() - MAX_TREE_LINES));
+            break;
+        }
         let mark = if weighted[j] || asset.skin.is_none() { "" } else { "  (no weight)" };
         lines.push(format!("{connector}{}{mark}", skeleton.joints[j].name));
         let count = children[j].len();
         for (k, &c) in children[j].iter().enumerate().rev() {
             let last = k + 1 == count;
             let own = format!("{prefix}{}", if last { "└── " } else { "├── " });
-            let below = format!("{prefix}{}", if last { "    " } else { "│   " });
+            let deep = prefix.chars().count() >= 4 * MAX_TREE_INDENT;
+            let below = if deep {
+                prefix.clone()
+            } else {
+                format!("{prefix}{}", if last { "    " } else { "│   " })
+            };
             stack.push((c, below, own));
         }
     }
