@@ -7,5 +7,6 @@
 
 pub mod asset;
 pub mod geometry;
+pub mod render;
 pub mod rig;
 pub mod synth;

@@ -9,6 +9,8 @@ mod convert;
 mod eval;
 mod info;
 mod inspect;
+mod pose;
+mod render;
 mod skin;
 mod synth;
 
@@ -37,6 +39,10 @@ enum Command {
     Inspect(inspect::Args),
     /// Convert between .glb, .gltf, .obj and RigNet .txt through Rigel's data model.
     Convert(convert::Args),
+    /// Render a preview PNG: front and side views, skin-weight colours, skeleton on top.
+    Render(render::Args),
+    /// Pose a rigged asset (preset or random) and write the posed asset.
+    Pose(pose::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -57,6 +63,8 @@ pub fn main() -> ExitCode {
         Command::Synth(args) => synth::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Convert(args) => convert::run(args),
+        Command::Render(args) => render::run(args),
+        Command::Pose(args) => pose::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

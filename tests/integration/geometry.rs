@@ -391,3 +391,497 @@ fn bones_share_voxels_at_joints() {
         GeometryError::NonFiniteBone(1)
     );
 }
+
+mod rendering {
+    use super::{cuboid, uv_sphere};
+    use glam::{Vec2, Vec3};
+    use rigel::render::camera::hammersley_pitch_yaw;
+    use rigel::render::*;
+
+    fn mesh<'a>(positions: &'a [Vec3], triangles: &'a [[u32; 3]]) -> RenderMesh<'a> {
+        RenderMesh { positions, triangles, normals: None, colors: None }
+    }
+
+    #[test]
+    fn sphere_mask_matches_its_projected_disc() {
+        let (positions, triangles) = uv_sphere(Vec3::ZERO, 0.4, 96, 192);
+        let size = 256;
+        let camera =
+            Camera::look_at(Vec3::new(0.0, 0.0, 2.0), Vec3::ZERO, Vec3::Y, 40.0, size, size).unwrap();
+        let images = render(&mesh(&positions, &triangles), &camera, &RenderOptions::default()).unwrap();
+        // A sphere of radius r at distance d projects to a disc of angular radius asin(r / d).
+        let radius_px = camera.focal * (0.4f32 / 2.0).asin().tan();
+        let expected = std::f32::consts::PI * radius_px * radius_px;
+        let got = images.coverage() as f32;
+        assert!((got - expected).abs() / expected < 0.01, "{got} vs {expected}");
+        // Nearest point depth d - r at the centre; normals face the camera there.
+        let centre = (size / 2 * size + size / 2) as usize;
+        assert!((images.depth[centre] - 1.6).abs() < 2e-3, "{}", images.depth[centre]);
+        assert!(images.normal[centre].dot(Vec3::Z) > 0.99);
+        assert_eq!(images.depth[0], f32::INFINITY);
+        assert!(!images.mask[0] && images.triangle[0] == NO_TRIANGLE);
+    }
+
+    #[test]
+    fn plane_depth_is_exact_and_perspective_correct() {
+        // A large tilted plane: depth and the barycentric reconstruction of the hit point agree with the ray.
+        let positions = [Vec3::new(-5.0, -5.0, -1.0), Vec3::new(5.0, -5.0, -3.0), Vec3::new(0.0, 5.0, -2.0)];
+        let triangles = [[0u32, 1, 2]];
+        let camera = Camera::look_at(Vec3::ZERO, -Vec3::Z, Vec3::Y, 60.0, 64, 48).unwrap();
+        let images = render(&mesh(&positions, &triangles), &camera, &RenderOptions::default()).unwrap();
+        let normal = (positions[1] - positions[0]).cross(positions[2] - positions[0]).normalize();
+        let mut checked = 0;
+        for y in 0..48 {
+            for x in 0..64 {
+                let i = y * 64 + x;
+                if !images.mask[i] {
+                    continue;
+                }
+                let ray = Vec3::new(
+                    (x as f32 + 0.5 - 32.0) / camera.focal,
+                    -(y as f32 + 0.5 - 24.0) / camera.focal,
+                    -1.0,
+                );
+                let t = normal.dot(positions[0]) / normal.dot(ray);
+                assert!((images.depth[i] - t).abs() < 1e-4 * t, "{} vs {t}", images.depth[i]);
+                let b = images.barycentric[i];
+                let point = b.x * positions[0] + b.y * positions[1] + b.z * positions[2];
+                assert!((point - ray * t).length() < 1e-3);
+                checked += 1;
+            }
+        }
+        assert!(checked > 64 * 40);
+    }
+
+    #[test]
+    fn nearer_surface_wins_and_near_plane_clips() {
+        let (mut positions, mut triangles) = cuboid(Vec3::new(-0.2, -0.2, 0.3), Vec3::new(0.2, 0.2, 0.5));
+        let (far_positions, far_triangles) = cuboid(Vec3::splat(-1.0), Vec3::new(1.0, 1.0, -0.5));
+        let offset = positions.len() as u32;
+        positions.extend(far_positions);
+        triangles.extend(far_triangles.iter().map(|t| t.map(|i| i + offset)));
+        let camera = Camera::look_at(Vec3::new(0.0, 0.0, 3.0), Vec3::ZERO, Vec3::Y, 40.0, 64, 64).unwrap();
+        let images = render(&mesh(&positions, &triangles), &camera, &RenderOptions::default()).unwrap();
+        let centre = 32 * 64 + 32;
+        assert!(images.triangle[centre] < 12 && (images.depth[centre] - 2.5).abs() < 1e-4);
+        // Camera inside the big box: clipped walls still cover the whole view.
+        let inside =
+            Camera::look_at(Vec3::new(0.0, 0.0, -0.75), Vec3::new(0.3, 0.1, -1.0), Vec3::Y, 90.0, 32, 32)
+                .unwrap();
+        let images = render(&mesh(&positions, &triangles), &inside, &RenderOptions::default()).unwrap();
+        assert_eq!(images.coverage(), 32 * 32);
+        assert!(images.depth.iter().all(|d| d.is_finite() && *d > 0.0));
+    }
+
+    #[test]
+    fn rendering_is_thread_count_independent() {
+        let (positions, triangles) = uv_sphere(Vec3::new(0.1, 0.0, 0.0), 0.45, 40, 80);
+        let colors: Vec<Vec3> = positions.iter().map(|p| *p + 0.5).collect();
+        let m = RenderMesh {
+            positions: &positions,
+            triangles: &triangles,
+            normals: Some(&positions),
+            colors: Some(&colors),
+        };
+        let cameras = hammersley_cameras(4, Vec2::new(0.3, 0.7), 96).unwrap();
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
+                cameras.iter().map(|c| render(&m, c, &RenderOptions::default()).unwrap()).collect::<Vec<_>>()
+            })
+        };
+        assert_eq!(run(1), run(2));
+    }
+
+    #[test]
+    fn hammersley_cameras_follow_the_trellis_scheme() {
+        let cameras = hammersley_cameras(150, Vec2::new(0.25, 0.5), 512).unwrap();
+        assert_eq!(cameras.len(), 150);
+        let below = cameras.iter().filter(|c| c.eye.y < 0.0).count();
+        assert!((below as i32 - 150 / 4).abs() <= 1, "{below}");
+        for (i, c) in cameras.iter().enumerate() {
+            assert!((c.eye.length() - 2.0).abs() < 1e-5);
+            assert!((c.fov - 40f32.to_radians()).abs() < 1e-6);
+            // The origin projects to the image centre and the camera's -Z looks at it.
+            let (xy, depth) = c.project(Vec3::ZERO).unwrap();
+            assert!((xy - Vec2::splat(256.0)).length() < 1e-2 && (depth - 2.0).abs() < 1e-5);
+            let (pitch, yaw) = hammersley_pitch_yaw(i as u32, 150, Vec2::new(0.25, 0.5));
+            let blender = Vec3::new(
+                (yaw.cos() * pitch.cos()) as f32,
+                (yaw.sin() * pitch.cos()) as f32,
+                pitch.sin() as f32,
+            ) * 2.0;
+            assert!((Vec3::new(blender.x, blender.z, -blender.y) - c.eye).length() < 1e-5);
+            let c2w = c.camera_to_world();
+            assert!((c2w.transform_point3(Vec3::ZERO) - c.eye).length() < 1e-5);
+        }
+        // Horizontal field of view: a point at the edge of the 40° cone lands on the image border.
+        let c = Camera::look_at(Vec3::new(0.0, 0.0, 2.0), Vec3::ZERO, Vec3::Y, 40.0, 512, 512).unwrap();
+        let edge = Vec3::new(2.0 * 20f32.to_radians().tan(), 0.0, 0.0);
+        assert!((c.project(edge).unwrap().0.x - 512.0).abs() < 1e-2);
+        assert!(Camera::look_at(Vec3::Y, Vec3::ZERO, Vec3::Y, 40.0, 8, 8).is_err());
+        assert!(Camera::look_at(Vec3::Z, Vec3::ZERO, Vec3::Y, 40.0, 0, 8).is_err());
+    }
+}
+
+mod posing {
+    use super::uv_sphere;
+    use glam::{Quat, Vec3};
+    use proptest::prelude::*;
+    use rigel::asset::{Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
+    use rigel::geometry::pose::*;
+    use rigel::geometry::GeometryError;
+
+    /// A vertical chain of `n` joints through a sphere, each vertex weighted to its two nearest joints.
+    pub fn chain_asset(n: usize) -> RiggedAsset {
+        let (positions, triangles) = uv_sphere(Vec3::ZERO, 0.5, 12, 24);
+        let heights: Vec<f32> = (0..n).map(|j| -0.5 + j as f32 / (n - 1).max(1) as f32).collect();
+        let joints = (0..n)
+            .map(|j| Joint {
+                name: format!("j{j}"),
+                parent: j.checked_sub(1),
+                rest_position: Vec3::new(0.0, heights[j], 0.0),
+                rest_rotation: (j % 2 == 1).then(|| Quat::from_rotation_z(0.3 * j as f32)),
+                tail: None,
+            })
+            .collect();
+        let influences = positions
+            .iter()
+            .map(|p| {
+                let s = ((p.y + 0.5) * (n - 1) as f32).clamp(0.0, (n - 1) as f32 - 1e-3);
+                let (j, f) = (s.floor() as u32, s.fract());
+                vec![Influence { joint: j, weight: 1.0 - f }, Influence { joint: j + 1, weight: f }]
+            })
+            .collect();
+        let normals = positions.iter().map(|p| p.normalize()).collect();
+        let mesh = Mesh { positions, normals, triangles, ..Mesh::default() };
+        RiggedAsset {
+            mesh,
+            skeleton: Some(Skeleton { joints }),
+            skin: Some(Skin { influences }),
+            to_source: glam::Mat4::IDENTITY,
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        #[test]
+        fn identity_pose_gives_the_rest_mesh_exactly(n in 2usize..8) {
+            let asset = chain_asset(n);
+            let posed = pose_asset(&asset, &Pose::identity(n)).unwrap();
+            prop_assert!(posed == asset, "identity pose changed the asset");
+        }
+
+        #[test]
+        fn posing_keeps_weights_normalised_and_lengths(n in 2usize..8, seed in 0u64..1000) {
+            let asset = chain_asset(n);
+            let posed = pose_asset(&asset, &Pose::random(asset.skeleton.as_ref().unwrap(), seed, 0.8)).unwrap();
+            prop_assert!(posed.skin == asset.skin);
+            for influences in &posed.skin.as_ref().unwrap().influences {
+                let sum: f32 = influences.iter().map(|i| i.weight).sum();
+                prop_assert!((sum - 1.0).abs() < 1e-5 && influences.iter().all(|i| i.weight >= 0.0));
+            }
+            // Forward kinematics is rigid per bone: bone lengths survive.
+            let (rest, moved) = (&asset.skeleton.as_ref().unwrap().joints, &posed.skeleton.as_ref().unwrap().joints);
+            for j in 1..n {
+                let a = (rest[j].rest_position - rest[j - 1].rest_position).length();
+                let b = (moved[j].rest_position - moved[j - 1].rest_position).length();
+                prop_assert!((a - b).abs() < 1e-5);
+            }
+            prop_assert!(posed.mesh.positions.iter().all(|p| p.is_finite()));
+            prop_assert!(posed.mesh.normals.iter().all(|n| (n.length() - 1.0).abs() < 1e-4));
+        }
+    }
+
+    #[test]
+    fn root_rotation_turns_the_whole_rig_rigidly() {
+        let mut asset = chain_asset(4);
+        for influences in asset.skin.as_mut().unwrap().influences.iter_mut() {
+            *influences = vec![Influence { joint: 0, weight: 1.0 }];
+        }
+        let mut pose = Pose::identity(4);
+        pose.rotations[0] = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+        let posed = pose_asset(&asset, &pose).unwrap();
+        let head = Vec3::new(0.0, -0.5, 0.0);
+        let turn = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+        for (p, q) in asset.mesh.positions.iter().zip(&posed.mesh.positions) {
+            assert!((turn * (*p - head) + head - *q).length() < 1e-5);
+        }
+        let tip = posed.skeleton.as_ref().unwrap().joints[3].rest_position;
+        assert!((tip - Vec3::new(0.0, -0.5, 1.0)).length() < 1e-5, "{tip}");
+    }
+
+    #[test]
+    fn local_rotations_are_in_the_joint_rest_frame() {
+        // Joint 1's rest frame is turned 90° about Y: its local X rotation is a model-space Z rotation.
+        let mut asset = chain_asset(3);
+        let joints = &mut asset.skeleton.as_mut().unwrap().joints;
+        joints[1].rest_rotation = Some(Quat::from_rotation_y(std::f32::consts::FRAC_PI_2));
+        let mut pose = Pose::identity(3);
+        pose.rotations[1] = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+        let posed = pose_asset(&asset, &pose).unwrap();
+        let tip = posed.skeleton.as_ref().unwrap().joints[2].rest_position;
+        // R q R^-1 turns 90° about Ry(90°) * X = -Z: joint 2 at +Y from joint 1 swings to +X.
+        assert!((tip - Vec3::new(0.5, 0.0, 0.0)).length() < 1e-5, "{tip}");
+    }
+
+    #[test]
+    fn swing_and_random_poses_are_seeded_and_checked() {
+        let asset = chain_asset(5);
+        let skeleton = asset.skeleton.as_ref().unwrap();
+        let swing = Pose::swing(skeleton, 0.3).unwrap();
+        assert_eq!(swing.rotations[0], Quat::IDENTITY);
+        assert!(swing.rotations[1..].iter().all(|q| (q.angle_between(Quat::IDENTITY) - 0.3).abs() < 1e-4));
+        let random = Pose::random(skeleton, 9, 0.5);
+        assert_eq!(random, Pose::random(skeleton, 9, 0.5));
+        assert_ne!(random, Pose::random(skeleton, 10, 0.5));
+        assert_eq!(random.rotations[0], Quat::IDENTITY);
+        assert!(random.rotations[1..].iter().all(|q| q.angle_between(Quat::IDENTITY) <= 0.5 + 1e-4));
+        assert_eq!(
+            pose_asset(&asset, &Pose::identity(4)).unwrap_err(),
+            GeometryError::PoseSizeMismatch { pose: 4, joints: 5 }
+        );
+        let mut cyclic = skeleton.clone();
+        cyclic.joints[0].parent = Some(4);
+        assert!(matches!(parents_first(&cyclic), Err(GeometryError::CyclicHierarchy(_))));
+        let mut bad = asset.clone();
+        bad.skin.as_mut().unwrap().influences[0][0].joint = 7;
+        assert!(matches!(
+            pose_asset(&bad, &swing),
+            Err(GeometryError::JointOutOfRange { vertex: 0, joint: 7, .. })
+        ));
+    }
+}
+
+mod previews_and_posing_cli {
+    use rigel::asset;
+    use std::path::{Path, PathBuf};
+    use std::process::Command;
+
+    /// A file of the shared rigged data (beside the repository in CI, two levels up from a worktree).
+    fn data(file: &str) -> PathBuf {
+        let beside = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
+        let above = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
+        (if beside.is_dir() { beside } else { above }).join(file)
+    }
+
+    const HORSE: &str = "0ad/skeletal__horse.glb";
+    const HUMAN: &str = "mpfb/mpfb_game_engine_male_young_averagemuscle_averageweight.glb";
+
+    fn rigel(args: &[&std::ffi::OsStr]) -> std::process::Output {
+        Command::new(env!("CARGO_BIN_EXE_rigel")).args(args).output().unwrap()
+    }
+
+    fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
+        s.as_ref()
+    }
+
+    #[test]
+    fn render_writes_a_two_view_preview_of_a_real_rig() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("horse.png");
+        let run = rigel(&[
+            os("render"),
+            data(HORSE).as_os_str(),
+            os("-o"),
+            out.as_os_str(),
+            os("--size"),
+            os("160"),
+            os("--names"),
+        ]);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let image = image::open(&out).unwrap().to_rgba8();
+        assert_eq!(image.dimensions(), (320, 160));
+        // Both views show the mesh (many distinct skin colours) and white bones on a dark background.
+        for view in 0..2 {
+            let pixels: Vec<_> = (0..160)
+                .flat_map(|y| (0..160).map(move |x| (view * 160 + x, y)))
+                .map(|(x, y)| image.get_pixel(x, y).0)
+                .collect();
+            let background = pixels.iter().filter(|p| p[..3] == [41, 43, 48]).count();
+            let bone = pixels.iter().filter(|p| p[..3] == [245, 245, 245]).count();
+            assert!(
+                background > 160 * 160 / 4 && background < 160 * 160 * 9 / 10,
+                "view {view}: {background}"
+            );
+            assert!(bone > 50, "view {view}: {bone}");
+            let colours: std::collections::BTreeSet<[u8; 3]> =
+                pixels.iter().map(|p| [p[0], p[1], p[2]]).collect();
+            assert!(colours.len() > 200);
+        }
+        // Posed previews differ from the rest preview and are reproducible.
+        let posed = |seed: &str, name: &str| {
+            let path = dir.path().join(name);
+            let run = rigel(&[
+                os("render"),
+                data(HORSE).as_os_str(),
+                os("-o"),
+                path.as_os_str(),
+                os("--size"),
+                os("96"),
+                os("--pose"),
+                os("random"),
+                os("--seed"),
+                os(seed),
+            ]);
+            assert!(run.status.success());
+            std::fs::read(path).unwrap()
+        };
+        assert_eq!(posed("4", "a.png"), posed("4", "b.png"));
+        assert_ne!(posed("4", "a.png"), posed("5", "c.png"));
+    }
+
+    #[test]
+    fn pose_writes_a_reloadable_posed_rig() {
+        let dir = tempfile::tempdir().unwrap();
+        let rest = asset::load(data(HUMAN)).unwrap();
+        let out = dir.path().join("posed.glb");
+        let run = rigel(&[
+            os("pose"),
+            data(HUMAN).as_os_str(),
+            os("-o"),
+            out.as_os_str(),
+            os("--pose"),
+            os("random"),
+            os("--seed"),
+            os("2"),
+        ]);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let posed = asset::load(&out).unwrap();
+        let (a, b) = (rest.skeleton.as_ref().unwrap(), posed.skeleton.as_ref().unwrap());
+        assert_eq!(
+            a.joints.iter().map(|j| &j.name).collect::<Vec<_>>(),
+            b.joints.iter().map(|j| &j.name).collect::<Vec<_>>()
+        );
+        assert_eq!(posed.mesh.positions.len(), rest.mesh.positions.len());
+        let moved = rest
+            .mesh
+            .positions
+            .iter()
+            .zip(&posed.mesh.positions)
+            .filter(|(p, q)| (**p - **q).length() > 1e-3)
+            .count();
+        assert!(moved > rest.mesh.positions.len() / 2, "{moved}");
+        // Bones keep their lengths through the pose and the export.
+        for (j, joint) in a.joints.iter().enumerate() {
+            if let Some(p) = joint.parent {
+                let la = (joint.rest_position - a.joints[p].rest_position).length();
+                let lb = (b.joints[j].rest_position - b.joints[p].rest_position).length();
+                assert!((la - lb).abs() < 1e-3 * (1.0 + la), "{}: {la} vs {lb}", joint.name);
+            }
+        }
+        // The rest preset reproduces the input.
+        let rest_out = dir.path().join("rest.glb");
+        assert!(rigel(&[
+            os("pose"),
+            data(HUMAN).as_os_str(),
+            os("-o"),
+            rest_out.as_os_str(),
+            os("--pose"),
+            os("rest")
+        ])
+        .status
+        .success());
+        let again = asset::load(&rest_out).unwrap();
+        assert!(rest
+            .mesh
+            .positions
+            .iter()
+            .zip(&again.mesh.positions)
+            .all(|(p, q)| (*p - *q).length() < 1e-5));
+    }
+
+    #[test]
+    fn bad_render_and_pose_requests_fail_without_output() {
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("out.png");
+        let missing = dir.path().join("missing.glb");
+        let obj = dir.path().join("tri.obj");
+        std::fs::write(&obj, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+        let (horse, jpg, glb) = (data(HORSE), dir.path().join("out.jpg"), dir.path().join("out.glb"));
+        let cases: Vec<Vec<&std::ffi::OsStr>> = vec![
+            vec![os("render"), missing.as_os_str(), os("-o"), png.as_os_str()],
+            vec![os("render"), horse.as_os_str(), os("-o"), jpg.as_os_str()],
+            vec![os("render"), horse.as_os_str(), os("-o"), png.as_os_str(), os("--size"), os("4")],
+            vec![os("render"), obj.as_os_str(), os("-o"), png.as_os_str(), os("--pose"), os("swing")],
+            vec![os("pose"), obj.as_os_str(), os("-o"), glb.as_os_str()],
+        ];
+        for args in cases {
+            let run = rigel(&args);
+            assert!(!run.status.success(), "{args:?}");
+            assert!(String::from_utf8_lossy(&run.stderr).starts_with("error: "), "{args:?}");
+        }
+        let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("tri.obj")]);
+        // A static mesh still renders (neutral colour, no skeleton).
+        assert!(rigel(&[os("render"), obj.as_os_str(), os("-o"), png.as_os_str(), os("--size"), os("64")])
+            .status
+            .success());
+    }
+}
+
+mod cleanup {
+    use super::cuboid;
+    use glam::Vec3;
+    use rigel::geometry::{clean_mesh, GeometryError};
+
+    /// A box whose six faces each carry their own four vertices (a "triangle soup" export).
+    fn split_box() -> (Vec<Vec3>, Vec<[u32; 3]>) {
+        let (positions, triangles) = cuboid(Vec3::splat(-0.5), Vec3::splat(0.5));
+        let mut split_positions = Vec::new();
+        let mut split_triangles = Vec::new();
+        for pair in triangles.chunks(2) {
+            let base = split_positions.len() as u32;
+            let quad = [pair[0][0], pair[0][1], pair[0][2], pair[1][2]];
+            split_positions.extend(quad.iter().map(|&v| positions[v as usize]));
+            split_triangles.push([base, base + 1, base + 2]);
+            split_triangles.push([base, base + 2, base + 3]);
+        }
+        (split_positions, split_triangles)
+    }
+
+    #[test]
+    fn split_box_welds_into_a_closed_manifold() {
+        let (positions, triangles) = split_box();
+        let cleaned = clean_mesh(&positions, &triangles, 0.0).unwrap();
+        assert_eq!((cleaned.positions.len(), cleaned.triangles.len()), (8, 12));
+        assert_eq!(cleaned.report.merged_vertices, 16);
+        assert_eq!(cleaned.report.boundary_edges, 0);
+        assert!(cleaned.report.non_manifold_edges.is_empty());
+        for (old, &new) in cleaned.vertex_map.iter().enumerate() {
+            assert_eq!(cleaned.positions[new as usize], positions[old]);
+        }
+    }
+
+    #[test]
+    fn degenerate_duplicate_and_fin_triangles_are_found() {
+        let (mut positions, mut triangles) = split_box();
+        triangles.push([triangles[3][2], triangles[3][1], triangles[3][0]]); // duplicate, flipped
+        triangles.push([0, 0, 5]); // repeated corner
+        let far = positions.len() as u32;
+        positions.push(Vec3::new(0.5, 0.5, 0.5) + Vec3::splat(1e-7)); // a near-copy of a corner
+        positions.push(Vec3::new(2.0, 0.0, 0.0));
+        positions.push(Vec3::new(3.0, 0.0, 0.0));
+        triangles.push([far + 1, far + 2, far + 1]); // repeated corner
+        triangles.push([0, 1, far + 1]); // a fin: a third triangle on edge (0, 1)
+        let exact = clean_mesh(&positions, &triangles, 0.0).unwrap();
+        assert_eq!(exact.report.duplicate_triangles, 1);
+        assert_eq!(exact.report.degenerate_triangles, 2);
+        assert_eq!(exact.triangles.len(), 13);
+        let (a, b) = (exact.vertex_map[0], exact.vertex_map[1]);
+        assert_eq!(exact.report.non_manifold_edges, vec![[a.min(b), a.max(b)]]);
+        assert_eq!(exact.report.boundary_edges, 2);
+        assert_eq!(exact.positions.len(), 8 + 3);
+        // With a tolerance the near-copy joins its corner.
+        let welded = clean_mesh(&positions, &triangles, 1e-5).unwrap();
+        assert_eq!(welded.positions.len(), 8 + 2);
+        let corner = positions.iter().position(|&p| p == Vec3::splat(0.5)).unwrap();
+        assert_eq!(welded.vertex_map[far as usize], welded.vertex_map[corner]);
+        assert_eq!(welded.positions[welded.vertex_map[far as usize] as usize], Vec3::splat(0.5));
+        // Zero-area (collinear) triangles are degenerate too.
+        let line = [Vec3::ZERO, Vec3::X, Vec3::X * 2.0];
+        assert_eq!(clean_mesh(&line, &[[0, 1, 2]], 0.0).unwrap().report.degenerate_triangles, 1);
+        assert_eq!(clean_mesh(&line, &[[0, 1, 2]], -1.0).unwrap_err(), GeometryError::BadTolerance(-1.0));
+        assert!(clean_mesh(&[Vec3::NAN], &[], 0.0).is_err());
+    }
+}
