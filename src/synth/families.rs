@@ -132,7 +132,8 @@ fn humanoid(b: &mut Builder, pose: Pose, arm_pairs: usize, tail: bool) {
         let height = b.position(chest).y - pair as f32 * torso * 0.28;
         let parent = if pair == 0 { chest } else { spine[spine.len().saturating_sub(1 + pair).max(0)] };
         let thickness = b.range(0.028, 0.04) * girth;
-        let direction = Vec3::new(drop.cos(), -drop.sin(), b.range(-0.1, 0.1));
+        let pair_drop = drop + pair as f32 * 0.45; // extra pairs hang lower, so the arms stay apart
+        let direction = Vec3::new(pair_drop.cos(), -pair_drop.sin(), b.range(-0.1, 0.1));
         for (side, flip) in [("Left", false), ("Right", true)] {
             let place = |p: Vec3| if flip { mirror(p) } else { p };
             let shoulder = Vec3::new(0.04, height, 0.0);
@@ -432,7 +433,7 @@ fn insect(b: &mut Builder, pose: Pose) {
             let foot = Vec3::new(foot.x, 0.01, foot.z);
             let points: Vec<Vec3> =
                 [hip, knee, foot].into_iter().map(|p| if flip { mirror(p) } else { p }).collect();
-            let r = size * 0.12;
+            let r = size * 0.28; // thick enough to survive the 64-cell grid at full leg span
             b.chain(
                 &names(&format!("Leg{side}{}_", k + 1), 3),
                 thorax,

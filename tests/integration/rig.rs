@@ -194,3 +194,40 @@ fn eval_cli_reports_zeros_on_itself_and_errors_on_a_perturbed_copy() {
     let missing = rigel().args(["eval", "--pred", "/no/such/dir", "--gt"]).arg(&gt).output().unwrap();
     assert!(!missing.status.success());
 }
+
+/// `rigel synth` writes one valid rigged GLB per family sample plus a manifest, byte-identical for the same
+/// seed whatever the thread count; an unknown family is an error that writes nothing.
+#[test]
+fn synth_cli_is_deterministic_and_writes_valid_rigs() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |out: &Path, threads: &str| {
+        let status = rigel()
+            .args(["--threads", threads, "synth", "--family", "quadruped", "--count", "2", "--seed", "5"])
+            .args(["--resolution", "24", "-o"])
+            .arg(out)
+            .status()
+            .unwrap();
+        assert!(status.success());
+    };
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    run(&a, "1");
+    run(&b, "2");
+    let manifest = std::fs::read_to_string(a.join("manifest.jsonl")).unwrap();
+    assert_eq!(manifest, std::fs::read_to_string(b.join("manifest.jsonl")).unwrap());
+    assert_eq!(manifest.lines().count(), 2);
+    for line in manifest.lines() {
+        let row: serde_json::Value = serde_json::from_str(line).unwrap();
+        let name = row["path"].as_str().unwrap();
+        assert_eq!(std::fs::read(a.join(name)).unwrap(), std::fs::read(b.join(name)).unwrap(), "{name}");
+        let asset = load(a.join(name)).unwrap();
+        let skeleton = asset.skeleton.as_ref().unwrap();
+        assert_eq!(skeleton.joints.len() as u64, row["joints"].as_u64().unwrap());
+        assert!(skeleton.joints.iter().any(|j| j.name == "FrontLeftLeg1"));
+        for influences in &asset.skin.as_ref().unwrap().influences {
+            assert!((influences.iter().map(|i| i.weight).sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+    }
+    let bad = dir.path().join("bad");
+    let output = rigel().args(["synth", "--family", "dragon", "-o"]).arg(&bad).output().unwrap();
+    assert!(!output.status.success() && !bad.exists());
+}
