@@ -261,9 +261,7 @@ pub fn bone_heat(
         owner[v] = joint;
         heat_mass[v] = area[v] / (d * d);
     }
-    for v in 0..n {
-        triplets.push((v, v, heat_mass[v]));
-    }
+    triplets.extend(heat_mass.iter().enumerate().map(|(v, &h)| (v, v, h)));
     let system = CsrMatrix::from_triplets(n, triplets);
 
     let solves: Vec<(Vec<f64>, usize, bool)> = (0..joints)

@@ -613,8 +613,7 @@ mod tests {
         for (tokens, error) in cases {
             assert_eq!(t.decode(&tokens), Err(error), "{tokens:?}");
         }
-        let full: Vec<Token> =
-            [vec![bos], [1, 2, 3, p(0)].repeat(1), [1, 2, 3, p(0)].repeat(2), vec![4]].concat();
+        let full: Vec<Token> = [vec![bos], [1, 2, 3, p(0)].repeat(3), vec![4]].concat();
         assert_eq!(t.decode(&full), Err(DecodeError::TooManyJoints { max: 3 }));
     }
 

@@ -130,7 +130,7 @@ fn humanoid(b: &mut Builder, pose: Pose, arm_pairs: usize, tail: bool) {
     for pair in 0..arm_pairs {
         let suffix = if pair == 0 { String::new() } else { (pair + 1).to_string() };
         let height = b.position(chest).y - pair as f32 * torso * 0.28;
-        let parent = if pair == 0 { chest } else { spine[spine.len().saturating_sub(1 + pair).max(0)] };
+        let parent = if pair == 0 { chest } else { spine[spine.len().saturating_sub(1 + pair)] };
         let thickness = b.range(0.028, 0.04) * girth;
         let pair_drop = drop + pair as f32 * 0.45; // extra pairs hang lower, so the arms stay apart
         let direction = Vec3::new(pair_drop.cos(), -pair_drop.sin(), b.range(-0.1, 0.1));
