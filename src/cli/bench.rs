@@ -267,14 +267,11 @@ fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
         }),
         extra: vec![],
     };
-    let per_tap_sgemm = sgemm_gflops(n, c, c);
-    let median = median_time(&mut prepared, 3).as_secs_f64();
     prepared.extra = vec![
         ("voxels", n.into()),
         ("pairs", pairs.into()),
         ("kernel_map_build_ms", build_ms.into()),
-        ("sgemm_gflops", per_tap_sgemm.into()),
-        ("ratio_to_sgemm", (prepared.flops / median / 1e9 / per_tap_sgemm).into()),
+        ("sgemm_gflops", sgemm_gflops(n, c, c).into()),
     ];
     Ok(prepared)
 }
@@ -299,12 +296,7 @@ fn prepare_conv3d(size: &str) -> Result<Prepared, String> {
         }),
         extra: vec![],
     };
-    let per_tap_sgemm = sgemm_gflops(r * r * r, c, c);
-    let median = median_time(&mut prepared, 3).as_secs_f64();
-    prepared.extra = vec![
-        ("sgemm_gflops", per_tap_sgemm.into()),
-        ("ratio_to_sgemm", (prepared.flops / median / 1e9 / per_tap_sgemm).into()),
-    ];
+    prepared.extra = vec![("sgemm_gflops", sgemm_gflops(r * r * r, c, c).into())];
     Ok(prepared)
 }
 
@@ -346,6 +338,11 @@ pub fn run(args: Args) -> CliResult {
         let median = median_time(&mut p, args.repeats);
         let median_ms = median.as_secs_f64() * 1e3;
         let gflops = p.flops / median.as_secs_f64() / 1e9;
+        // A benchmark that measured a plain-SGEMM yardstick also reports its own speed relative to it.
+        if let Some(sgemm) = p.extra.iter().find(|(k, _)| *k == "sgemm_gflops").and_then(|(_, v)| v.as_f64())
+        {
+            p.extra.push(("ratio_to_sgemm", (gflops / sgemm).into()));
+        }
         if args.json {
             let mut report = serde_json::json!({
                 "name": kernel.name,
