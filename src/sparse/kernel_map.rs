@@ -33,7 +33,7 @@ pub struct KernelMap {
 impl KernelMap {
     /// Builds the map of an odd `kernel` over `coords`.
     pub fn build(coords: &SparseCoords, kernel: usize) -> Result<KernelMap> {
-        if kernel % 2 == 0 || kernel > MAX_KERNEL {
+        if kernel.is_multiple_of(2) || kernel > MAX_KERNEL {
             return shape_err("kernel map", format!("kernel size {kernel} is not odd in 1..={MAX_KERNEL}"));
         }
         let r = (kernel / 2) as i32;

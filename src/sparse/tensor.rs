@@ -54,9 +54,7 @@ impl SparseCoords {
             }
             layout[current].end = row + 1;
         }
-        for item in current + 1..batch_size {
-            layout[item] = coords.len()..coords.len();
-        }
+        layout.iter_mut().skip(current + 1).for_each(|r| *r = coords.len()..coords.len());
         let hash = VoxelHash::from_coords(&coords)?;
         Ok(SparseCoords {
             coords,
