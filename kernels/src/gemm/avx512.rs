@@ -29,6 +29,16 @@ impl MicroKernel for Avx512Kernel {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn kernel_14x32(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
+    // Start fetching the C block now so its lines arrive while the k loop runs (C is touched only at
+    // the end, and with large leading dimensions each row is a likely L1/L2 miss).
+    if tile.col_stride == 1 {
+        for i in 0..tile.rows {
+            let row = tile.ptr.add(i * tile.row_stride) as *const i8;
+            _mm_prefetch::<_MM_HINT_T0>(row);
+            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(64));
+            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(127));
+        }
+    }
     let mut acc = [[_mm512_setzero_ps(); 2]; MR];
     for p in 0..kc {
         let b0 = _mm512_loadu_ps(b.add(p * NR));

@@ -102,13 +102,15 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut
 
             // Tasks: MC-row blocks (loop 3, ic) x column chunks of whole NR panels. Enough tasks to keep
             // every thread busy; their shape never changes a result.
-            let row_blocks = m.div_ceil(K::MC);
+            // MC rows per block at most, balanced so the last block is not a sliver.
+            let mc_balanced = m.div_ceil(m.div_ceil(K::MC)).next_multiple_of(K::MR);
+            let row_blocks = m.div_ceil(mc_balanced);
             let col_chunks = (4 * threads).div_ceil(row_blocks).min(b_panels).max(1);
             let panels_per_chunk = b_panels.div_ceil(col_chunks);
             let col_chunks = b_panels.div_ceil(panels_per_chunk);
             let task = |t: usize| {
-                let (ic, chunk) = (t / col_chunks * K::MC, t % col_chunks);
-                let mc = K::MC.min(m - ic);
+                let (ic, chunk) = (t / col_chunks * mc_balanced, t % col_chunks);
+                let mc = mc_balanced.min(m - ic);
                 let q_end = ((chunk + 1) * panels_per_chunk).min(b_panels);
                 // Loop 2 (jr): NR-wide micro-panels of packed B (one stays in L1 during loop 1).
                 for q in chunk * panels_per_chunk..q_end {
