@@ -16,20 +16,15 @@ pub(crate) fn pack_a_panel(a: &MatRef, r0: usize, p0: usize, kc: usize, mr: usiz
         out.fill(0.0);
     }
     // SAFETY: rows r0..r0 + valid and depth p0..p0 + kc lie inside the view, whose bounds were checked.
+    // Writes go out sequentially; the `valid` source rows are read as parallel streams (for row-major A
+    // each row's cache line serves 16 consecutive p), which beats scattering the writes.
     unsafe {
-        if a.col_stride == 1 {
+        let base = a.data.as_ptr().add(r0 * a.row_stride + p0 * a.col_stride);
+        for p in 0..kc {
+            let src = base.add(p * a.col_stride);
+            let dst = out.as_mut_ptr().add(p * mr);
             for i in 0..valid {
-                let src = a.data.as_ptr().add((r0 + i) * a.row_stride + p0);
-                for p in 0..kc {
-                    *out.get_unchecked_mut(p * mr + i) = *src.add(p);
-                }
-            }
-        } else {
-            for p in 0..kc {
-                let src = a.data.as_ptr().add(r0 * a.row_stride + (p0 + p) * a.col_stride);
-                for i in 0..valid {
-                    *out.get_unchecked_mut(p * mr + i) = *src.add(i * a.row_stride);
-                }
+                *dst.add(i) = *src.add(i * a.row_stride);
             }
         }
     }
@@ -51,10 +46,13 @@ pub(crate) fn pack_b_panel(b: &MatRef, p0: usize, c0: usize, kc: usize, nr: usiz
                 std::ptr::copy_nonoverlapping(src, out.as_mut_ptr().add(p * nr), valid);
             }
         } else {
-            for j in 0..valid {
-                let src = b.data.as_ptr().add(p0 * b.row_stride + (c0 + j) * b.col_stride);
-                for p in 0..kc {
-                    *out.get_unchecked_mut(p * nr + j) = *src.add(p * b.row_stride);
+            // Sequential writes, `valid` strided read streams (see pack_a_panel).
+            let base = b.data.as_ptr().add(p0 * b.row_stride + c0 * b.col_stride);
+            for p in 0..kc {
+                let src = base.add(p * b.row_stride);
+                let dst = out.as_mut_ptr().add(p * nr);
+                for j in 0..valid {
+                    *dst.add(j) = *src.add(j * b.col_stride);
                 }
             }
         }
