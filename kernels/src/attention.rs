@@ -24,7 +24,7 @@
 //! Every output element is owned by one task and summed in a fixed order: any thread count gives the
 //! same bits.
 
-use crate::gemm::{sgemm_with, Accum, MatMut, MatRef};
+use crate::gemm::{sgemm_packed, sgemm_with, Accum, MatMut, MatRef, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
 use crate::simd::{dispatch, Simd, SimdOp};
@@ -138,8 +138,9 @@ pub fn attention_forward_with(
     shape.check(q.len(), k.len(), v.len(), out.len(), lse.len());
     let (h, dv) = (shape.heads, shape.value_dim);
     let (out_ptr, lse_ptr) = (Shared(out.as_mut_ptr()), Shared(lse.as_mut_ptr()));
+    let packed = PackedTiles::new(isa, shape, k, v, &[Operand::KeysT, Operand::Values], par);
     let task = |&(s, head, r0, rows): &(usize, usize, usize, usize)| {
-        let (o, l) = forward_tile(isa, shape, q, k, v, s, head, r0, rows);
+        let (o, l) = forward_tile(isa, shape, q, &packed, s, head, r0, rows);
         let i0 = shape.q_offsets[s] + r0;
         for r in 0..rows {
             let row = (i0 + r) * h + head;
@@ -179,21 +180,74 @@ fn head_rows(data: &[f32], first: usize, rows: usize, heads: usize, head: usize,
     MatRef { data: &data[start..end], rows, cols: dim, row_stride: heads * dim, col_stride: 1 }
 }
 
+/// A key-side GEMM operand of one key tile.
+#[derive(Clone, Copy)]
+enum Operand {
+    /// `K^T`: `D x bc`, the B of `S = Q K^T`.
+    KeysT,
+    /// `K`: `bc x D`, the B of `dQ = dS K`.
+    Keys,
+    /// `V`: `bc x Dv`, the B of `O = P V`.
+    Values,
+    /// `V^T`: `Dv x bc`, the B of `dP = dO V^T`.
+    ValuesT,
+}
+
+/// Every key tile of every (segment, head) packed once as GEMM B operands, so the query tiles that
+/// stream past it do not repack it (packing was a third of the run time before).
+struct PackedTiles {
+    /// Index of the first tile of segment `s` (tiles follow `AttentionShape::tiles(true, BC)` order).
+    first: Vec<usize>,
+    tiles: Vec<Vec<PackedB>>,
+}
+
+impl PackedTiles {
+    fn new(isa: Isa, shape: &AttentionShape, k: &[f32], v: &[f32], operands: &[Operand], par: Par) -> Self {
+        let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+        let pack = |&(s, head, j0, bc): &(usize, usize, usize, usize)| {
+            let j = shape.kv_offsets[s] + j0;
+            let operand = |o: &Operand| match o {
+                Operand::KeysT => PackedB::new(isa, head_rows(k, j, bc, h, head, d).t()),
+                Operand::Keys => PackedB::new(isa, head_rows(k, j, bc, h, head, d)),
+                Operand::Values => PackedB::new(isa, head_rows(v, j, bc, h, head, dv)),
+                Operand::ValuesT => PackedB::new(isa, head_rows(v, j, bc, h, head, dv).t()),
+            };
+            operands.iter().map(operand).collect::<Vec<_>>()
+        };
+        let list = shape.tiles(true, BC);
+        let tiles = match par {
+            Par::Seq => list.iter().map(pack).collect(),
+            Par::Rayon => list.par_iter().map(pack).collect(),
+        };
+        let mut first = vec![0];
+        for s in 0..shape.kv_offsets.len() - 1 {
+            let len = shape.kv_offsets[s + 1] - shape.kv_offsets[s];
+            first.push(first[s] + h * len.div_ceil(BC));
+        }
+        PackedTiles { first, tiles }
+    }
+
+    /// The packed operands (in the order requested) of the key tile starting at local key `j0`.
+    fn get(&self, shape: &AttentionShape, s: usize, head: usize, j0: usize) -> &[PackedB] {
+        let per_head = (shape.kv_offsets[s + 1] - shape.kv_offsets[s]).div_ceil(BC);
+        &self.tiles[self.first[s] + head * per_head + j0 / BC]
+    }
+}
+
 /// One query tile of the forward: returns its output rows (`rows x Dv`, normalised) and lse.
 #[allow(clippy::too_many_arguments)]
 fn forward_tile(
     isa: Isa,
     shape: &AttentionShape,
     q: &[f32],
-    k: &[f32],
-    v: &[f32],
+    packed: &PackedTiles,
     s: usize,
     head: usize,
     r0: usize,
     rows: usize,
 ) -> (Vec<f32>, Vec<f32>) {
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
-    let (i0, k0) = (shape.q_offsets[s] + r0, shape.kv_offsets[s]);
+    let i0 = shape.q_offsets[s] + r0;
     let q_tile = head_rows(q, i0, rows, h, head, d);
     let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
     let keys = visible.iter().copied().max().unwrap_or(0);
@@ -202,11 +256,11 @@ fn forward_tile(
     let mut l = vec![0.0f32; rows];
     let mut scores = vec![0.0f32; rows * BC];
     for j0 in (0..keys).step_by(BC) {
-        let bc = BC.min(keys - j0);
-        let k_tile = head_rows(k, k0 + j0, bc, h, head, d);
-        let v_tile = head_rows(v, k0 + j0, bc, h, head, dv);
-        let scores = &mut scores[..rows * bc];
-        sgemm_with(isa, Accum::Replace, q_tile, k_tile.t(), MatMut::row_major(scores, rows, bc), Par::Seq);
+        let [keys_t, values] = packed.get(shape, s, head, j0) else { unreachable!("two operands packed") };
+        // The packed tile holds all `BC` keys; a causal tile may need only the first `bc`.
+        let scores = &mut scores[..rows * keys_t.cols()];
+        let bc = keys_t.cols();
+        sgemm_packed(Accum::Replace, q_tile, keys_t, MatMut::row_major(scores, rows, bc), Par::Seq);
         let cols: Vec<usize> = visible.iter().map(|&n| n.saturating_sub(j0).min(bc)).collect();
         dispatch(
             isa,
@@ -222,7 +276,7 @@ fn forward_tile(
             },
         );
         let p = MatRef::row_major(scores, rows, bc);
-        sgemm_with(isa, Accum::Add, p, v_tile, MatMut::row_major(&mut o, rows, dv), Par::Seq);
+        sgemm_packed(Accum::Add, p, values, MatMut::row_major(&mut o, rows, dv), Par::Seq);
     }
     let lse = (0..rows)
         .map(|r| {
@@ -309,18 +363,17 @@ struct BackwardInputs<'a> {
     isa: Isa,
     shape: &'a AttentionShape<'a>,
     q: &'a [f32],
-    k: &'a [f32],
-    v: &'a [f32],
     lse: &'a [f32],
     dout: &'a [f32],
     /// `D_i = rowsum(dO_i * O_i)`, `[Lq, H]`.
     delta: Vec<f32>,
+    /// Per key tile: `K^T`, `V^T`, `K`.
+    packed: PackedTiles,
 }
 
 impl BackwardInputs<'_> {
-    /// For query rows `r0..r0 + rows` and keys `j0..j0 + bc` of (segment, head): `P` (returned) and
-    /// `dS * scale` (in `ds`), both `rows x bc` row-major.
-    #[allow(clippy::too_many_arguments)]
+    /// For query rows `r0..r0 + rows` and the key tile at local key `j0` of (segment, head): `P` (in
+    /// `p`) and `dS * scale` (in `ds`), both `rows x bc` row-major; returns `bc` and the packed `K` tile.
     fn score_grads(
         &self,
         s: usize,
@@ -328,21 +381,22 @@ impl BackwardInputs<'_> {
         r0: usize,
         rows: usize,
         j0: usize,
-        bc: usize,
         p: &mut Vec<f32>,
         ds: &mut Vec<f32>,
-    ) {
+    ) -> (usize, &PackedB) {
         let shape = self.shape;
         let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
-        let (i0, k0) = (shape.q_offsets[s] + r0, shape.kv_offsets[s] + j0);
+        let i0 = shape.q_offsets[s] + r0;
+        let [keys_t, values_t, keys] = self.packed.get(shape, s, head, j0) else {
+            unreachable!("three operands packed")
+        };
+        let bc = keys_t.cols();
         p.resize(rows * bc, 0.0);
         ds.resize(rows * bc, 0.0);
         let q_tile = head_rows(self.q, i0, rows, h, head, d);
-        let k_tile = head_rows(self.k, k0, bc, h, head, d);
         let do_tile = head_rows(self.dout, i0, rows, h, head, dv);
-        let v_tile = head_rows(self.v, k0, bc, h, head, dv);
-        sgemm_with(self.isa, Accum::Replace, q_tile, k_tile.t(), MatMut::row_major(p, rows, bc), Par::Seq);
-        sgemm_with(self.isa, Accum::Replace, do_tile, v_tile.t(), MatMut::row_major(ds, rows, bc), Par::Seq);
+        sgemm_packed(Accum::Replace, q_tile, keys_t, MatMut::row_major(p, rows, bc), Par::Seq);
+        sgemm_packed(Accum::Replace, do_tile, values_t, MatMut::row_major(ds, rows, bc), Par::Seq);
         let cols: Vec<usize> =
             (r0..r0 + rows).map(|i| shape.visible(s, i).saturating_sub(j0).min(bc)).collect();
         let rows_lse: Vec<f32> = (i0..i0 + rows).map(|i| self.lse[i * h + head]).collect();
@@ -351,6 +405,7 @@ impl BackwardInputs<'_> {
             self.isa,
             ScoreGrads { p, ds, bc, cols: &cols, lse: &rows_lse, delta: &rows_delta, scale: shape.scale },
         );
+        (bc, keys)
     }
 }
 
@@ -413,7 +468,8 @@ pub fn attention_backward_with(
         .map(|(o, g)| o.iter().zip(g).map(|(a, b)| a * b).sum())
         .collect();
     let delta = if vd == 0 { vec![0.0; lse.len()] } else { delta };
-    let inputs = BackwardInputs { isa, shape, q, k, v, lse, dout, delta };
+    let packed = PackedTiles::new(isa, shape, k, v, &[Operand::KeysT, Operand::ValuesT, Operand::Keys], par);
+    let inputs = BackwardInputs { isa, shape, q, lse, dout, delta, packed };
     let (dq_ptr, dk_ptr, dv_ptr) =
         (Shared(dq.as_mut_ptr()), Shared(dk.as_mut_ptr()), Shared(dv.as_mut_ptr()));
 
@@ -427,7 +483,7 @@ pub fn attention_backward_with(
         let first = if shape.causal { j0.saturating_sub(k_len.saturating_sub(q_len)) } else { 0 };
         for r0 in (first..q_len).step_by(BR) {
             let rows = BR.min(q_len - r0);
-            inputs.score_grads(s, head, r0, rows, j0, bc, &mut p, &mut ds);
+            inputs.score_grads(s, head, r0, rows, j0, &mut p, &mut ds);
             let i0 = shape.q_offsets[s] + r0;
             let p_t = MatRef::row_major(&p, rows, bc).t();
             let ds_t = MatRef::row_major(&ds, rows, bc).t();
@@ -464,17 +520,9 @@ pub fn attention_backward_with(
         let mut dq_tile = vec![0.0f32; rows * d];
         let keys = (r0..r0 + rows).map(|i| shape.visible(s, i)).max().unwrap_or(0);
         for j0 in (0..keys).step_by(BC) {
-            let bc = BC.min(keys - j0);
-            inputs.score_grads(s, head, r0, rows, j0, bc, &mut p, &mut ds);
-            let k_tile = head_rows(k, shape.kv_offsets[s] + j0, bc, h, head, d);
-            sgemm_with(
-                isa,
-                Accum::Add,
-                MatRef::row_major(&ds, rows, bc),
-                k_tile,
-                MatMut::row_major(&mut dq_tile, rows, d),
-                Par::Seq,
-            );
+            let (bc, k_tile) = inputs.score_grads(s, head, r0, rows, j0, &mut p, &mut ds);
+            let ds = MatRef::row_major(&ds, rows, bc);
+            sgemm_packed(Accum::Add, ds, k_tile, MatMut::row_major(&mut dq_tile, rows, d), Par::Seq);
         }
         let i0 = shape.q_offsets[s] + r0;
         for r in 0..rows {

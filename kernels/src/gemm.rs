@@ -111,10 +111,59 @@ pub fn sgemm_with(isa: Isa, accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: 
     check_dims(&a, &b, &c);
     check_no_overlap(&c);
     assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
+    let b = driver::BSource::View(b);
     match isa {
         Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, a, b, c, par),
         Isa::Avx2 => driver::gemm::<avx2::Avx2Kernel>(accum, a, b, c, par),
         Isa::Avx512 => driver::gemm::<avx512::Avx512Kernel>(accum, a, b, c, par),
+    }
+}
+
+/// A `B` operand packed once for one instruction set's micro-kernel, so many products against it skip
+/// the packing (attention's key and value tiles; weights reused across calls).
+#[derive(Clone, Debug)]
+pub struct PackedB {
+    isa: Isa,
+    rows: usize,
+    cols: usize,
+    data: Vec<f32>,
+}
+
+impl PackedB {
+    /// Packs `b` for `isa`'s micro-kernel.
+    pub fn new(isa: Isa, b: MatRef) -> PackedB {
+        b.check_bounds();
+        assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
+        let data = match isa {
+            Isa::Scalar => driver::pack_b_all::<scalar::ScalarKernel>(b),
+            Isa::Avx2 => driver::pack_b_all::<avx2::Avx2Kernel>(b),
+            Isa::Avx512 => driver::pack_b_all::<avx512::Avx512Kernel>(b),
+        };
+        PackedB { isa, rows: b.rows, cols: b.cols, data }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+}
+
+/// `C = A B` or `C += A B` with a pre-packed `B`, on the instruction set it was packed for. Gives the
+/// same bits as [`sgemm_with`] on that set.
+pub fn sgemm_packed(accum: Accum, a: MatRef, b: &PackedB, c: MatMut, par: Par) {
+    assert_eq!(a.cols, b.rows, "gemm: inner dimensions differ");
+    assert_eq!((c.rows, c.cols), (a.rows, b.cols), "gemm: output shape differs");
+    a.check_bounds();
+    c.check_bounds();
+    check_no_overlap(&c);
+    let packed = driver::BSource::Packed(&b.data);
+    match b.isa {
+        Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, a, packed, c, par),
+        Isa::Avx2 => driver::gemm::<avx2::Avx2Kernel>(accum, a, packed, c, par),
+        Isa::Avx512 => driver::gemm::<avx512::Avx512Kernel>(accum, a, packed, c, par),
     }
 }
 

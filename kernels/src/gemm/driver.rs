@@ -50,9 +50,33 @@ fn aligned(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[offset..offset + len]
 }
 
+/// The B operand: a view packed on the fly, or panels packed beforehand by [`pack_b_all`].
+pub(crate) enum BSource<'a> {
+    View(MatRef<'a>),
+    Packed(&'a [f32]),
+}
+
+/// Packs all of `b` in the order [`gemm`] consumes it: (jc, pc) blocks, each its NR panels.
+pub(crate) fn pack_b_all<K: MicroKernel>(b: MatRef) -> Vec<f32> {
+    let (k, n) = (b.rows, b.cols);
+    let mut packed = Vec::with_capacity(k * n.next_multiple_of(K::NR));
+    for jc in (0..n).step_by(K::NC) {
+        let b_panels = K::NC.min(n - jc).div_ceil(K::NR);
+        for pc in (0..k).step_by(K::KC) {
+            let kc = K::KC.min(k - pc);
+            for q in 0..b_panels {
+                let start = packed.len();
+                packed.resize(start + K::NR * kc, 0.0);
+                pack_b_panel(&b, pc, jc + q * K::NR, kc, K::NR, &mut packed[start..]);
+            }
+        }
+    }
+    packed
+}
+
 /// `C = A B` or `C += A B` with kernel `K`. Dimensions and bounds are checked by the caller.
-pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: Par) {
-    let (m, n, k) = (a.rows, b.cols, a.cols);
+pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: BSource, c: MatMut, par: Par) {
+    let (m, n, k) = (a.rows, c.cols, a.cols);
     if m == 0 || n == 0 {
         return;
     }
@@ -74,6 +98,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut
     let c_ptr = SharedC(c.data.as_mut_ptr());
     let (rs_c, cs_c) = (c.row_stride, c.col_stride);
     let (mut buf_a, mut buf_b) = PACK_BUFFERS.take();
+    let mut prepacked_offset = 0;
 
     // Loop 5 (jc): NC-wide column panels of B and C.
     for jc in (0..n).step_by(K::NC) {
@@ -83,22 +108,32 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut
         for pc in (0..k).step_by(K::KC) {
             let kc = K::KC.min(k - pc);
             let overwrite = pc == 0 && accum == Accum::Replace;
-            let packed_b = aligned(&mut buf_b, b_panels * K::NR * kc);
-            let pack_b = |(q, out): (usize, &mut [f32])| pack_b_panel(&b, pc, jc + q * K::NR, kc, K::NR, out);
+            let b_len = b_panels * K::NR * kc;
+            let packed_b: &[f32] = match b {
+                BSource::View(ref view) => {
+                    let packed = aligned(&mut buf_b, b_len);
+                    let pack = |(q, out): (usize, &mut [f32])| {
+                        pack_b_panel(view, pc, jc + q * K::NR, kc, K::NR, out)
+                    };
+                    match par {
+                        Par::Seq => packed.chunks_mut(K::NR * kc).enumerate().for_each(pack),
+                        Par::Rayon => packed.par_chunks_mut(K::NR * kc).enumerate().for_each(pack),
+                    }
+                    packed
+                }
+                BSource::Packed(all) => {
+                    prepacked_offset += b_len;
+                    &all[prepacked_offset - b_len..prepacked_offset]
+                }
+            };
             let a_panels = m.div_ceil(K::MR);
             let packed_a = aligned(&mut buf_a, a_panels * K::MR * kc);
             let pack_a = |(q, out): (usize, &mut [f32])| pack_a_panel(&a, q * K::MR, pc, kc, K::MR, out);
             match par {
-                Par::Seq => {
-                    packed_b.chunks_mut(K::NR * kc).enumerate().for_each(pack_b);
-                    packed_a.chunks_mut(K::MR * kc).enumerate().for_each(pack_a);
-                }
-                Par::Rayon => {
-                    packed_b.par_chunks_mut(K::NR * kc).enumerate().for_each(pack_b);
-                    packed_a.par_chunks_mut(K::MR * kc).enumerate().for_each(pack_a);
-                }
+                Par::Seq => packed_a.chunks_mut(K::MR * kc).enumerate().for_each(pack_a),
+                Par::Rayon => packed_a.par_chunks_mut(K::MR * kc).enumerate().for_each(pack_a),
             }
-            let (packed_a, packed_b) = (&*packed_a, &*packed_b);
+            let packed_a = &*packed_a;
 
             // Tasks: MC-row blocks (loop 3, ic) x column chunks of whole NR panels. Enough tasks to keep
             // every thread busy; their shape never changes a result.

@@ -2,7 +2,7 @@
 
 use crate::support::{bits, values, with_threads, Tolerance};
 use proptest::prelude::*;
-use rigel_kernels::gemm::{sgemm_reference, sgemm_with, Accum, MatMut, MatRef};
+use rigel_kernels::gemm::{sgemm_packed, sgemm_reference, sgemm_with, Accum, MatMut, MatRef, PackedB};
 use rigel_kernels::isa::{self, Isa};
 use rigel_kernels::Par;
 
@@ -208,6 +208,26 @@ proptest! {
         let accum = if add { Accum::Add } else { Accum::Replace };
         for isa in isa::supported() {
             case.check(isa, accum, Par::Rayon);
+        }
+    }
+}
+
+#[test]
+fn packed_b_gives_the_same_bits_as_on_the_fly_packing() {
+    for isa in isa::supported() {
+        for (m, n, k, layouts) in [
+            (5, 7, 3, LAYOUTS[0]),
+            (84, 128, 128, LAYOUTS[2]),
+            (30, 4100, 300, LAYOUTS[1]),
+            (17, 33, 520, LAYOUTS[3]),
+        ] {
+            let case = Case::new(m, n, k, layouts, 3);
+            for accum in [Accum::Replace, Accum::Add] {
+                let on_the_fly = case.run_fast(isa, accum, Par::Rayon);
+                let prepacked = case
+                    .run(accum, |acc, a, b, c| sgemm_packed(acc, a, &PackedB::new(isa, b), c, Par::Rayon));
+                assert_eq!(bits(&on_the_fly), bits(&prepacked), "{isa:?} {m}x{n}x{k} {accum:?}");
+            }
         }
     }
 }
