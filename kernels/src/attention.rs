@@ -374,6 +374,7 @@ struct BackwardInputs<'a> {
 impl BackwardInputs<'_> {
     /// For query rows `r0..r0 + rows` and the key tile at local key `j0` of (segment, head): `P` (in
     /// `p`) and `dS * scale` (in `ds`), both `rows x bc` row-major; returns `bc` and the packed `K` tile.
+    #[allow(clippy::too_many_arguments)]
     fn score_grads(
         &self,
         s: usize,
