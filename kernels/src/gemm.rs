@@ -7,6 +7,10 @@
 //! The fast path is BLIS-structured: `gemm/driver.rs` holds the five cache-blocking loops, `gemm/pack.rs`
 //! the panel packing, and `gemm/{avx512,avx2,scalar}.rs` one register micro-kernel per instruction set
 //! (AVX-512 14 x 32, AVX2+FMA 6 x 16, portable 4 x 8), each with its `MR, NR, KC, MC, NC`.
+//! [`PackedB`] packs a right operand once for repeated products ([`sgemm_packed`], same bits).
+//!
+//! Determinism: every C element sums its k terms in k order inside one register per KC block and adds the
+//! KC blocks in order, whatever the thread count or tile split: 1 and 2 threads give identical bits.
 
 mod avx2;
 mod avx512;
