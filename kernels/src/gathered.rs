@@ -3,17 +3,17 @@
 //!
 //! Pairs are visited in order of output row (a stable sort when the caller's list is not already so),
 //! then cut into chunks of about [`CHUNK_PAIRS`] pairs that never split an output row. Each chunk
-//! gathers its input rows into a contiguous block, multiplies it by `W` with the SGEMM micro-kernels,
-//! and adds the product rows into `Y` in pair order. Chunks own disjoint output rows, so they run in
+//! multiplies its input rows by `W` (packed once) with the SGEMM micro-kernels, the gather happening
+//! inside the A packing, and adds the product rows into `Y` in pair order. Chunks own disjoint output rows, so they run in
 //! parallel, and every output row receives its contributions in the same order whatever the thread
 //! count: bit-identical results.
 
-use crate::gemm::{sgemm_with, Accum, MatMut, MatRef};
+use crate::gemm::{sgemm_gathered, Accum, MatMut, MatRef, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
 use rayon::prelude::*;
 
-/// Target pairs per chunk: a 256 x 64 gathered block is 64 KiB, which stays in L2 with its product.
+/// Target pairs per chunk: its packed 256 x 64 input block (64 KiB) and product stay in L2.
 const CHUNK_PAIRS: usize = 256;
 
 /// `Y[o] += X[i] W` for every `(i, o)` in `pairs`, with the active instruction set.
@@ -76,16 +76,13 @@ pub fn gathered_gemm_with(
         start = end;
     }
     let y_ptr = SharedRows(y.as_mut_ptr());
-    let weight = MatRef::row_major(w, c_in, c_out);
-    let run = |(gathered, product): &mut (Vec<f32>, Vec<f32>), chunk: &&[(u32, u32)]| {
-        let rows = chunk.len();
-        gathered.clear();
-        for &(i, _) in chunk.iter() {
-            gathered.extend_from_slice(&x[i as usize * c_in..][..c_in]);
-        }
-        product.resize(rows * c_out, 0.0);
-        let a = MatRef::row_major(gathered, rows, c_in);
-        sgemm_with(isa, Accum::Replace, a, weight, MatMut::row_major(product, rows, c_out), Par::Seq);
+    let weight = PackedB::new(isa, MatRef::row_major(w, c_in, c_out));
+    let run = |(rows, product): &mut (Vec<u32>, Vec<f32>), chunk: &&[(u32, u32)]| {
+        rows.clear();
+        rows.extend(chunk.iter().map(|&(i, _)| i));
+        product.resize(rows.len() * c_out, 0.0);
+        let out = MatMut::row_major(product, rows.len(), c_out);
+        sgemm_gathered(Accum::Replace, x, c_in, rows, &weight, out, Par::Seq);
         for (r, &(_, o)) in chunk.iter().enumerate() {
             // SAFETY: output row `o` belongs to this chunk only; `check` bounded it.
             let dst = unsafe { std::slice::from_raw_parts_mut(y_ptr.row(o as usize * c_out), c_out) };

@@ -115,7 +115,7 @@ pub fn sgemm_with(isa: Isa, accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: 
     check_dims(&a, &b, &c);
     check_no_overlap(&c);
     assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
-    let b = driver::BSource::View(b);
+    let (a, b) = (driver::ASource::View(a), driver::BSource::View(b));
     match isa {
         Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, a, b, c, par),
         Isa::Avx2 => driver::gemm::<avx2::Avx2Kernel>(accum, a, b, c, par),
@@ -163,6 +163,28 @@ pub fn sgemm_packed(accum: Accum, a: MatRef, b: &PackedB, c: MatMut, par: Par) {
     a.check_bounds();
     c.check_bounds();
     check_no_overlap(&c);
+    gemm_packed(accum, driver::ASource::View(a), b, c, par)
+}
+
+/// `C (rows.len() x n) = X[rows] B`, the rows of row-major `x` (`cols` wide) gathered by the packing.
+pub(crate) fn sgemm_gathered(
+    accum: Accum,
+    x: &[f32],
+    cols: usize,
+    rows: &[u32],
+    b: &PackedB,
+    c: MatMut,
+    par: Par,
+) {
+    assert_eq!(cols, b.rows, "gemm: inner dimensions differ");
+    assert_eq!((c.rows, c.cols), (rows.len(), b.cols), "gemm: output shape differs");
+    assert!(rows.iter().all(|&r| (r as usize + 1) * cols <= x.len()), "gemm: gathered row out of range");
+    c.check_bounds();
+    check_no_overlap(&c);
+    gemm_packed(accum, driver::ASource::Gathered { x, cols, rows }, b, c, par)
+}
+
+fn gemm_packed(accum: Accum, a: driver::ASource, b: &PackedB, c: MatMut, par: Par) {
     let packed = driver::BSource::Packed(&b.data);
     match b.isa {
         Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, a, packed, c, par),

@@ -13,7 +13,7 @@
 //! KC blocks in the same order whatever the number of threads: results are bit-identical for any pool.
 
 use super::kernel::{CTile, MicroKernel};
-use super::pack::{pack_a_panel, pack_b_panel};
+use super::pack::{pack_a_panel, pack_b_panel, pack_gathered_a_panel};
 use crate::gemm::{Accum, MatMut, MatRef};
 use crate::par::Par;
 use rayon::prelude::*;
@@ -50,6 +50,35 @@ fn aligned(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[offset..offset + len]
 }
 
+/// The A operand: a strided view, or rows of a row-major matrix picked by index (sparse-conv gather).
+pub(crate) enum ASource<'a> {
+    View(MatRef<'a>),
+    Gathered { x: &'a [f32], cols: usize, rows: &'a [u32] },
+}
+
+impl ASource<'_> {
+    fn rows(&self) -> usize {
+        match self {
+            ASource::View(a) => a.rows,
+            ASource::Gathered { rows, .. } => rows.len(),
+        }
+    }
+
+    fn cols(&self) -> usize {
+        match self {
+            ASource::View(a) => a.cols,
+            ASource::Gathered { cols, .. } => *cols,
+        }
+    }
+
+    fn pack_panel(&self, r0: usize, p0: usize, kc: usize, mr: usize, out: &mut [f32]) {
+        match self {
+            ASource::View(a) => pack_a_panel(a, r0, p0, kc, mr, out),
+            ASource::Gathered { x, cols, rows } => pack_gathered_a_panel(x, *cols, rows, r0, p0, kc, mr, out),
+        }
+    }
+}
+
 /// The B operand: a view packed on the fly, or panels packed beforehand by [`pack_b_all`].
 pub(crate) enum BSource<'a> {
     View(MatRef<'a>),
@@ -75,8 +104,8 @@ pub(crate) fn pack_b_all<K: MicroKernel>(b: MatRef) -> Vec<f32> {
 }
 
 /// `C = A B` or `C += A B` with kernel `K`. Dimensions and bounds are checked by the caller.
-pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: BSource, c: MatMut, par: Par) {
-    let (m, n, k) = (a.rows, c.cols, a.cols);
+pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatMut, par: Par) {
+    let (m, n, k) = (a.rows(), c.cols, a.cols());
     if m == 0 || n == 0 {
         return;
     }
@@ -128,7 +157,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: BSource, c: MatMu
             };
             let a_panels = m.div_ceil(K::MR);
             let packed_a = aligned(&mut buf_a, a_panels * K::MR * kc);
-            let pack_a = |(q, out): (usize, &mut [f32])| pack_a_panel(&a, q * K::MR, pc, kc, K::MR, out);
+            let pack_a = |(q, out): (usize, &mut [f32])| a.pack_panel(q * K::MR, pc, kc, K::MR, out);
             match par {
                 Par::Seq => packed_a.chunks_mut(K::MR * kc).enumerate().for_each(pack_a),
                 Par::Rayon => packed_a.par_chunks_mut(K::MR * kc).enumerate().for_each(pack_a),

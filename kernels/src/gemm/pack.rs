@@ -30,6 +30,32 @@ pub(crate) fn pack_a_panel(a: &MatRef, r0: usize, p0: usize, kc: usize, mr: usiz
     }
 }
 
+/// [`pack_a_panel`] for an A whose row `r` is row `rows[r]` of the row-major `x` (`cols` wide): the
+/// gather of a sparse convolution happens inside the packing, with no gathered copy.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn pack_gathered_a_panel(
+    x: &[f32],
+    cols: usize,
+    rows: &[u32],
+    r0: usize,
+    p0: usize,
+    kc: usize,
+    mr: usize,
+    out: &mut [f32],
+) {
+    debug_assert_eq!(out.len(), mr * kc);
+    let picked = &rows[r0.min(rows.len())..rows.len().min(r0 + mr)];
+    if picked.len() < mr {
+        out.fill(0.0);
+    }
+    for (i, &row) in picked.iter().enumerate() {
+        let src = &x[row as usize * cols + p0..][..kc];
+        for (p, &v) in src.iter().enumerate() {
+            out[p * mr + i] = v;
+        }
+    }
+}
+
 /// Packs depth `p0..p0 + kc`, columns `c0..c0 + nr` (those past `b.cols` as zeros) into `out`
 /// (`nr * kc` floats).
 pub(crate) fn pack_b_panel(b: &MatRef, p0: usize, c0: usize, kc: usize, nr: usize, out: &mut [f32]) {
