@@ -9,8 +9,10 @@
 //!
 //! # Fast path (flash-style)
 //! Work is split into tasks of one (segment, head, tile of `BR` queries); each task streams the keys of
-//! its segment in tiles of `BC`: `S = Q K^T` (a `BR x BC` SGEMM on strided views, no copies), an online
-//! softmax update (running max `m`, running sum `l`, rescale of the output accumulator), then `O += P V`.
+//! its segment in tiles of `BC`: `S = Q K^T` (a `BR x BC` SGEMM; Q read through a strided view, `K^T` and
+//! `V` of every key tile packed once up front and shared by all query tiles), an online softmax update
+//! (running max `m`, running sum `l`, rescale of the output accumulator), then `O += P V`. Any head dim
+//! runs through the same micro-kernels; 32, 64 and 128 fill whole register tiles.
 //! The forward saves `lse = m + ln l`. Tiles: `BR = 84` (a multiple of every micro-kernel's MR: 14, 6, 4)
 //! and `BC = 128`. For D = 64 one step touches Q (21 KiB), K and V tiles (32 KiB each), S (42 KiB) and O
 //! (21 KiB): about 150 KiB, well inside the 2 MiB L2 of a core, with the S tile and one B micro-panel

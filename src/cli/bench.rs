@@ -155,7 +155,7 @@ fn prepare_attention_backward(size: &str) -> Result<Prepared, String> {
         (vec![0.0f32; out.len()], vec![0.0f32; out.len()], vec![0.0f32; out.len()]);
     Ok(Prepared {
         shape: format!("B1xH{h}xL{l}xD{d}"),
-        // Five L^2 D GEMMs per pass over the scores, S and dP recomputed once per pass: 2 x 2 + 3 = 7.
+        // Seven L^2 D products per head: S, dP, dV, dK (key pass) and S, dP, dQ (query pass).
         flops: 14.0 * (h * l * l * d) as f64,
         run: Box::new(move || {
             let shape = data.shape();
