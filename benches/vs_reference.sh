@@ -3,7 +3,8 @@
 #   SGEMM vs numpy (OpenBLAS) at n = 512/1024/2048 on 1 and 2 threads, ratio Rigel/OpenBLAS;
 #   gathered GEMM (20000 rows, 64 channels) vs Rigel's plain SGEMM on the same shape;
 #   attention B=1, H=8, L=4096, D=64 vs torch scaled_dot_product_attention when torch is importable.
-# Each figure is the median over ROUNDS rounds, each round itself a median of timed runs after warm-up.
+# Each figure is the median over ROUNDS rounds, each round itself a median of timed runs after warm-up;
+# for 1 thread a second table compares throughput per CPU-second, which preemption by others disturbs less.
 # numpy comes from PyPI into a venv under target/; OpenBLAS runs with OPENBLAS_CORETYPE and
 # OPENBLAS_L2_SIZE unset (for its process only) so it picks its own kernel, which is printed.
 # Usage: benches/vs_reference.sh [ROUNDS]   (default 3)
@@ -19,7 +20,9 @@ cargo build --release --quiet --bin rigel
 RIGEL=target/release/rigel
 PY="env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE $VENV/bin/python"
 
-# One numpy measurement: args n threads -> GFLOP/s (median of 7 after warm-up).
+# One numpy measurement: args n threads -> "wall-clock GFLOP/s  GFLOP per CPU-second" (medians of 7 after
+# warm-up). CPU time leaves out the time other processes held the cores; with 2 threads it also counts
+# OpenBLAS's spin-waiting, so the CPU-time table below is for 1 thread only.
 NUMPY_GEMM='
 import sys, time
 import numpy as np
@@ -31,11 +34,13 @@ with threadpool_limits(limits=t):
     start = time.perf_counter()
     while time.perf_counter() - start < 0.2:
         a @ b
-    times = []
+    times, cpu = [], []
     for _ in range(7):
-        s = time.perf_counter(); a @ b; times.append(time.perf_counter() - s)
-times.sort()
-print(2 * n**3 / times[3] / 1e9)
+        s, c = time.perf_counter(), time.process_time()
+        a @ b
+        times.append(time.perf_counter() - s); cpu.append(time.process_time() - c)
+times.sort(); cpu.sort()
+print(2 * n**3 / times[3] / 1e9, 2 * n**3 / cpu[3] / 1e9)
 '
 TORCH_SDPA='
 import sys, time
@@ -63,12 +68,16 @@ rigel_field() { # kernel size threads field
 }
 median() { tr ' ' '\n' | grep -v '^$' | sort -g | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
 
-declare -A R O G P
+declare -A R O RC OC G P
 for round in $(seq 1 "$ROUNDS"); do
     for t in 1 2; do
         for n in 512 1024 2048; do
-            R[$t,$n]+=" $(rigel_field gemm "$n" "$t" gflops)"
-            O[$t,$n]+=" $($PY -c "$NUMPY_GEMM" "$n" "$t")"
+            line=$($RIGEL --threads "$t" bench gemm --size "$n" --json)
+            R[$t,$n]+=" $(echo "$line" | "$VENV/bin/python" -c "import json,sys; print(json.load(sys.stdin)['gflops'])")"
+            RC[$t,$n]+=" $(echo "$line" | "$VENV/bin/python" -c "import json,sys; print(json.load(sys.stdin)['gflops_per_cpu_s'])")"
+            read -r wall cpu <<< "$($PY -c "$NUMPY_GEMM" "$n" "$t")"
+            O[$t,$n]+=" $wall"
+            OC[$t,$n]+=" $cpu"
         done
         G[$t]+=" $(rigel_field gathered-gemm 20000x64 "$t" gflops)"
         P[$t]+=" $(rigel_field gemm 20000x64x64 "$t" gflops)"
@@ -83,6 +92,14 @@ for t in 1 2; do
         r=$(echo "${R[$t,$n]}" | median); o=$(echo "${O[$t,$n]}" | median)
         printf '%-8s %-6s %10.1f %10.1f %7.2fx\n' "$t" "$n" "$r" "$o" "$(echo "$r / $o" | bc -l)"
     done
+done
+
+echo
+echo "SGEMM, 1 thread, GFLOP per CPU-second (time the process actually held a core; median of $ROUNDS rounds)"
+printf '%-6s %10s %10s %8s\n' n rigel openblas ratio
+for n in 512 1024 2048; do
+    r=$(echo "${RC[1,$n]}" | median); o=$(echo "${OC[1,$n]}" | median)
+    printf '%-6s %10.1f %10.1f %7.2fx\n' "$n" "$r" "$o" "$(echo "$r / $o" | bc -l)"
 done
 
 echo

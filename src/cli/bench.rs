@@ -1,5 +1,6 @@
 //! `rigel bench <kernel>`: times one kernel on representative shapes and prints the median time and
-//! GFLOP/s (`--json`: one object per shape with `name`, `shape`, `threads`, `median_ms`, `gflops`).
+//! GFLOP/s (`--json`: one object per shape with `name`, `shape`, `threads`, `median_ms`, `gflops`, plus
+//! `cpu_ms` and `gflops_per_cpu_s` from the process CPU time, which a shared machine disturbs less).
 //!
 //! Kernels live in a small registry ([`KERNELS`]): each entry names itself, lists its default shapes
 //! and prepares inputs for a shape string. Adding a benchmark means adding one entry. Threads come from
@@ -203,22 +204,47 @@ fn gcd(a: usize, b: usize) -> usize {
     }
 }
 
-/// Runs `prepared` until warm (at least one run and 0.2 s), then `repeats` timed runs; the median.
-fn median_time(prepared: &mut Prepared, repeats: usize) -> Duration {
+/// CPU time consumed so far by all threads of this process (Linux `/proc`), `None` elsewhere. On a shared
+/// machine it excludes the time other processes held the cores, unlike the wall clock.
+fn process_cpu_time() -> Option<Duration> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(Duration::from_nanos(total))
+}
+
+/// Median wall time and median CPU time of the timed runs.
+struct Timing {
+    wall: Duration,
+    cpu: Option<Duration>,
+}
+
+/// Runs `prepared` until warm (at least one run and 0.2 s), then `repeats` timed runs.
+fn measure(prepared: &mut Prepared, repeats: usize) -> Timing {
     let warm_start = Instant::now();
     while {
         (prepared.run)();
         warm_start.elapsed() < Duration::from_millis(200)
     } {}
-    let mut times: Vec<Duration> = (0..repeats.max(1))
-        .map(|_| {
-            let start = Instant::now();
-            (prepared.run)();
-            start.elapsed()
-        })
-        .collect();
-    times.sort();
-    times[times.len() / 2]
+    let (mut walls, mut cpus) = (Vec::new(), Vec::new());
+    for _ in 0..repeats.max(1) {
+        let (start, cpu_start) = (Instant::now(), process_cpu_time());
+        (prepared.run)();
+        walls.push(start.elapsed());
+        if let (Some(before), Some(after)) = (cpu_start, process_cpu_time()) {
+            cpus.push(after.saturating_sub(before));
+        }
+    }
+    let median = |mut v: Vec<Duration>| {
+        v.sort();
+        v.get(v.len() / 2).copied()
+    };
+    let complete = cpus.len() == walls.len();
+    // Runs shorter than the scheduler's accounting granularity can read as zero CPU time: no figure then.
+    let cpu = median(cpus).filter(|c| complete && !c.is_zero());
+    Timing { wall: median(walls).expect("at least one run"), cpu }
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -238,9 +264,11 @@ pub fn run(args: Args) -> CliResult {
         println!("{} ({isa}, {threads} thread{})", kernel.name, if threads == 1 { "" } else { "s" });
     }
     for mut p in prepared {
-        let median = median_time(&mut p, args.repeats);
-        let median_ms = median.as_secs_f64() * 1e3;
-        let gflops = p.flops / median.as_secs_f64() / 1e9;
+        let timing = measure(&mut p, args.repeats);
+        let median_ms = timing.wall.as_secs_f64() * 1e3;
+        let gflops = p.flops / timing.wall.as_secs_f64() / 1e9;
+        // Throughput per busy thread from CPU time: what the kernel achieves while it holds a core.
+        let gflops_per_cpu_s = timing.cpu.map(|cpu| p.flops / cpu.as_secs_f64() / 1e9);
         if args.json {
             let report = serde_json::json!({
                 "name": kernel.name,
@@ -248,11 +276,14 @@ pub fn run(args: Args) -> CliResult {
                 "threads": threads,
                 "median_ms": median_ms,
                 "gflops": gflops,
+                "cpu_ms": timing.cpu.map(|c| c.as_secs_f64() * 1e3),
+                "gflops_per_cpu_s": gflops_per_cpu_s,
                 "isa": isa,
             });
             println!("{report}");
         } else {
-            println!("  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s", p.shape);
+            let per_core = gflops_per_cpu_s.map_or(String::new(), |g| format!(" ({g:.1} per CPU-second)"));
+            println!("  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s{per_core}", p.shape);
         }
     }
     Ok(())

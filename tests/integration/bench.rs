@@ -18,6 +18,8 @@ fn bench_gemm_prints_one_json_object_per_shape() {
         assert_eq!(line["threads"], 1);
         assert!(line["median_ms"].as_f64().unwrap() > 0.0);
         assert!(line["gflops"].as_f64().unwrap() > 0.0);
+        // CPU-time figures are present together or absent together (too short a run to account).
+        assert_eq!(line["cpu_ms"].is_null(), line["gflops_per_cpu_s"].is_null());
     }
 }
 
