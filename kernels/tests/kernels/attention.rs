@@ -247,3 +247,18 @@ fn one_and_two_threads_are_bit_identical() {
         }
     }
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(16))]
+    #[test]
+    fn random_segments_head_dims_and_masks(
+        segments in proptest::collection::vec((0usize..40, 0usize..60), 1..4),
+        heads in 1usize..3, d in 1usize..40, dv in 1usize..24, causal in proptest::bool::ANY, seed in 0u64..1000,
+    ) {
+        let (q_lens, kv_lens): (Vec<usize>, Vec<usize>) = segments.into_iter().unzip();
+        let problem = Problem::new(heads, d, dv, &q_lens, &kv_lens, causal, seed);
+        for isa in isa::supported() {
+            problem.check(isa);
+        }
+    }
+}

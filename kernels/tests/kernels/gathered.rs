@@ -97,3 +97,17 @@ fn one_and_two_threads_are_bit_identical() {
         assert_eq!(bits(&one), bits(&two), "{isa:?}");
     }
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+    #[test]
+    fn random_shapes_and_pair_lists(
+        n_in in 1usize..200, n_out in 1usize..200, c_in in 1usize..70, c_out in 1usize..70,
+        pairs in 0usize..800, seed in 0u64..1000,
+    ) {
+        let case = Case::new(n_in, n_out, c_in, c_out, pairs, seed);
+        for isa in isa::supported() {
+            case.check(isa);
+        }
+    }
+}
