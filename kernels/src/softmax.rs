@@ -2,17 +2,22 @@
 //!
 //! The fast path makes three vector passes per row: the max, then `exp(x - max)` (stored for softmax,
 //! only summed for log-softmax), then the normalisation. `exp` is [`crate::vecmath`]'s (<= 2 ulp).
+//!
+//! A row whose entries are all `-inf` (every position masked out) has no defined distribution; rather
+//! than the NaN of `-inf - -inf`, it gets the empty distribution: softmax all zeros, log-softmax all
+//! `-inf` (probability 0 everywhere), in the fast paths and the references alike.
 
 use crate::isa::{self, Isa};
 use crate::simd::{dispatch, Simd, SimdOp};
 use crate::vecmath::exp_v;
 
-/// `out[r] = softmax(x[r])` for each row; max-subtracted, so large inputs do not overflow.
+/// `out[r] = softmax(x[r])` for each row; max-subtracted, so large inputs do not overflow. An all-`-inf`
+/// row gives all zeros (see the module doc).
 pub fn softmax_rows(x: &[f32], out: &mut [f32], cols: usize) {
     softmax_rows_with(isa::active(), x, out, cols)
 }
 
-/// `out[r] = log_softmax(x[r])` for each row.
+/// `out[r] = log_softmax(x[r])` for each row. An all-`-inf` row gives all `-inf`.
 pub fn log_softmax_rows(x: &[f32], out: &mut [f32], cols: usize) {
     log_softmax_rows_with(isa::active(), x, out, cols)
 }
@@ -52,7 +57,15 @@ impl SimdOp for SoftmaxRows<'_> {
             for i in (0..n).step_by(S::LANES) {
                 max = S::max(max, S::load_n(src.add(i), S::LANES.min(n - i), f32::NEG_INFINITY));
             }
-            let max = S::splat(S::reduce_max(max));
+            let max = S::reduce_max(max);
+            if max == f32::NEG_INFINITY {
+                let empty = if self.log { f32::NEG_INFINITY } else { 0.0 };
+                for i in (0..n).step_by(S::LANES) {
+                    S::store_n(dst.add(i), S::LANES.min(n - i), S::splat(empty));
+                }
+                continue;
+            }
+            let max = S::splat(max);
             let mut sum = S::splat(0.0);
             for i in (0..n).step_by(S::LANES) {
                 let lanes = S::LANES.min(n - i);
@@ -88,6 +101,10 @@ pub fn softmax_rows_reference(x: &[f32], out: &mut [f32], cols: usize) {
     }
     for (row, dst) in x.chunks_exact(cols).zip(out.chunks_exact_mut(cols)) {
         let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        if max == f32::NEG_INFINITY {
+            dst.fill(0.0);
+            continue;
+        }
         let mut sum = 0.0f32;
         for (d, &v) in dst.iter_mut().zip(row) {
             *d = (v - max).exp();
@@ -106,6 +123,10 @@ pub fn log_softmax_rows_reference(x: &[f32], out: &mut [f32], cols: usize) {
     }
     for (row, dst) in x.chunks_exact(cols).zip(out.chunks_exact_mut(cols)) {
         let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        if max == f32::NEG_INFINITY {
+            dst.fill(f32::NEG_INFINITY);
+            continue;
+        }
         let sum: f32 = row.iter().map(|&v| (v - max).exp()).sum();
         let log_norm = max + sum.ln();
         for (d, &v) in dst.iter_mut().zip(row) {

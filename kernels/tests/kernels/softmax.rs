@@ -59,3 +59,32 @@ fn large_inputs_do_not_overflow() {
         assert!(out.iter().all(|v| v.is_finite()) && (out[0] - out[4]).abs() == 0.0);
     }
 }
+
+#[test]
+fn fully_masked_rows_give_the_empty_distribution_not_nan() {
+    // Row 0 is all -inf (lengths chosen to cover vector tails); row 1 is partly masked and stays normal.
+    for isa in isa::supported() {
+        for cols in [1, 5, 16, 17, 40] {
+            let mut x = vec![f32::NEG_INFINITY; 2 * cols];
+            x[cols] = 0.5;
+            for log in [false, true] {
+                let (mut fast, mut reference) = (vec![f32::NAN; x.len()], vec![f32::NAN; x.len()]);
+                if log {
+                    log_softmax_rows_with(isa, &x, &mut fast, cols);
+                    log_softmax_rows_reference(&x, &mut reference, cols);
+                } else {
+                    softmax_rows_with(isa, &x, &mut fast, cols);
+                    softmax_rows_reference(&x, &mut reference, cols);
+                }
+                let empty = if log { f32::NEG_INFINITY } else { 0.0 };
+                for out in [&fast, &reference] {
+                    let what = format!("{isa:?} cols {cols} log {log}: {out:?}");
+                    assert!(out.iter().all(|v| !v.is_nan()), "{what}");
+                    assert!(out[..cols].iter().all(|&v| v == empty), "{what}");
+                    assert_eq!(out[cols], if log { 0.0 } else { 1.0 }, "{what}");
+                    assert!(out[cols + 1..].iter().all(|&v| v == empty), "{what}");
+                }
+            }
+        }
+    }
+}
