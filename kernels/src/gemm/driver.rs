@@ -2,8 +2,8 @@
 //!
 //! ```text
 //! jc: columns of C in steps of NC          B panel (KC x NC) packed once per (jc, pc): lives in L3
-//!  pc: depth in steps of KC                 A (m x KC) packed once per (jc, pc), MR-panel by MR-panel
-//!   ic: rows of C in steps of MC  ─┐        the MC x KC block of packed A stays in L2
+//!  pc: depth in steps of KC
+//!   ic: rows of C in steps of MC  ─┐        A block (MC x KC) packed by its task just before use: in L2
 //!    jr: columns in steps of NR    ├ tasks  one KC x NR micro-panel of B stays in L1
 //!     ir: rows in steps of MR     ─┘        micro-kernel: MR x NR of C in registers
 //! ```
@@ -38,9 +38,11 @@ impl SharedC {
 const PARALLEL_MIN_FLOPS: usize = 1 << 18;
 
 thread_local! {
-    /// Packing buffers reused across calls on one thread (taken out during a call, so a nested call on
+    /// The packed B panel buffer, reused across calls on one thread (taken out during a call, so a nested call on
     /// the same thread simply allocates its own).
-    static PACK_BUFFERS: Cell<(Vec<f32>, Vec<f32>)> = const { Cell::new((Vec::new(), Vec::new())) };
+    static PACK_BUFFERS: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+    /// The packed MC x KC block of A of the task running on this thread (same take/set discipline).
+    static A_BLOCK_BUFFER: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
 /// Returns a 64-byte aligned slice of `len` floats inside `buf`.
@@ -126,7 +128,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
     };
     let c_ptr = SharedC(c.data.as_mut_ptr());
     let (rs_c, cs_c) = (c.row_stride, c.col_stride);
-    let (mut buf_a, mut buf_b) = PACK_BUFFERS.take();
+    let mut buf_b = PACK_BUFFERS.take();
     let mut prepacked_offset = 0;
 
     // Loop 5 (jc): NC-wide column panels of B and C.
@@ -155,34 +157,35 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
                     &all[prepacked_offset - b_len..prepacked_offset]
                 }
             };
-            let a_panels = m.div_ceil(K::MR);
-            let packed_a = aligned(&mut buf_a, a_panels * K::MR * kc);
-            let pack_a = |(q, out): (usize, &mut [f32])| a.pack_panel(q * K::MR, pc, kc, K::MR, out);
-            match par {
-                Par::Seq => packed_a.chunks_mut(K::MR * kc).enumerate().for_each(pack_a),
-                Par::Rayon => packed_a.par_chunks_mut(K::MR * kc).enumerate().for_each(pack_a),
-            }
-            let packed_a = &*packed_a;
-
             // Tasks: MC-row blocks (loop 3, ic) x column chunks of whole NR panels. Enough tasks to keep
             // every thread busy; their shape never changes a result.
             // MC rows per block at most, balanced so the last block is not a sliver.
             let mc_balanced = m.div_ceil(m.div_ceil(K::MC)).next_multiple_of(K::MR);
             let row_blocks = m.div_ceil(mc_balanced);
-            let col_chunks = (4 * threads).div_ceil(row_blocks).min(b_panels).max(1);
+            // One thread: one task per row block, so each A block is packed once. Several: about four
+            // tasks per thread for balance, at the price of packing an A block once per column chunk.
+            let wanted_tasks = if threads == 1 { 1 } else { 4 * threads };
+            let col_chunks = wanted_tasks.div_ceil(row_blocks).min(b_panels).max(1);
             let panels_per_chunk = b_panels.div_ceil(col_chunks);
             let col_chunks = b_panels.div_ceil(panels_per_chunk);
             let task = |t: usize| {
                 let (ic, chunk) = (t / col_chunks * mc_balanced, t % col_chunks);
                 let mc = mc_balanced.min(m - ic);
                 let q_end = ((chunk + 1) * panels_per_chunk).min(b_panels);
+                // Loop 3 body: pack this MC x KC block of A just before use, so it is still in L2 for
+                // every jr step (packing all of A first would evict the early blocks).
+                let mut buf_a = A_BLOCK_BUFFER.take();
+                let packed_a = aligned(&mut buf_a, mc.div_ceil(K::MR) * K::MR * kc);
+                for (q, out) in packed_a.chunks_mut(K::MR * kc).enumerate() {
+                    a.pack_panel(ic + q * K::MR, pc, kc, K::MR, out);
+                }
                 // Loop 2 (jr): NR-wide micro-panels of packed B (one stays in L1 during loop 1).
                 for q in chunk * panels_per_chunk..q_end {
                     let j0 = q * K::NR;
                     let b_panel = &packed_b[q * K::NR * kc..][..K::NR * kc];
                     // Loop 1 (ir): MR-tall micro-panels of packed A, streamed from L2.
                     for i0 in (ic..ic + mc).step_by(K::MR) {
-                        let a_panel = &packed_a[i0 / K::MR * K::MR * kc..][..K::MR * kc];
+                        let a_panel = &packed_a[(i0 - ic) / K::MR * K::MR * kc..][..K::MR * kc];
                         let tile = CTile {
                             // SAFETY: (i0, jc + j0) is inside C; the kernel writes only the valid corner.
                             ptr: unsafe { c_ptr.at(i0 * rs_c + (jc + j0) * cs_c) },
@@ -196,6 +199,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
                         unsafe { K::run(kc, a_panel.as_ptr(), b_panel.as_ptr(), tile) };
                     }
                 }
+                A_BLOCK_BUFFER.set(buf_a);
             };
             let tasks = row_blocks * col_chunks;
             match par {
@@ -204,5 +208,5 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
             }
         }
     }
-    PACK_BUFFERS.set((buf_a, buf_b));
+    PACK_BUFFERS.set(buf_b);
 }
