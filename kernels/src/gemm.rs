@@ -7,6 +7,10 @@
 //! The fast path is BLIS-structured: `gemm/driver.rs` holds the five cache-blocking loops, `gemm/pack.rs`
 //! the panel packing, and `gemm/{avx512,avx2,scalar}.rs` one register micro-kernel per instruction set
 //! (AVX-512 14 x 32, AVX2+FMA 6 x 16, portable 4 x 8), each with its `MR, NR, KC, MC, NC`.
+//! [`PackedB`] packs a right operand once for repeated products ([`sgemm_packed`], same bits).
+//!
+//! Determinism: every C element sums its k terms in k order inside one register per KC block and adds the
+//! KC blocks in order, whatever the thread count or tile split: 1 and 2 threads give identical bits.
 
 mod avx2;
 mod avx512;
@@ -111,10 +115,81 @@ pub fn sgemm_with(isa: Isa, accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: 
     check_dims(&a, &b, &c);
     check_no_overlap(&c);
     assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
+    let (a, b) = (driver::ASource::View(a), driver::BSource::View(b));
     match isa {
         Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, a, b, c, par),
         Isa::Avx2 => driver::gemm::<avx2::Avx2Kernel>(accum, a, b, c, par),
         Isa::Avx512 => driver::gemm::<avx512::Avx512Kernel>(accum, a, b, c, par),
+    }
+}
+
+/// A `B` operand packed once for one instruction set's micro-kernel, so many products against it skip
+/// the packing (attention's key and value tiles; weights reused across calls).
+#[derive(Clone, Debug)]
+pub struct PackedB {
+    isa: Isa,
+    rows: usize,
+    cols: usize,
+    data: Vec<f32>,
+}
+
+impl PackedB {
+    /// Packs `b` for `isa`'s micro-kernel.
+    pub fn new(isa: Isa, b: MatRef) -> PackedB {
+        b.check_bounds();
+        assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
+        let data = match isa {
+            Isa::Scalar => driver::pack_b_all::<scalar::ScalarKernel>(b),
+            Isa::Avx2 => driver::pack_b_all::<avx2::Avx2Kernel>(b),
+            Isa::Avx512 => driver::pack_b_all::<avx512::Avx512Kernel>(b),
+        };
+        PackedB { isa, rows: b.rows, cols: b.cols, data }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+}
+
+/// `C = A B` or `C += A B` with a pre-packed `B`, on the instruction set it was packed for. Gives the
+/// same bits as [`sgemm_with`] on that set.
+pub fn sgemm_packed(accum: Accum, a: MatRef, b: &PackedB, c: MatMut, par: Par) {
+    assert_eq!(a.cols, b.rows, "gemm: inner dimensions differ");
+    assert_eq!((c.rows, c.cols), (a.rows, b.cols), "gemm: output shape differs");
+    a.check_bounds();
+    c.check_bounds();
+    check_no_overlap(&c);
+    gemm_packed(accum, driver::ASource::View(a), b, c, par)
+}
+
+/// `C (rows.len() x n) = X[rows] B`, the rows of row-major `x` (`cols` wide) gathered by the packing.
+pub(crate) fn sgemm_gathered(
+    accum: Accum,
+    x: &[f32],
+    cols: usize,
+    rows: &[u32],
+    b: &PackedB,
+    c: MatMut,
+    par: Par,
+) {
+    assert_eq!(cols, b.rows, "gemm: inner dimensions differ");
+    assert_eq!((c.rows, c.cols), (rows.len(), b.cols), "gemm: output shape differs");
+    assert!(rows.iter().all(|&r| (r as usize + 1) * cols <= x.len()), "gemm: gathered row out of range");
+    c.check_bounds();
+    check_no_overlap(&c);
+    gemm_packed(accum, driver::ASource::Gathered { x, cols, rows }, b, c, par)
+}
+
+fn gemm_packed(accum: Accum, a: driver::ASource, b: &PackedB, c: MatMut, par: Par) {
+    let packed = driver::BSource::Packed(&b.data);
+    match b.isa {
+        Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, a, packed, c, par),
+        Isa::Avx2 => driver::gemm::<avx2::Avx2Kernel>(accum, a, packed, c, par),
+        Isa::Avx512 => driver::gemm::<avx512::Avx512Kernel>(accum, a, packed, c, par),
     }
 }
 
