@@ -2,8 +2,8 @@
 //!
 //! ```text
 //! jc: columns of C in steps of NC          B panel (KC x NC) packed once per (jc, pc): lives in L3
-//!  pc: depth in steps of KC                 A (m x KC) packed once per (jc, pc), MR-panel by MR-panel
-//!   ic: rows of C in steps of MC  ─┐        the MC x KC block of packed A stays in L2
+//!  pc: depth in steps of KC
+//!   ic: rows of C in steps of MC  ─┐        A block (MC x KC) packed by its task just before use: in L2
 //!    jr: columns in steps of NR    ├ tasks  one KC x NR micro-panel of B stays in L1
 //!     ir: rows in steps of MR     ─┘        micro-kernel: MR x NR of C in registers
 //! ```
@@ -13,7 +13,7 @@
 //! KC blocks in the same order whatever the number of threads: results are bit-identical for any pool.
 
 use super::kernel::{CTile, MicroKernel};
-use super::pack::{pack_a_panel, pack_b_panel};
+use super::pack::{pack_a_panel, pack_b_panel, pack_gathered_a_panel};
 use crate::gemm::{Accum, MatMut, MatRef};
 use crate::par::Par;
 use rayon::prelude::*;
@@ -38,9 +38,11 @@ impl SharedC {
 const PARALLEL_MIN_FLOPS: usize = 1 << 18;
 
 thread_local! {
-    /// Packing buffers reused across calls on one thread (taken out during a call, so a nested call on
+    /// The packed B panel buffer, reused across calls on one thread (taken out during a call, so a nested call on
     /// the same thread simply allocates its own).
-    static PACK_BUFFERS: Cell<(Vec<f32>, Vec<f32>)> = const { Cell::new((Vec::new(), Vec::new())) };
+    static PACK_BUFFERS: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+    /// The packed MC x KC block of A of the task running on this thread (same take/set discipline).
+    static A_BLOCK_BUFFER: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
 /// Returns a 64-byte aligned slice of `len` floats inside `buf`.
@@ -50,9 +52,62 @@ fn aligned(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[offset..offset + len]
 }
 
+/// The A operand: a strided view, or rows of a row-major matrix picked by index (sparse-conv gather).
+pub(crate) enum ASource<'a> {
+    View(MatRef<'a>),
+    Gathered { x: &'a [f32], cols: usize, rows: &'a [u32] },
+}
+
+impl ASource<'_> {
+    fn rows(&self) -> usize {
+        match self {
+            ASource::View(a) => a.rows,
+            ASource::Gathered { rows, .. } => rows.len(),
+        }
+    }
+
+    fn cols(&self) -> usize {
+        match self {
+            ASource::View(a) => a.cols,
+            ASource::Gathered { cols, .. } => *cols,
+        }
+    }
+
+    fn pack_panel(&self, r0: usize, p0: usize, kc: usize, mr: usize, out: &mut [f32]) {
+        match self {
+            ASource::View(a) => pack_a_panel(a, r0, p0, kc, mr, out),
+            ASource::Gathered { x, cols, rows } => pack_gathered_a_panel(x, *cols, rows, r0, p0, kc, mr, out),
+        }
+    }
+}
+
+/// The B operand: a view packed on the fly, or panels packed beforehand by [`pack_b_all`].
+pub(crate) enum BSource<'a> {
+    View(MatRef<'a>),
+    Packed(&'a [f32]),
+}
+
+/// Packs all of `b` in the order [`gemm`] consumes it: (jc, pc) blocks, each its NR panels.
+pub(crate) fn pack_b_all<K: MicroKernel>(b: MatRef) -> Vec<f32> {
+    let (k, n) = (b.rows, b.cols);
+    let mut packed = Vec::with_capacity(k * n.next_multiple_of(K::NR));
+    for jc in (0..n).step_by(K::NC) {
+        let b_panels = K::NC.min(n - jc).div_ceil(K::NR);
+        for pc in (0..k).step_by(K::KC) {
+            let kc = K::KC.min(k - pc);
+            for q in 0..b_panels {
+                let start = packed.len();
+                packed.resize(start + K::NR * kc, 0.0);
+                pack_b_panel(&b, pc, jc + q * K::NR, kc, K::NR, &mut packed[start..]);
+            }
+        }
+    }
+    packed
+}
+
 /// `C = A B` or `C += A B` with kernel `K`. Dimensions and bounds are checked by the caller.
-pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut, par: Par) {
-    let (m, n, k) = (a.rows, b.cols, a.cols);
+pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatMut, par: Par) {
+    let (m, n, k) = (a.rows(), c.cols, a.cols());
     if m == 0 || n == 0 {
         return;
     }
@@ -73,7 +128,8 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut
     };
     let c_ptr = SharedC(c.data.as_mut_ptr());
     let (rs_c, cs_c) = (c.row_stride, c.col_stride);
-    let (mut buf_a, mut buf_b) = PACK_BUFFERS.take();
+    let mut buf_b = PACK_BUFFERS.take();
+    let mut prepacked_offset = 0;
 
     // Loop 5 (jc): NC-wide column panels of B and C.
     for jc in (0..n).step_by(K::NC) {
@@ -83,40 +139,53 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut
         for pc in (0..k).step_by(K::KC) {
             let kc = K::KC.min(k - pc);
             let overwrite = pc == 0 && accum == Accum::Replace;
-            let packed_b = aligned(&mut buf_b, b_panels * K::NR * kc);
-            let pack_b = |(q, out): (usize, &mut [f32])| pack_b_panel(&b, pc, jc + q * K::NR, kc, K::NR, out);
-            let a_panels = m.div_ceil(K::MR);
-            let packed_a = aligned(&mut buf_a, a_panels * K::MR * kc);
-            let pack_a = |(q, out): (usize, &mut [f32])| pack_a_panel(&a, q * K::MR, pc, kc, K::MR, out);
-            match par {
-                Par::Seq => {
-                    packed_b.chunks_mut(K::NR * kc).enumerate().for_each(pack_b);
-                    packed_a.chunks_mut(K::MR * kc).enumerate().for_each(pack_a);
+            let b_len = b_panels * K::NR * kc;
+            let packed_b: &[f32] = match b {
+                BSource::View(ref view) => {
+                    let packed = aligned(&mut buf_b, b_len);
+                    let pack = |(q, out): (usize, &mut [f32])| {
+                        pack_b_panel(view, pc, jc + q * K::NR, kc, K::NR, out)
+                    };
+                    match par {
+                        Par::Seq => packed.chunks_mut(K::NR * kc).enumerate().for_each(pack),
+                        Par::Rayon => packed.par_chunks_mut(K::NR * kc).enumerate().for_each(pack),
+                    }
+                    packed
                 }
-                Par::Rayon => {
-                    packed_b.par_chunks_mut(K::NR * kc).enumerate().for_each(pack_b);
-                    packed_a.par_chunks_mut(K::MR * kc).enumerate().for_each(pack_a);
+                BSource::Packed(all) => {
+                    prepacked_offset += b_len;
+                    &all[prepacked_offset - b_len..prepacked_offset]
                 }
-            }
-            let (packed_a, packed_b) = (&*packed_a, &*packed_b);
-
+            };
             // Tasks: MC-row blocks (loop 3, ic) x column chunks of whole NR panels. Enough tasks to keep
             // every thread busy; their shape never changes a result.
-            let row_blocks = m.div_ceil(K::MC);
-            let col_chunks = (4 * threads).div_ceil(row_blocks).min(b_panels).max(1);
+            // MC rows per block at most, balanced so the last block is not a sliver.
+            let mc_balanced = m.div_ceil(m.div_ceil(K::MC)).next_multiple_of(K::MR);
+            let row_blocks = m.div_ceil(mc_balanced);
+            // One thread: one task per row block, so each A block is packed once. Several: about four
+            // tasks per thread for balance, at the price of packing an A block once per column chunk.
+            let wanted_tasks = if threads == 1 { 1 } else { 4 * threads };
+            let col_chunks = wanted_tasks.div_ceil(row_blocks).min(b_panels).max(1);
             let panels_per_chunk = b_panels.div_ceil(col_chunks);
             let col_chunks = b_panels.div_ceil(panels_per_chunk);
             let task = |t: usize| {
-                let (ic, chunk) = (t / col_chunks * K::MC, t % col_chunks);
-                let mc = K::MC.min(m - ic);
+                let (ic, chunk) = (t / col_chunks * mc_balanced, t % col_chunks);
+                let mc = mc_balanced.min(m - ic);
                 let q_end = ((chunk + 1) * panels_per_chunk).min(b_panels);
+                // Loop 3 body: pack this MC x KC block of A just before use, so it is still in L2 for
+                // every jr step (packing all of A first would evict the early blocks).
+                let mut buf_a = A_BLOCK_BUFFER.take();
+                let packed_a = aligned(&mut buf_a, mc.div_ceil(K::MR) * K::MR * kc);
+                for (q, out) in packed_a.chunks_mut(K::MR * kc).enumerate() {
+                    a.pack_panel(ic + q * K::MR, pc, kc, K::MR, out);
+                }
                 // Loop 2 (jr): NR-wide micro-panels of packed B (one stays in L1 during loop 1).
                 for q in chunk * panels_per_chunk..q_end {
                     let j0 = q * K::NR;
                     let b_panel = &packed_b[q * K::NR * kc..][..K::NR * kc];
                     // Loop 1 (ir): MR-tall micro-panels of packed A, streamed from L2.
                     for i0 in (ic..ic + mc).step_by(K::MR) {
-                        let a_panel = &packed_a[i0 / K::MR * K::MR * kc..][..K::MR * kc];
+                        let a_panel = &packed_a[(i0 - ic) / K::MR * K::MR * kc..][..K::MR * kc];
                         let tile = CTile {
                             // SAFETY: (i0, jc + j0) is inside C; the kernel writes only the valid corner.
                             ptr: unsafe { c_ptr.at(i0 * rs_c + (jc + j0) * cs_c) },
@@ -130,6 +199,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut
                         unsafe { K::run(kc, a_panel.as_ptr(), b_panel.as_ptr(), tile) };
                     }
                 }
+                A_BLOCK_BUFFER.set(buf_a);
             };
             let tasks = row_blocks * col_chunks;
             match par {
@@ -138,5 +208,5 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: MatRef, b: MatRef, c: MatMut
             }
         }
     }
-    PACK_BUFFERS.set((buf_a, buf_b));
+    PACK_BUFFERS.set(buf_b);
 }
