@@ -14,10 +14,11 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Kernel to run: gemm, attention, attention-backward, gathered-gemm.
+    /// Kernel to run: gemm, attention, attention-backward, gathered-gemm, flexicubes.
     kernel: String,
     /// Shapes (repeatable or comma-separated); the kernel's representative shapes when absent.
-    /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC.
+    /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC;
+    /// flexicubes: N (dense N^3) or sparseN.
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -33,6 +34,8 @@ struct Prepared {
     shape: String,
     flops: f64,
     run: Box<dyn FnMut()>,
+    /// Extra report fields (quality measurements of the benchmarked output).
+    extra: serde_json::Map<String, serde_json::Value>,
 }
 
 /// One entry of the registry.
@@ -55,6 +58,11 @@ const KERNELS: &[BenchKernel] = &[
         prepare: prepare_attention_backward,
     },
     BenchKernel { name: "gathered-gemm", default_sizes: &["20000x64"], prepare: prepare_gathered },
+    BenchKernel {
+        name: "flexicubes",
+        default_sizes: &["64", "128", "256", "sparse256"],
+        prepare: prepare_flexicubes,
+    },
 ];
 
 /// Parses `AxBx...` into exactly one of the accepted arities, filling missing dimensions by `expand`.
@@ -89,6 +97,7 @@ fn prepare_gemm(size: &str) -> Result<Prepared, String> {
             let (a, b) = (MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n));
             sgemm(Accum::Replace, a, b, MatMut::row_major(&mut c, m, n), Par::Rayon)
         }),
+        extra: Default::default(),
     })
 }
 
@@ -142,6 +151,7 @@ fn prepare_attention_forward(size: &str) -> Result<Prepared, String> {
         run: Box::new(move || {
             attention_forward(&data.shape(), &data.q, &data.k, &data.v, &mut out, &mut lse, Par::Rayon)
         }),
+        extra: Default::default(),
     })
 }
 
@@ -173,6 +183,7 @@ fn prepare_attention_backward(size: &str) -> Result<Prepared, String> {
                 Par::Rayon,
             )
         }),
+        extra: Default::default(),
     })
 }
 
@@ -192,6 +203,79 @@ fn prepare_gathered(size: &str) -> Result<Prepared, String> {
         shape: format!("{rows}x{c}x{c}"),
         flops: 2.0 * (rows * c * c) as f64,
         run: Box::new(move || gathered_gemm(&x, c, &w, c, &pairs, &mut y, Par::Rayon)),
+        extra: Default::default(),
+    })
+}
+
+/// FlexiCubes inference extraction of a sphere (radius 0.35) sdf: `N` on a dense `N^3` grid, or
+/// `sparseN` on the voxels within 2 cells of the surface (a TRELLIS-style shell, evaluated dilated). The
+/// reported work counts 40 flops per (dual vertex, edge) pair (interpolation, averaging and L_dev).
+/// Dense runs report the sphere's area and volume errors; a shell's unowned inner corners default to
+/// outside, so a sparse run also extracts an inner (inward-facing) shell, as TRELLIS does before its
+/// invisible-face removal, and reports only `watertight` and its voxel count.
+fn prepare_flexicubes(size: &str) -> Result<Prepared, String> {
+    use rigel::flexicubes::{extract_dense, extract_sparse, surface_stats, DenseFields, SparseVoxels};
+    use rigel::tensor::{no_grad, Tensor};
+    let sparse = size.starts_with("sparse");
+    let res = dims(size.trim_start_matches("sparse"), |d| (d.len() == 1).then(|| d.to_vec()))?[0];
+    if res > 1024 {
+        return Err(format!("flexicubes resolution {res} is above 1024"));
+    }
+    let radius = 0.35f64;
+    let sdf_at = |v: [usize; 3]| {
+        let p = v.map(|c| c as f64 / res as f64 - 0.5);
+        ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - radius) as f32
+    };
+    let mut extra = serde_json::Map::new();
+    let mut extract: Box<dyn FnMut() -> rigel::flexicubes::FlexiMesh> = if sparse {
+        let band = 2.0 / res as f32;
+        let (mut coords, mut features) = (Vec::new(), Vec::new());
+        for x in 0..res {
+            for y in 0..res {
+                for z in 0..res {
+                    let corners: Vec<f32> =
+                        (0..8).map(|k| sdf_at([x + (k & 1), y + (k >> 1 & 1), z + (k >> 2 & 1)])).collect();
+                    if corners.iter().any(|s| s.abs() <= band) {
+                        coords.push([x as i32, y as i32, z as i32]);
+                        features.extend(corners);
+                        features.extend(std::iter::repeat(0.0).take(45));
+                    }
+                }
+            }
+        }
+        let features = Tensor::from_vec(features, &[coords.len(), 53]).map_err(|e| e.to_string())?;
+        extra.insert("voxels".into(), coords.len().into());
+        let voxels = SparseVoxels { res, coords, features, color_channels: 0, sdf_bias: 0.0 };
+        Box::new(move || no_grad(|| extract_sparse(&voxels, false)).expect("valid sparse voxels").mesh)
+    } else {
+        let n = res + 1;
+        let mut values = Vec::with_capacity(n * n * n);
+        for x in 0..n {
+            for y in 0..n {
+                for z in 0..n {
+                    values.push(sdf_at([x, y, z]));
+                }
+            }
+        }
+        let sdf = Tensor::from_vec(values, &[n * n * n]).map_err(|e| e.to_string())?;
+        let fields = DenseFields { res, sdf, deform: None, weights: None, color: None };
+        Box::new(move || no_grad(|| extract_dense(&fields, false)).expect("valid dense grid"))
+    };
+    let mesh = extract();
+    let stats = surface_stats(&mesh.positions(), &mesh.faces);
+    let area = 4.0 * std::f64::consts::PI * radius * radius;
+    let volume = area * radius / 3.0;
+    extra.insert("watertight".into(), stats.watertight.into());
+    if !sparse {
+        extra.insert("area_rel_err".into(), ((stats.area - area).abs() / area).into());
+        extra.insert("volume_rel_err".into(), ((stats.volume - volume).abs() / volume).into());
+    }
+    extra.insert("faces".into(), mesh.faces.len().into());
+    Ok(Prepared {
+        shape: if sparse { format!("sparse{res}^3") } else { format!("{res}^3") },
+        flops: 40.0 * mesh.l_dev.numel() as f64,
+        run: Box::new(move || drop(extract())),
+        extra,
     })
 }
 
@@ -242,7 +326,7 @@ pub fn run(args: Args) -> CliResult {
         let median_ms = median.as_secs_f64() * 1e3;
         let gflops = p.flops / median.as_secs_f64() / 1e9;
         if args.json {
-            let report = serde_json::json!({
+            let mut report = serde_json::json!({
                 "name": kernel.name,
                 "shape": p.shape,
                 "threads": threads,
@@ -250,9 +334,11 @@ pub fn run(args: Args) -> CliResult {
                 "gflops": gflops,
                 "isa": isa,
             });
+            report.as_object_mut().expect("a JSON object").extend(p.extra.clone());
             println!("{report}");
         } else {
-            println!("  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s", p.shape);
+            let extra: Vec<String> = p.extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            println!("  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s {}", p.shape, extra.join(" "));
         }
     }
     Ok(())

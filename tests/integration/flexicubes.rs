@@ -269,3 +269,28 @@ fn gradient_descent_on_sdf_values_fits_a_target_shape() {
     let mesh = extract_dense(&fields, false).unwrap();
     assert!(surface_stats(&mesh.positions(), &mesh.faces).watertight);
 }
+
+#[test]
+fn bench_flexicubes_reports_quality_fields() {
+    let out = crate::cli::rigel()
+        .args(["--threads", "1", "bench", "flexicubes", "--size", "32,sparse32", "--repeats", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let lines: Vec<serde_json::Value> =
+        String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 2);
+    for (line, shape) in lines.iter().zip(["32^3", "sparse32^3"]) {
+        assert_eq!(line["name"], "flexicubes");
+        assert_eq!(line["shape"], shape);
+        assert!(line["median_ms"].as_f64().unwrap() > 0.0 && line["gflops"].as_f64().unwrap() > 0.0);
+        assert_eq!(line["watertight"], true);
+    }
+    assert!(lines[0]["area_rel_err"].as_f64().unwrap() < 0.01);
+    assert!(lines[0]["volume_rel_err"].as_f64().unwrap() < 0.01);
+    assert!(lines[1]["voxels"].as_u64().unwrap() > 0);
+    // The shell adds an inner surface to the sphere's outer one.
+    assert!(lines[1]["faces"].as_u64().unwrap() > lines[0]["faces"].as_u64().unwrap());
+    let bad = crate::cli::rigel().args(["bench", "flexicubes", "--size", "sparse"]).output().unwrap();
+    assert!(!bad.status.success());
+}
