@@ -10,6 +10,8 @@ use std::collections::HashMap;
 
 use super::tables::{case_tables, corner_offset, CUBE_EDGES};
 use super::{FlexiError, Result, WEIGHT_CHANNELS, WEIGHT_SCALE};
+use crate::sparse::hash::{VoxelHash, MAX_COMPONENT};
+use crate::sparse::Coord;
 use crate::tensor::{IndexTensor, Tensor};
 
 /// A full vertex grid (the dense entry's input).
@@ -61,9 +63,17 @@ pub(crate) struct SurfaceCubes {
     pub vertex_coords: Vec<[i32; 3]>,
 }
 
-/// Packs a grid coordinate (each in `0..2^21`) into a key.
-pub(crate) fn pack(c: [i32; 3]) -> u64 {
-    (c[0] as u64) << 42 | (c[1] as u64) << 21 | c[2] as u64
+/// Largest resolution: vertex coordinates must fit the voxel hash's components.
+pub(crate) const MAX_RES: usize = MAX_COMPONENT as usize;
+
+/// The voxel-hash coordinate of a grid point (batch 0).
+pub(crate) fn hash_coord(c: [i32; 3]) -> Coord {
+    [0, c[0], c[1], c[2]]
+}
+
+/// Inserts `c` with the next row unless present; the row of `c`.
+fn row_of(table: &mut VoxelHash, c: [i32; 3], next: usize) -> u32 {
+    table.insert(hash_coord(c), next as u32).expect("grid coordinates fit the hash").unwrap_or(next as u32)
 }
 
 impl SurfaceCubes {
@@ -83,7 +93,7 @@ impl SurfaceCubes {
             vertex_rows: Vec::new(),
             vertex_coords: Vec::new(),
         };
-        let mut compact: HashMap<u64, u32> = HashMap::new();
+        let mut compact = VoxelHash::with_capacity(1024);
         for cube in candidates {
             let at = |k: usize| {
                 let o = corner_offset(k);
@@ -95,11 +105,12 @@ impl SurfaceCubes {
             }
             let ids = std::array::from_fn(|k| {
                 let c = at(k);
-                *compact.entry(pack(c)).or_insert_with(|| {
+                let id = row_of(&mut compact, c, cubes.vertex_rows.len());
+                if id as usize == cubes.vertex_rows.len() {
                     cubes.vertex_rows.push(corner(c).0);
                     cubes.vertex_coords.push(c);
-                    (cubes.vertex_rows.len() - 1) as u32
-                })
+                }
+                id
             });
             cubes.corners.push(ids);
             cubes.coords.push(cube);
@@ -139,7 +150,7 @@ fn check_rows(name: &str, t: &Tensor, rows: usize, cols: Option<usize>) -> Resul
 /// Runs FlexiCubes on a dense vertex grid (all `res^3` cubes).
 pub fn extract_dense(fields: &DenseFields, training: bool) -> Result<FlexiMesh> {
     let res = fields.res;
-    if res == 0 || res >= 1 << 20 {
+    if res == 0 || res > MAX_RES {
         return Err(FlexiError::Input(format!("resolution {res} out of range")));
     }
     let n = res + 1;
@@ -186,20 +197,19 @@ fn case_ids(cubes: &SurfaceCubes, inside: &[bool]) -> Vec<u8> {
         .iter()
         .map(|ids| (0..8).filter(|&k| inside[ids[k] as usize]).fold(0u8, |c, k| c | 1 << k))
         .collect();
-    let flagged: HashMap<u64, ()> = cubes
-        .coords
-        .iter()
-        .zip(&raw)
-        .filter(|(_, &c)| tables.check[c as usize].is_some())
-        .map(|(&xyz, _)| (pack(xyz), ()))
-        .collect();
+    let mut flagged = VoxelHash::with_capacity(64);
+    for (i, (&xyz, &case)) in cubes.coords.iter().zip(&raw).enumerate() {
+        if tables.check[case as usize].is_some() {
+            row_of(&mut flagged, xyz, i);
+        }
+    }
     raw.iter()
         .zip(&cubes.coords)
         .map(|(&case, xyz)| match tables.check[case as usize] {
             Some(chk) => {
                 let adj: [i32; 3] = std::array::from_fn(|i| xyz[i] + chk.direction[i]);
                 // Only grid cubes are in `flagged`, so a neighbour outside the grid never matches.
-                if flagged.contains_key(&pack(adj)) {
+                if flagged.get(hash_coord(adj)).is_some() {
                     chk.replacement
                 } else {
                     case

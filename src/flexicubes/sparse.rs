@@ -8,11 +8,10 @@
 //! defaults (sdf +1, deform 0, colour 0) and its weights the defaults (raw 0). Without the dilation the
 //! surface has holes.
 
-use std::collections::HashMap;
-
-use super::extract::{extract_surface, pack, Fields, FlexiMesh, SurfaceCubes};
+use super::extract::{extract_surface, hash_coord, Fields, FlexiMesh, SurfaceCubes, MAX_RES};
 use super::tables::corner_offset;
 use super::{FlexiError, Result, WEIGHT_CHANNELS};
+use crate::sparse::hash::{pack_coord, unpack_coord, VoxelHash};
 use crate::tensor::{IndexTensor, Tensor};
 
 /// Active voxels with their decoder outputs.
@@ -55,7 +54,7 @@ impl SparseExtraction {
 pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExtraction> {
     let (res, m, k) = (voxels.res, voxels.coords.len(), voxels.color_channels);
     let channels = 32 + WEIGHT_CHANNELS + 8 * k;
-    if res == 0 || res >= 1 << 20 {
+    if res == 0 || res > MAX_RES {
         return Err(FlexiError::Input(format!("resolution {res} out of range")));
     }
     if voxels.features.shape() != [m, channels] {
@@ -64,15 +63,25 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
             voxels.features.shape()
         )));
     }
-    let mut voxel_rows: HashMap<u64, usize> = HashMap::with_capacity(m);
+    let mut voxel_rows = VoxelHash::with_capacity(m);
     for (row, c) in voxels.coords.iter().enumerate() {
         if c.iter().any(|&v| v < 0 || v as usize >= res) {
             return Err(FlexiError::Input(format!("voxel {c:?} outside the {res}^3 grid")));
         }
-        if voxel_rows.insert(pack(*c), row).is_some() {
+        if voxel_rows
+            .insert(hash_coord(*c), row as u32)
+            .map_err(|e| FlexiError::Input(e.to_string()))?
+            .is_some()
+        {
             return Err(FlexiError::Input(format!("voxel {c:?} listed twice")));
         }
     }
+    // Packed keys sort x-major (the cube order the quad orientation relies on); coordinates are checked.
+    let key = |c: [i32; 3]| pack_coord(hash_coord(c)).expect("coordinates within the grid");
+    let unpack = |key: u64| {
+        let [_, x, y, z] = unpack_coord(key);
+        [x, y, z]
+    };
 
     // Shared corners: vertex rows in x-major order, attributes averaged over the voxels touching them.
     let corner_coord = |c: [i32; 3], corner: usize| {
@@ -80,16 +89,22 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
         [c[0] + o[0], c[1] + o[1], c[2] + o[2]]
     };
     let mut vertex_keys: Vec<u64> =
-        voxels.coords.iter().flat_map(|&c| (0..8).map(move |j| pack(corner_coord(c, j)))).collect();
+        voxels.coords.iter().flat_map(|&c| (0..8).map(move |j| key(corner_coord(c, j)))).collect();
     vertex_keys.sort_unstable();
     vertex_keys.dedup();
-    let vertex_rows: HashMap<u64, usize> = vertex_keys.iter().enumerate().map(|(i, &key)| (key, i)).collect();
+    let mut vertex_rows = VoxelHash::with_capacity(vertex_keys.len());
+    for (row, &k) in vertex_keys.iter().enumerate() {
+        vertex_rows
+            .insert(hash_coord(unpack(k)), row as u32)
+            .map_err(|e| FlexiError::Input(e.to_string()))?;
+    }
+    let vertex_row = |v: [i32; 3]| vertex_rows.get(hash_coord(v)).map(|r| r as usize);
     let touched = vertex_keys.len();
     let corner_rows: Vec<usize> = voxels
         .coords
         .iter()
         .flat_map(|&c| (0..8).map(move |j| corner_coord(c, j)))
-        .map(|v| vertex_rows[&pack(v)])
+        .map(|v| vertex_row(v).expect("every corner of an active voxel is a vertex"))
         .collect();
     let f = &voxels.features;
     let mut parts = vec![
@@ -130,28 +145,27 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
             (0..27).filter_map(move |n| {
                 let d = [n / 9 - 1, n / 3 % 3 - 1, n % 3 - 1];
                 let q = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
-                q.iter().all(|&v| (0..r).contains(&v)).then(|| pack(q))
+                q.iter().all(|&v| (0..r).contains(&v)).then(|| key(q))
             })
         })
         .collect();
     cube_keys.sort_unstable();
     cube_keys.dedup();
-    let unpack = |key: u64| [(key >> 42) as i32, (key >> 21 & 0x1f_ffff) as i32, (key & 0x1f_ffff) as i32];
     let cubes = SurfaceCubes::collect(
         res,
         cube_keys.iter().map(|&key| unpack(key)),
-        |v| match vertex_rows.get(&pack(v)) {
-            Some(&row) => (row, sdf_values[row]),
-            None => (touched, sdf_values[touched]),
+        |v| {
+            let row = vertex_row(v).unwrap_or(touched);
+            (row, sdf_values[row])
         },
-        |c| voxel_rows.get(&pack(c)).copied(),
+        |c| voxel_rows.get(hash_coord(c)).map(|r| r as usize),
     );
     let weights = f.narrow(1, 32, WEIGHT_CHANNELS)?;
     let fields = Fields { sdf: &sdf, deform: Some(&deform), color: color.as_ref(), weights: Some(&weights) };
     let mesh = extract_surface(&cubes, &fields, training)?;
 
     let base: Vec<f32> =
-        vertex_keys.iter().flat_map(|&key| unpack(key).map(|v| v as f32 / res as f32 - 0.5)).collect();
+        vertex_keys.iter().flat_map(|&k| unpack(k).map(|v| v as f32 / res as f32 - 0.5)).collect();
     let tsdf_v = Tensor::from_vec(base, &[touched, 3])?
         .add(&averaged.narrow(1, 1, 3)?.tanh().scale(0.5 / res as f32))?;
     let tsdf_s = averaged.narrow(1, 0, 1)?.reshape(&[touched])?;

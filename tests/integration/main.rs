@@ -7,3 +7,4 @@ mod engine;
 mod flexicubes;
 mod geometry;
 mod rig;
+mod sparse;
