@@ -128,7 +128,16 @@ pub(crate) struct Fields<'a> {
     pub weights: Option<&'a Tensor>,
 }
 
+/// Rejects NaN and infinite inputs (they would reach the outputs).
+pub(crate) fn check_finite(name: &str, t: &Tensor) -> Result<()> {
+    match t.values().iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(FlexiError::Input(format!("{name}: non-finite value at flat index {i}"))),
+        None => Ok(()),
+    }
+}
+
 fn check_rows(name: &str, t: &Tensor, rows: usize, cols: Option<usize>) -> Result<()> {
+    check_finite(name, t)?;
     let ok = match cols {
         None => t.shape() == [rows],
         Some(c) => t.shape() == [rows, c],
@@ -162,6 +171,7 @@ pub fn extract_dense(fields: &DenseFields, training: bool) -> Result<FlexiMesh> 
         check_rows("weights", w, res * res * res, Some(WEIGHT_CHANNELS))?;
     }
     if let Some(c) = &fields.color {
+        check_finite("color", c)?;
         if c.rank() != 2 || c.shape()[0] != n * n * n {
             return Err(FlexiError::Input(format!(
                 "color: shape {:?}, expected [{}, K]",
@@ -514,5 +524,25 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn bad_dense_inputs_are_rejected() {
+        let [sdf, ..] = random_fields(1);
+        let mut fields = DenseFields {
+            res: 3,
+            sdf: Tensor::from_vec(sdf.clone(), &[64]).unwrap(),
+            deform: None,
+            weights: Some(Tensor::zeros(&[26, WEIGHT_CHANNELS])),
+            color: None,
+        };
+        assert!(matches!(extract_dense(&fields, false), Err(FlexiError::Input(_))));
+        fields.weights = None;
+        let mut nan = sdf;
+        nan[9] = f32::NAN;
+        fields.sdf = Tensor::from_vec(nan, &[64]).unwrap();
+        assert!(matches!(extract_dense(&fields, false), Err(FlexiError::Input(_))));
+        fields.res = 0;
+        assert!(matches!(extract_dense(&fields, false), Err(FlexiError::Input(_))));
     }
 }

@@ -3,7 +3,8 @@
 //! Conventions (trellis.md §7.2): a grid of `res^3` cubes over `(res + 1)^3` vertices, cube `(x, y, z)`
 //! has corner `k` at `(x, y, z) + (k & 1, k >> 1 & 1, k >> 2 & 1)`; dense arrays are x-major (linear index
 //! `(x * n + y) * n + z`). A vertex is inside when its sdf is `< 0`. Vertex `v` sits at
-//! `v / res - 0.5 + tanh(deform_v) / (2 res)` (each vertex moves at most half a cell). Per-cube weights
+//! `v / res - 0.5 + tanh(deform_v) / (2 res)` (each vertex moves at most half a cell; TRELLIS's factor
+//! `1 - 1e-8` is 1 in f32). Non-finite inputs are rejected. Per-cube weights
 //! are the 21 raw TRELLIS channels `[beta (12 edges), alpha (8 corners), gamma]`, activated as
 //! `beta = 1 + 0.99 tanh`, `alpha = 1 + 0.99 tanh`, `gamma = 0.99 sigmoid + 0.005`; absent weights are
 //! raw 0 (`beta = alpha = 1`, `gamma = 0.5`). Vertex colours (any channel count) go through a sigmoid.

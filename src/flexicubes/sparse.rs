@@ -8,7 +8,7 @@
 //! defaults (sdf +1, deform 0, colour 0) and its weights the defaults (raw 0). Without the dilation the
 //! surface has holes.
 
-use super::extract::{extract_surface, hash_coord, Fields, FlexiMesh, SurfaceCubes, MAX_RES};
+use super::extract::{check_finite, extract_surface, hash_coord, Fields, FlexiMesh, SurfaceCubes, MAX_RES};
 use super::tables::corner_offset;
 use super::{FlexiError, Result, WEIGHT_CHANNELS};
 use crate::sparse::hash::{pack_coord, unpack_coord, VoxelHash};
@@ -62,6 +62,10 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
             "features: shape {:?}, expected [{m}, {channels}]",
             voxels.features.shape()
         )));
+    }
+    check_finite("features", &voxels.features)?;
+    if !voxels.sdf_bias.is_finite() {
+        return Err(FlexiError::Input(format!("sdf bias {} is not finite", voxels.sdf_bias)));
     }
     let mut voxel_rows = VoxelHash::with_capacity(m);
     for (row, c) in voxels.coords.iter().enumerate() {
@@ -253,5 +257,8 @@ mod tests {
         v.coords[3] = [2, 2, 1];
         v.features = Tensor::zeros(&[4, 60]);
         assert!(matches!(extract_sparse(&v, false), Err(FlexiError::Input(_))));
+        let mut nan = random_features(1);
+        nan[5] = f32::NAN;
+        assert!(matches!(extract_sparse(&voxels(nan), false), Err(FlexiError::Input(_))));
     }
 }
