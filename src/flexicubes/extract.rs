@@ -545,4 +545,44 @@ mod tests {
         fields.res = 0;
         assert!(matches!(extract_dense(&fields, false), Err(FlexiError::Input(_))));
     }
+
+    #[test]
+    fn ambiguity_fix_inverts_two_flagged_cubes_sharing_their_ambiguous_face() {
+        // Cubes (1,1,1) and (1,1,2) of a 4^3 grid: the lower has case 159 (looks up +z), the upper 249
+        // (looks down -z); their shared face has inside corners on a diagonal. Everything else outside.
+        let n = 5;
+        let mut sdf = vec![1.0f32; n * n * n];
+        let at = |x: usize, y: usize, z: usize| (x * n + y) * n + z;
+        for (x, y) in [(1, 1), (2, 1), (1, 2), (2, 2)] {
+            sdf[at(x, y, 1)] = -1.0;
+            sdf[at(x, y, 3)] = -1.0;
+        }
+        sdf[at(1, 1, 2)] = -1.0;
+        sdf[at(2, 2, 2)] = -1.0;
+        let cubes = SurfaceCubes::collect(
+            4,
+            (0..4).flat_map(|x| (0..4).flat_map(move |y| (0..4).map(move |z| [x, y, z]))),
+            |c| {
+                (
+                    at(c[0] as usize, c[1] as usize, c[2] as usize),
+                    sdf[at(c[0] as usize, c[1] as usize, c[2] as usize)],
+                )
+            },
+            |_| None,
+        );
+        let inside: Vec<bool> = cubes.vertex_rows.iter().map(|&r| sdf[r] < 0.0).collect();
+        let cases = case_ids(&cubes, &inside);
+        let case_at = |c: [i32; 3]| cases[cubes.coords.iter().position(|&q| q == c).unwrap()];
+        assert_eq!(case_at([1, 1, 1]), 255 - 159);
+        assert_eq!(case_at([1, 1, 2]), 255 - 249);
+        let fields = DenseFields {
+            res: 4,
+            sdf: Tensor::from_vec(sdf, &[n * n * n]).unwrap(),
+            deform: None,
+            weights: None,
+            color: None,
+        };
+        let mesh = extract_dense(&fields, false).unwrap();
+        assert!(super::super::surface_stats(&mesh.positions(), &mesh.faces).watertight);
+    }
 }
