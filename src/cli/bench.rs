@@ -241,7 +241,7 @@ fn prepare_flexicubes(size: &str) -> Result<Prepared, String> {
                     if corners.iter().any(|s| s.abs() <= band) {
                         coords.push([x as i32, y as i32, z as i32]);
                         features.extend(corners);
-                        features.extend(std::iter::repeat(0.0).take(45));
+                        features.extend(std::iter::repeat_n(0.0, 45));
                     }
                 }
             }

@@ -236,7 +236,7 @@ fn index(data: Vec<usize>) -> IndexTensor {
 
 /// Replicates a 1-D index over `cols` columns (a `[P, cols]` index for row-wise gather/scatter).
 fn row_index(rows: &[usize], cols: usize) -> IndexTensor {
-    let data = rows.iter().flat_map(|&r| std::iter::repeat(r).take(cols)).collect();
+    let data = rows.iter().flat_map(|&r| std::iter::repeat_n(r, cols)).collect();
     IndexTensor { data, shape: vec![rows.len(), cols] }
 }
 

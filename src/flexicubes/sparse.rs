@@ -121,7 +121,7 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
     let attributes = Tensor::concat(&parts, 1)?;
     let width = 4 + k;
     let row_index = |rows: &[usize]| IndexTensor {
-        data: rows.iter().flat_map(|&r| std::iter::repeat(r).take(width)).collect(),
+        data: rows.iter().flat_map(|&r| std::iter::repeat_n(r, width)).collect(),
         shape: vec![rows.len(), width],
     };
     let mut per_vertex = vec![0.0f32; touched];

@@ -155,7 +155,7 @@ fn sparse_dilated_extraction_equals_dense() {
                 }
                 coords.push([x as i32, y as i32, z as i32]);
                 features.extend(&corners);
-                features.extend(std::iter::repeat(0.0).take(24 + 21));
+                features.extend(std::iter::repeat_n(0.0, 24 + 21));
             }
         }
     }
