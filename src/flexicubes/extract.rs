@@ -10,6 +10,8 @@ use std::collections::HashMap;
 
 use super::tables::{case_tables, corner_offset, CUBE_EDGES};
 use super::{FlexiError, Result, WEIGHT_CHANNELS, WEIGHT_SCALE};
+use crate::sparse::hash::{VoxelHash, MAX_COMPONENT};
+use crate::sparse::Coord;
 use crate::tensor::{IndexTensor, Tensor};
 
 /// A full vertex grid (the dense entry's input).
@@ -61,9 +63,17 @@ pub(crate) struct SurfaceCubes {
     pub vertex_coords: Vec<[i32; 3]>,
 }
 
-/// Packs a grid coordinate (each in `0..2^21`) into a key.
-pub(crate) fn pack(c: [i32; 3]) -> u64 {
-    (c[0] as u64) << 42 | (c[1] as u64) << 21 | c[2] as u64
+/// Largest resolution: vertex coordinates must fit the voxel hash's components.
+pub(crate) const MAX_RES: usize = MAX_COMPONENT as usize;
+
+/// The voxel-hash coordinate of a grid point (batch 0).
+pub(crate) fn hash_coord(c: [i32; 3]) -> Coord {
+    [0, c[0], c[1], c[2]]
+}
+
+/// Inserts `c` with the next row unless present; the row of `c`.
+fn row_of(table: &mut VoxelHash, c: [i32; 3], next: usize) -> u32 {
+    table.insert(hash_coord(c), next as u32).expect("grid coordinates fit the hash").unwrap_or(next as u32)
 }
 
 impl SurfaceCubes {
@@ -83,7 +93,7 @@ impl SurfaceCubes {
             vertex_rows: Vec::new(),
             vertex_coords: Vec::new(),
         };
-        let mut compact: HashMap<u64, u32> = HashMap::new();
+        let mut compact = VoxelHash::with_capacity(1024);
         for cube in candidates {
             let at = |k: usize| {
                 let o = corner_offset(k);
@@ -95,11 +105,12 @@ impl SurfaceCubes {
             }
             let ids = std::array::from_fn(|k| {
                 let c = at(k);
-                *compact.entry(pack(c)).or_insert_with(|| {
+                let id = row_of(&mut compact, c, cubes.vertex_rows.len());
+                if id as usize == cubes.vertex_rows.len() {
                     cubes.vertex_rows.push(corner(c).0);
                     cubes.vertex_coords.push(c);
-                    (cubes.vertex_rows.len() - 1) as u32
-                })
+                }
+                id
             });
             cubes.corners.push(ids);
             cubes.coords.push(cube);
@@ -117,7 +128,16 @@ pub(crate) struct Fields<'a> {
     pub weights: Option<&'a Tensor>,
 }
 
+/// Rejects NaN and infinite inputs (they would reach the outputs).
+pub(crate) fn check_finite(name: &str, t: &Tensor) -> Result<()> {
+    match t.values().iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(FlexiError::Input(format!("{name}: non-finite value at flat index {i}"))),
+        None => Ok(()),
+    }
+}
+
 fn check_rows(name: &str, t: &Tensor, rows: usize, cols: Option<usize>) -> Result<()> {
+    check_finite(name, t)?;
     let ok = match cols {
         None => t.shape() == [rows],
         Some(c) => t.shape() == [rows, c],
@@ -139,7 +159,7 @@ fn check_rows(name: &str, t: &Tensor, rows: usize, cols: Option<usize>) -> Resul
 /// Runs FlexiCubes on a dense vertex grid (all `res^3` cubes).
 pub fn extract_dense(fields: &DenseFields, training: bool) -> Result<FlexiMesh> {
     let res = fields.res;
-    if res == 0 || res >= 1 << 20 {
+    if res == 0 || res > MAX_RES {
         return Err(FlexiError::Input(format!("resolution {res} out of range")));
     }
     let n = res + 1;
@@ -151,6 +171,7 @@ pub fn extract_dense(fields: &DenseFields, training: bool) -> Result<FlexiMesh> 
         check_rows("weights", w, res * res * res, Some(WEIGHT_CHANNELS))?;
     }
     if let Some(c) = &fields.color {
+        check_finite("color", c)?;
         if c.rank() != 2 || c.shape()[0] != n * n * n {
             return Err(FlexiError::Input(format!(
                 "color: shape {:?}, expected [{}, K]",
@@ -186,20 +207,19 @@ fn case_ids(cubes: &SurfaceCubes, inside: &[bool]) -> Vec<u8> {
         .iter()
         .map(|ids| (0..8).filter(|&k| inside[ids[k] as usize]).fold(0u8, |c, k| c | 1 << k))
         .collect();
-    let flagged: HashMap<u64, ()> = cubes
-        .coords
-        .iter()
-        .zip(&raw)
-        .filter(|(_, &c)| tables.check[c as usize].is_some())
-        .map(|(&xyz, _)| (pack(xyz), ()))
-        .collect();
+    let mut flagged = VoxelHash::with_capacity(64);
+    for (i, (&xyz, &case)) in cubes.coords.iter().zip(&raw).enumerate() {
+        if tables.check[case as usize].is_some() {
+            row_of(&mut flagged, xyz, i);
+        }
+    }
     raw.iter()
         .zip(&cubes.coords)
         .map(|(&case, xyz)| match tables.check[case as usize] {
             Some(chk) => {
                 let adj: [i32; 3] = std::array::from_fn(|i| xyz[i] + chk.direction[i]);
                 // Only grid cubes are in `flagged`, so a neighbour outside the grid never matches.
-                if flagged.contains_key(&pack(adj)) {
+                if flagged.get(hash_coord(adj)).is_some() {
                     chk.replacement
                 } else {
                     case
@@ -216,7 +236,7 @@ fn index(data: Vec<usize>) -> IndexTensor {
 
 /// Replicates a 1-D index over `cols` columns (a `[P, cols]` index for row-wise gather/scatter).
 fn row_index(rows: &[usize], cols: usize) -> IndexTensor {
-    let data = rows.iter().flat_map(|&r| std::iter::repeat(r).take(cols)).collect();
+    let data = rows.iter().flat_map(|&r| std::iter::repeat_n(r, cols)).collect();
     IndexTensor { data, shape: vec![rows.len(), cols] }
 }
 
@@ -504,5 +524,65 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn bad_dense_inputs_are_rejected() {
+        let [sdf, ..] = random_fields(1);
+        let mut fields = DenseFields {
+            res: 3,
+            sdf: Tensor::from_vec(sdf.clone(), &[64]).unwrap(),
+            deform: None,
+            weights: Some(Tensor::zeros(&[26, WEIGHT_CHANNELS])),
+            color: None,
+        };
+        assert!(matches!(extract_dense(&fields, false), Err(FlexiError::Input(_))));
+        fields.weights = None;
+        let mut nan = sdf;
+        nan[9] = f32::NAN;
+        fields.sdf = Tensor::from_vec(nan, &[64]).unwrap();
+        assert!(matches!(extract_dense(&fields, false), Err(FlexiError::Input(_))));
+        fields.res = 0;
+        assert!(matches!(extract_dense(&fields, false), Err(FlexiError::Input(_))));
+    }
+
+    #[test]
+    fn ambiguity_fix_inverts_two_flagged_cubes_sharing_their_ambiguous_face() {
+        // Cubes (1,1,1) and (1,1,2) of a 4^3 grid: the lower has case 159 (looks up +z), the upper 249
+        // (looks down -z); their shared face has inside corners on a diagonal. Everything else outside.
+        let n = 5;
+        let mut sdf = vec![1.0f32; n * n * n];
+        let at = |x: usize, y: usize, z: usize| (x * n + y) * n + z;
+        for (x, y) in [(1, 1), (2, 1), (1, 2), (2, 2)] {
+            sdf[at(x, y, 1)] = -1.0;
+            sdf[at(x, y, 3)] = -1.0;
+        }
+        sdf[at(1, 1, 2)] = -1.0;
+        sdf[at(2, 2, 2)] = -1.0;
+        let cubes = SurfaceCubes::collect(
+            4,
+            (0..4).flat_map(|x| (0..4).flat_map(move |y| (0..4).map(move |z| [x, y, z]))),
+            |c| {
+                (
+                    at(c[0] as usize, c[1] as usize, c[2] as usize),
+                    sdf[at(c[0] as usize, c[1] as usize, c[2] as usize)],
+                )
+            },
+            |_| None,
+        );
+        let inside: Vec<bool> = cubes.vertex_rows.iter().map(|&r| sdf[r] < 0.0).collect();
+        let cases = case_ids(&cubes, &inside);
+        let case_at = |c: [i32; 3]| cases[cubes.coords.iter().position(|&q| q == c).unwrap()];
+        assert_eq!(case_at([1, 1, 1]), 255 - 159);
+        assert_eq!(case_at([1, 1, 2]), 255 - 249);
+        let fields = DenseFields {
+            res: 4,
+            sdf: Tensor::from_vec(sdf, &[n * n * n]).unwrap(),
+            deform: None,
+            weights: None,
+            color: None,
+        };
+        let mesh = extract_dense(&fields, false).unwrap();
+        assert!(super::super::surface_stats(&mesh.positions(), &mesh.faces).watertight);
     }
 }
