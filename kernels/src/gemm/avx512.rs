@@ -13,6 +13,8 @@ pub(crate) struct Avx512Kernel;
 
 const MR: usize = 14;
 const NR: usize = 32;
+/// How many k steps (of MR floats each) ahead the packed A is prefetched: a few hundred cycles of lead.
+const A_PREFETCH_STEPS: usize = 12;
 
 impl MicroKernel for Avx512Kernel {
     const MR: usize = MR;
@@ -41,6 +43,10 @@ unsafe fn kernel_14x32(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
     }
     let mut acc = [[_mm512_setzero_ps(); 2]; MR];
     for p in 0..kc {
+        // Packed A streams from L2 (B's micro-panel stays in L1): fetch A_PREFETCH_STEPS k steps ahead,
+        // which runs on into the next A micro-panel, contiguous in the packed block. A prefetch past the
+        // buffer's end is harmless (it never faults), hence the wrapping address.
+        _mm_prefetch::<_MM_HINT_T0>(a.wrapping_add((p + A_PREFETCH_STEPS) * MR) as *const i8);
         let b0 = _mm512_loadu_ps(b.add(p * NR));
         let b1 = _mm512_loadu_ps(b.add(p * NR + 16));
         for (i, row) in acc.iter_mut().enumerate() {
