@@ -9,7 +9,7 @@
 //!
 //! # Fast path (flash-style)
 //! Work is split into tasks of one (segment, head, tile of `BR` queries); each task streams the keys of
-//! its segment in tiles of `BC`: `S = Q K^T` (a `BR x BC` SGEMM; Q read through a strided view, `K^T` and
+//! its segment in tiles of `BC`: `S = Q K^T` (a `BR x BC` SGEMM; Q packed once per query tile, `K^T` and
 //! `V` of every key tile packed once up front and shared by all query tiles), an online softmax update
 //! (running max `m`, running sum `l`, rescale of the output accumulator), then `O += P V`. Any head dim
 //! runs through the same micro-kernels; 32, 64 and 128 fill whole register tiles.
@@ -26,7 +26,7 @@
 //! Every output element is owned by one task and summed in a fixed order: any thread count gives the
 //! same bits.
 
-use crate::gemm::{sgemm_packed, sgemm_with, Accum, MatMut, MatRef, PackedB};
+use crate::gemm::{sgemm_packed, sgemm_packed_ab, sgemm_with, Accum, MatMut, MatRef, PackedA, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
 use crate::simd::{dispatch, Simd, SimdOp};
@@ -250,7 +250,8 @@ fn forward_tile(
 ) -> (Vec<f32>, Vec<f32>) {
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
     let i0 = shape.q_offsets[s] + r0;
-    let q_tile = head_rows(q, i0, rows, h, head, d);
+    // Q is packed once for all key tiles of this query tile.
+    let q_tile = PackedA::new(isa, head_rows(q, i0, rows, h, head, d));
     let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
     let keys = visible.iter().copied().max().unwrap_or(0);
     let mut o = vec![0.0f32; rows * dv];
@@ -262,7 +263,7 @@ fn forward_tile(
         // The packed tile holds all `BC` keys; a causal tile may need only the first `bc`.
         let scores = &mut scores[..rows * keys_t.cols()];
         let bc = keys_t.cols();
-        sgemm_packed(Accum::Replace, q_tile, keys_t, MatMut::row_major(scores, rows, bc), Par::Seq);
+        sgemm_packed_ab(Accum::Replace, &q_tile, keys_t, MatMut::row_major(scores, rows, bc), Par::Seq);
         let cols: Vec<usize> = visible.iter().map(|&n| n.saturating_sub(j0).min(bc)).collect();
         dispatch(
             isa,

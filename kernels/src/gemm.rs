@@ -7,7 +7,8 @@
 //! The fast path is BLIS-structured: `gemm/driver.rs` holds the five cache-blocking loops, `gemm/pack.rs`
 //! the panel packing, and `gemm/{avx512,avx2,scalar}.rs` one register micro-kernel per instruction set
 //! (AVX-512 14 x 32, AVX2+FMA 6 x 16, portable 4 x 8), each with its `MR, NR, KC, MC, NC`.
-//! [`PackedB`] packs a right operand once for repeated products ([`sgemm_packed`], same bits).
+//! [`PackedB`] packs a right operand once for repeated products ([`sgemm_packed`], same bits); [`PackedA`]
+//! does the same for a left operand ([`sgemm_packed_ab`]: both pre-packed, same bits again).
 //!
 //! Determinism: every C element sums its k terms in k order inside one register per KC block and adds the
 //! KC blocks in order, whatever the thread count or tile split: 1 and 2 threads give identical bits.
@@ -182,6 +183,50 @@ pub(crate) fn sgemm_gathered(
     c.check_bounds();
     check_no_overlap(&c);
     gemm_packed(accum, driver::ASource::Gathered { x, cols, rows }, b, c, par)
+}
+
+/// An `A` operand packed once for one instruction set's micro-kernel: KC-deep blocks, each holding all
+/// MR-row panels (`gemm/pack.rs` layout). Attention packs a query tile once for all its key tiles.
+#[derive(Clone, Debug)]
+pub struct PackedA {
+    isa: Isa,
+    rows: usize,
+    cols: usize,
+    data: Vec<f32>,
+}
+
+impl PackedA {
+    /// Packs `a` for `isa`'s micro-kernel.
+    pub fn new(isa: Isa, a: MatRef) -> PackedA {
+        a.check_bounds();
+        assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
+        let data = match isa {
+            Isa::Scalar => driver::pack_a_all::<scalar::ScalarKernel>(a),
+            Isa::Avx2 => driver::pack_a_all::<avx2::Avx2Kernel>(a),
+            Isa::Avx512 => driver::pack_a_all::<avx512::Avx512Kernel>(a),
+        };
+        PackedA { isa, rows: a.rows, cols: a.cols, data }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+}
+
+/// `C = A B` or `C += A B` with both operands pre-packed for the same instruction set. Gives the same
+/// bits as [`sgemm_with`] on that set.
+pub fn sgemm_packed_ab(accum: Accum, a: &PackedA, b: &PackedB, c: MatMut, par: Par) {
+    assert_eq!(a.isa, b.isa, "gemm: operands packed for different instruction sets");
+    assert_eq!(a.cols, b.rows, "gemm: inner dimensions differ");
+    assert_eq!((c.rows, c.cols), (a.rows, b.cols), "gemm: output shape differs");
+    c.check_bounds();
+    check_no_overlap(&c);
+    let a = driver::ASource::Packed { data: &a.data, rows: a.rows, cols: a.cols };
+    gemm_packed(accum, a, b, c, par)
 }
 
 fn gemm_packed(accum: Accum, a: driver::ASource, b: &PackedB, c: MatMut, par: Par) {

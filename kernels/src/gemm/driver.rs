@@ -52,10 +52,12 @@ fn aligned(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[offset..offset + len]
 }
 
-/// The A operand: a strided view, or rows of a row-major matrix picked by index (sparse-conv gather).
+/// The A operand: a strided view, rows of a row-major matrix picked by index (sparse-conv gather), or
+/// panels packed beforehand in [`pack_a_all`]'s layout.
 pub(crate) enum ASource<'a> {
     View(MatRef<'a>),
     Gathered { x: &'a [f32], cols: usize, rows: &'a [u32] },
+    Packed { data: &'a [f32], rows: usize, cols: usize },
 }
 
 impl ASource<'_> {
@@ -63,22 +65,63 @@ impl ASource<'_> {
         match self {
             ASource::View(a) => a.rows,
             ASource::Gathered { rows, .. } => rows.len(),
+            ASource::Packed { rows, .. } => *rows,
         }
     }
 
     fn cols(&self) -> usize {
         match self {
             ASource::View(a) => a.cols,
-            ASource::Gathered { cols, .. } => *cols,
+            ASource::Gathered { cols, .. } | ASource::Packed { cols, .. } => *cols,
         }
     }
 
-    fn pack_panel(&self, r0: usize, p0: usize, kc: usize, mr: usize, out: &mut [f32]) {
-        match self {
-            ASource::View(a) => pack_a_panel(a, r0, p0, kc, mr, out),
-            ASource::Gathered { x, cols, rows } => pack_gathered_a_panel(x, *cols, rows, r0, p0, kc, mr, out),
+    /// The packed `mc x kc` block of A at rows `ic..`, depth `pc..`, as `ceil(mc / mr)` panels: packed
+    /// into `buf` now, or a slice of the pre-packed data.
+    fn block<'s>(
+        &'s self,
+        ic: usize,
+        mc: usize,
+        pc: usize,
+        kc: usize,
+        mr: usize,
+        buf: &'s mut Vec<f32>,
+    ) -> &'s [f32] {
+        let len = mc.div_ceil(mr) * mr * kc;
+        let packed = match self {
+            ASource::Packed { data, rows, .. } => {
+                // Depth block pc starts after pc columns of every panel (see pack_a_all).
+                return &data[pc * rows.div_ceil(mr) * mr + ic * kc..][..len];
+            }
+            _ => aligned(buf, len),
+        };
+        for (q, out) in packed.chunks_mut(mr * kc).enumerate() {
+            let r0 = ic + q * mr;
+            match self {
+                ASource::View(a) => pack_a_panel(a, r0, pc, kc, mr, out),
+                ASource::Gathered { x, cols, rows } => {
+                    pack_gathered_a_panel(x, *cols, rows, r0, pc, kc, mr, out)
+                }
+                ASource::Packed { .. } => unreachable!("returned above"),
+            }
+        }
+        packed
+    }
+}
+
+/// Packs all of `a` in the order [`gemm`] consumes it: KC-deep blocks (pc), each all its MR panels.
+pub(crate) fn pack_a_all<K: MicroKernel>(a: MatRef) -> Vec<f32> {
+    let panels = a.rows.div_ceil(K::MR);
+    let mut packed = vec![0.0; panels * K::MR * a.cols];
+    let mut offset = 0;
+    for pc in (0..a.cols).step_by(K::KC) {
+        let kc = K::KC.min(a.cols - pc);
+        for q in 0..panels {
+            pack_a_panel(&a, q * K::MR, pc, kc, K::MR, &mut packed[offset..][..K::MR * kc]);
+            offset += K::MR * kc;
         }
     }
+    packed
 }
 
 /// The B operand: a view packed on the fly, or panels packed beforehand by [`pack_b_all`].
@@ -175,10 +218,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
                 // Loop 3 body: pack this MC x KC block of A just before use, so it is still in L2 for
                 // every jr step (packing all of A first would evict the early blocks).
                 let mut buf_a = A_BLOCK_BUFFER.take();
-                let packed_a = aligned(&mut buf_a, mc.div_ceil(K::MR) * K::MR * kc);
-                for (q, out) in packed_a.chunks_mut(K::MR * kc).enumerate() {
-                    a.pack_panel(ic + q * K::MR, pc, kc, K::MR, out);
-                }
+                let packed_a = a.block(ic, mc, pc, kc, K::MR, &mut buf_a);
                 // Loop 2 (jr): NR-wide micro-panels of packed B (one stays in L1 during loop 1).
                 for q in chunk * panels_per_chunk..q_end {
                     let j0 = q * K::NR;

@@ -2,7 +2,9 @@
 
 use crate::support::{bits, values, with_threads, Tolerance};
 use proptest::prelude::*;
-use rigel_kernels::gemm::{sgemm_packed, sgemm_reference, sgemm_with, Accum, MatMut, MatRef, PackedB};
+use rigel_kernels::gemm::{
+    sgemm_packed, sgemm_packed_ab, sgemm_reference, sgemm_with, Accum, MatMut, MatRef, PackedA, PackedB,
+};
 use rigel_kernels::isa::{self, Isa};
 use rigel_kernels::Par;
 
@@ -227,6 +229,33 @@ fn packed_b_gives_the_same_bits_as_on_the_fly_packing() {
                 let prepacked = case
                     .run(accum, |acc, a, b, c| sgemm_packed(acc, a, &PackedB::new(isa, b), c, Par::Rayon));
                 assert_eq!(bits(&on_the_fly), bits(&prepacked), "{isa:?} {m}x{n}x{k} {accum:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn packed_a_and_b_give_the_same_bits_as_on_the_fly_packing() {
+    // Several KC depth blocks (k > 256), several MC row blocks (m > 504), row tails, strided layouts.
+    for isa in isa::supported() {
+        for (m, n, k, layouts) in [
+            (5, 7, 3, LAYOUTS[0]),
+            (84, 128, 64, LAYOUTS[2]),
+            (521, 40, 300, LAYOUTS[1]),
+            (17, 33, 520, LAYOUTS[3]),
+        ] {
+            let case = Case::new(m, n, k, layouts, 4);
+            for accum in [Accum::Replace, Accum::Add] {
+                let on_the_fly = case.run_fast(isa, accum, Par::Rayon);
+                for threads in [1, 2] {
+                    let prepacked = with_threads(threads, || {
+                        case.run(accum, |acc, a, b, c| {
+                            sgemm_packed_ab(acc, &PackedA::new(isa, a), &PackedB::new(isa, b), c, Par::Rayon)
+                        })
+                    });
+                    let what = format!("{isa:?} {m}x{n}x{k} {accum:?} {threads} threads");
+                    assert_eq!(bits(&on_the_fly), bits(&prepacked), "{what}");
+                }
             }
         }
     }
