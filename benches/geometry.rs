@@ -2,11 +2,11 @@
 //! a 50k-triangle sphere: voxelisation, sampling, BVH build and queries, bone rasterisation, rendering.
 //! Run: `cargo bench --bench geometry -- --warm-up-time 1 --measurement-time 2`.
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
 use glam::{Vec2, Vec3};
 use rigel::asset::{self, RiggedAsset};
 use rigel::geometry::{rasterize_bones, sample_surface, skeleton_bones, voxelize_surface, Bvh, SplitMix64};
-use rigel::render::{hammersley_cameras, render, RenderMesh, RenderOptions};
+use rigel::render::{hammersley_cameras, render_into, Images, RenderMesh, RenderOptions};
 use std::hint::black_box;
 use std::path::Path;
 
@@ -48,7 +48,9 @@ fn sphere(stacks: u32, slices: u32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
 
 fn random_points(count: usize, seed: u64, extent: f32) -> Vec<Vec3> {
     let mut rng = SplitMix64::new(seed);
-    (0..count).map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * extent).collect()
+    (0..count)
+        .map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * extent)
+        .collect()
 }
 
 fn geometry(c: &mut Criterion) {
@@ -57,7 +59,9 @@ fn geometry(c: &mut Criterion) {
     let mut group = c.benchmark_group("human_26.8k_tris");
     group.bench_function("voxelize_64", |b| b.iter(|| voxelize_surface(positions, triangles, 64).unwrap()));
     group.bench_function("voxelize_256", |b| b.iter(|| voxelize_surface(positions, triangles, 256).unwrap()));
-    group.bench_function("sample_100k", |b| b.iter(|| sample_surface(positions, triangles, 100_000, 1).unwrap()));
+    group.bench_function("sample_100k", |b| {
+        b.iter(|| sample_surface(positions, triangles, 100_000, 1).unwrap())
+    });
     group.bench_function("bvh_build", |b| b.iter(|| Bvh::build(positions, triangles).unwrap()));
     let bvh = Bvh::build(positions, triangles).unwrap();
     let queries = random_points(10_000, 2, 0.6);
@@ -66,7 +70,13 @@ fn geometry(c: &mut Criterion) {
     });
     let directions = random_points(10_000, 3, 1.0);
     group.bench_function("ray_first_hit_10k", |b| {
-        b.iter(|| queries.iter().zip(&directions).filter(|(&o, &d)| bvh.ray_first_hit(o, d, f32::INFINITY).is_some()).count())
+        b.iter(|| {
+            queries
+                .iter()
+                .zip(&directions)
+                .filter(|(&o, &d)| bvh.ray_first_hit(o, d, f32::INFINITY).is_some())
+                .count()
+        })
     });
     group.bench_function("winding_number_1k", |b| {
         b.iter(|| queries[..1000].iter().map(|&q| bvh.winding_number(q)).sum::<f32>())
@@ -75,17 +85,20 @@ fn geometry(c: &mut Criterion) {
     group.bench_function("rasterize_bones_64", |b| b.iter(|| rasterize_bones(&bones, 64).unwrap()));
     let mesh = RenderMesh { positions, triangles, normals: None, colors: None };
     let cameras = hammersley_cameras(4, Vec2::new(0.3, 0.6), 512).unwrap();
+    // Views rendered into reused buffers, as multiview feature lifting does.
+    let mut images = Images::empty();
     group.bench_function("render_512", |b| {
-        b.iter(|| render(&mesh, black_box(&cameras[1]), &RenderOptions::default()).unwrap())
+        b.iter(|| render_into(&mesh, black_box(&cameras[1]), &RenderOptions::default(), &mut images).unwrap())
     });
     group.finish();
 
     let (positions, triangles) = sphere(160, 158);
     assert!(triangles.len() >= 50_000);
     let mut group = c.benchmark_group("sphere_50k_tris");
-    let mesh = RenderMesh { positions: &positions, triangles: &triangles, normals: Some(&positions), colors: None };
+    let mesh =
+        RenderMesh { positions: &positions, triangles: &triangles, normals: Some(&positions), colors: None };
     group.bench_function("render_512", |b| {
-        b.iter_batched(|| cameras[2], |cam| render(&mesh, &cam, &RenderOptions::default()).unwrap(), BatchSize::SmallInput)
+        b.iter(|| render_into(&mesh, black_box(&cameras[2]), &RenderOptions::default(), &mut images).unwrap())
     });
     group.finish();
 }

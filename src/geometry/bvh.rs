@@ -93,32 +93,36 @@ impl Bvh {
         if triangles.is_empty() {
             return Err(GeometryError::EmptyMesh);
         }
-        let corner_list: Vec<[Vec3; 3]> = triangles.iter().map(|&t| corners(positions, t)).collect();
-        let centroids: Vec<Vec3> = corner_list.iter().map(|c| (c[0] + c[1] + c[2]) / 3.0).collect();
-        let boxes: Vec<(Vec3, Vec3)> =
-            corner_list.iter().map(|c| (c[0].min(c[1]).min(c[2]), c[0].max(c[1]).max(c[2]))).collect();
-        let mut order: Vec<u32> = (0..triangles.len() as u32).collect();
+        // Build records are permuted in place (no index indirection), so every pass reads memory in order.
+        let mut items: Vec<BuildItem> = triangles
+            .iter()
+            .enumerate()
+            .map(|(t, &tri)| {
+                let c = corners(positions, tri);
+                BuildItem {
+                    lo: c[0].min(c[1]).min(c[2]),
+                    hi: c[0].max(c[1]).max(c[2]),
+                    centroid: (c[0] + c[1] + c[2]) / 3.0,
+                    triangle: t as u32,
+                }
+            })
+            .collect();
         let mut nodes = vec![Node { lo: Vec3::ZERO, hi: Vec3::ZERO, first: 0, count: 0 }];
         let mut tasks = vec![(0usize, 0usize, triangles.len())];
         while let Some((node_index, start, end)) = tasks.pop() {
+            let range = &mut items[start..end];
             let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
             let (mut clo, mut chi) = (lo, hi);
-            for &t in &order[start..end] {
-                for &c in &corner_list[t as usize] {
-                    lo = lo.min(c);
-                    hi = hi.max(c);
-                }
-                clo = clo.min(centroids[t as usize]);
-                chi = chi.max(centroids[t as usize]);
+            for item in range.iter() {
+                lo = lo.min(item.lo);
+                hi = hi.max(item.hi);
+                clo = clo.min(item.centroid);
+                chi = chi.max(item.centroid);
             }
             nodes[node_index].lo = lo;
             nodes[node_index].hi = hi;
             let count = end - start;
-            let split = if count > 1 {
-                best_split(&order[start..end], &centroids, &boxes, clo, chi, lo, hi)
-            } else {
-                None
-            };
+            let split = if count > 1 { best_split(range, clo, chi, lo, hi) } else { None };
             // Split when the leaf would be too big, or when the SAH prices splitting below a leaf.
             let split = split.filter(|&(_, _, cost)| count > MAX_LEAF || cost < count as f32);
             let Some((axis, bin_of_split, _)) = split else {
@@ -127,11 +131,10 @@ impl Bvh {
                 continue;
             };
             let scale = BINS as f32 / (chi[axis] - clo[axis]);
-            let bin = |t: u32| (((centroids[t as usize][axis] - clo[axis]) * scale) as usize).min(BINS - 1);
-            let mut mid = start;
-            for i in start..end {
-                if bin(order[i]) < bin_of_split {
-                    order.swap(i, mid);
+            let mut mid = 0;
+            for i in 0..range.len() {
+                if bin_index(range[i].centroid[axis], clo[axis], scale) < bin_of_split {
+                    range.swap(i, mid);
                     mid += 1;
                 }
             }
@@ -139,10 +142,12 @@ impl Bvh {
             nodes[node_index].first = left as u32;
             nodes.push(nodes[node_index]);
             nodes.push(nodes[node_index]);
-            tasks.push((left + 1, mid, end));
-            tasks.push((left, start, mid));
+            tasks.push((left + 1, start + mid, end));
+            tasks.push((left, start, start + mid));
         }
-        let ordered: Vec<[Vec3; 3]> = order.iter().map(|&t| corner_list[t as usize]).collect();
+        let order: Vec<u32> = items.iter().map(|item| item.triangle).collect();
+        let ordered: Vec<[Vec3; 3]> =
+            order.iter().map(|&t| corners(positions, triangles[t as usize])).collect();
         let winding = fit_winding(&nodes, &ordered);
         Ok(Bvh { nodes, winding, triangles: ordered, triangle_ids: order })
     }
@@ -334,16 +339,22 @@ fn fit_winding(nodes: &[Node], triangles: &[[Vec3; 3]]) -> Vec<WindingNode> {
     winding
 }
 
-/// Best binned-SAH split of `tris`: (axis, first bin of the right side, cost in triangle units).
-fn best_split(
-    tris: &[u32],
-    centroids: &[Vec3],
-    boxes: &[(Vec3, Vec3)],
-    clo: Vec3,
-    chi: Vec3,
+/// One triangle during the build: its bounds, centroid and input index.
+#[derive(Clone, Copy)]
+struct BuildItem {
     lo: Vec3,
     hi: Vec3,
-) -> Option<(usize, usize, f32)> {
+    centroid: Vec3,
+    triangle: u32,
+}
+
+/// SAH bin of a centroid coordinate (shared by split search and partition so they always agree).
+fn bin_index(coordinate: f32, lo: f32, scale: f32) -> usize {
+    (((coordinate - lo) * scale) as usize).min(BINS - 1)
+}
+
+/// Best binned-SAH split of `items`: (axis, first bin of the right side, cost in triangle units).
+fn best_split(items: &[BuildItem], clo: Vec3, chi: Vec3, lo: Vec3, hi: Vec3) -> Option<(usize, usize, f32)> {
     let parent_area = half_area(lo, hi).max(f32::MIN_POSITIVE);
     let mut best: Option<(usize, usize, f32)> = None;
     for axis in 0..3 {
@@ -353,12 +364,11 @@ fn best_split(
         }
         let scale = BINS as f32 / extent;
         let mut bins = [Bin::EMPTY; BINS];
-        for &t in tris {
-            let b = (((centroids[t as usize][axis] - clo[axis]) * scale) as usize).min(BINS - 1);
-            let (tlo, thi) = boxes[t as usize];
+        for item in items {
+            let b = bin_index(item.centroid[axis], clo[axis], scale);
             bins[b].count += 1;
-            bins[b].lo = bins[b].lo.min(tlo);
-            bins[b].hi = bins[b].hi.max(thi);
+            bins[b].lo = bins[b].lo.min(item.lo);
+            bins[b].hi = bins[b].hi.max(item.hi);
         }
         let mut right_area = [0.0f32; BINS];
         let mut right_count = [0usize; BINS];

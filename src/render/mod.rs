@@ -8,8 +8,8 @@
 //!
 //! Pipeline: vertices to camera space; triangles clipped against the near plane and projected
 //! (parallel over fixed chunks of triangles); binned into bands of `BAND_ROWS` rows; each band
-//! rasterised independently (rayon) with a z-buffer on view depth and perspective-correct barycentrics;
-//! then a deferred shading pass. Both faces are drawn. Ties keep the lower triangle index (a
+//! rasterised independently (rayon) into a band-local z-buffer on view depth with perspective-correct
+//! barycentrics, then its visible fragments shaded (deferred, so each pixel is shaded once). Both faces are drawn. Ties keep the lower triangle index (a
 //! band processes its triangles in index order and replaces only on strictly nearer depth), so
 //! images are identical for any thread count.
 
@@ -21,8 +21,9 @@ pub use camera::{hammersley_cameras, Camera};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
-/// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count).
-const BAND_ROWS: usize = 16;
+/// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
+/// small enough that a band's z-buffer stays in cache and below the allocator's mmap threshold).
+const BAND_ROWS: usize = 8;
 /// Triangles per setup work item.
 const SETUP_CHUNK: usize = 4096;
 
@@ -120,6 +121,19 @@ const EMPTY_FRAGMENT: Fragment = Fragment { depth: f32::INFINITY, triangle: NO_T
 
 /// Renders one view of `mesh`.
 pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Result<Images, RenderError> {
+    let mut images = Images::empty();
+    render_into(mesh, camera, options, &mut images)?;
+    Ok(images)
+}
+
+/// Renders one view into `images`, reusing its buffers (resized to the camera's image): the form to use
+/// when rendering many views, since it spares the allocation and page faults of fresh images.
+pub fn render_into(
+    mesh: &RenderMesh,
+    camera: &Camera,
+    options: &RenderOptions,
+    images: &mut Images,
+) -> Result<(), RenderError> {
     crate::geometry::validate_mesh(mesh.positions, mesh.triangles)?;
     let vertices = mesh.positions.len();
     for (attribute, len) in
@@ -153,14 +167,34 @@ pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Re
             bin.push(i as u32);
         }
     }
-    let mut fragments = vec![EMPTY_FRAGMENT; width * height];
-    fragments.par_chunks_mut(BAND_ROWS * width).zip(&bins).enumerate().for_each(|(band, (rows, bin))| {
-        let y0 = band * BAND_ROWS;
-        for &i in bin {
-            rasterize(&screen[i as usize], rows, width, y0);
-        }
-    });
-    Ok(shade(mesh, camera, options, &fragments))
+    images.reset(camera.width, camera.height, options.background);
+    let chunk = BAND_ROWS * width;
+    (
+        images.color.par_chunks_mut(chunk),
+        images.normal.par_chunks_mut(chunk),
+        images.depth.par_chunks_mut(chunk),
+        images.mask.par_chunks_mut(chunk),
+        images.triangle.par_chunks_mut(chunk),
+        images.barycentric.par_chunks_mut(chunk),
+        bins.par_iter(),
+    )
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(band, (color, normal, depth, mask, triangle, barycentric, bin))| {
+            // Rasterise the band into a local z-buffer, then shade its visible fragments.
+            let mut fragments = vec![EMPTY_FRAGMENT; color.len()];
+            for &i in bin {
+                rasterize(&screen[i as usize], &mut fragments, width, band * BAND_ROWS);
+            }
+            for (k, f) in fragments.iter().enumerate().filter(|(_, f)| f.triangle != NO_TRIANGLE) {
+                (color[k], normal[k]) = shade(mesh, camera.eye, options, f);
+                depth[k] = f.depth;
+                mask[k] = true;
+                triangle[k] = f.triangle;
+                barycentric[k] = f.bary;
+            }
+        });
+    Ok(())
 }
 
 /// Clips a triangle to the near plane, projects it and appends the (0, 1 or 2) screen triangles.
@@ -178,15 +212,19 @@ fn setup_triangle(
         return;
     }
     // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
-    let mut polygon: Vec<(Vec3, Vec3)> = Vec::with_capacity(4);
+    // At most 4 corners survive clipping a triangle against one plane.
+    let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
+    let mut corners_kept = 0;
     for k in 0..3 {
         let (a, b) = (k, (k + 1) % 3);
         if in_front[a] {
-            polygon.push((corners[a], Vec3::AXES[a]));
+            polygon[corners_kept] = (corners[a], Vec3::AXES[a]);
+            corners_kept += 1;
         }
         if in_front[a] != in_front[b] {
             let t = (-near - corners[a].z) / (corners[b].z - corners[a].z);
-            polygon.push((corners[a].lerp(corners[b], t), Vec3::AXES[a].lerp(Vec3::AXES[b], t)));
+            polygon[corners_kept] = (corners[a].lerp(corners[b], t), Vec3::AXES[a].lerp(Vec3::AXES[b], t));
+            corners_kept += 1;
         }
     }
     let project = |c: Vec3| {
@@ -196,7 +234,7 @@ fn setup_triangle(
             0.5 * camera.height as f32 - camera.focal * c.y / depth,
         )
     };
-    for k in 1..polygon.len() - 1 {
+    for k in 1..corners_kept - 1 {
         let v = [polygon[0], polygon[k], polygon[k + 1]];
         let xy = v.map(|(c, _)| project(c));
         let (lo, hi) = (xy[0].min(xy[1]).min(xy[2]), xy[0].max(xy[1]).max(xy[2]));
@@ -271,60 +309,60 @@ fn rasterize(t: &ScreenTriangle, rows: &mut [Fragment], width: usize, y0: usize)
     }
 }
 
-/// Deferred pass: normals, shading and the output images from the visible fragments.
-fn shade(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions, fragments: &[Fragment]) -> Images {
-    let count = fragments.len();
-    let mut images = Images {
-        width: camera.width,
-        height: camera.height,
-        color: vec![options.background; count],
-        normal: vec![Vec3::ZERO; count],
-        depth: vec![f32::INFINITY; count],
-        mask: vec![false; count],
-        triangle: vec![NO_TRIANGLE; count],
-        barycentric: vec![Vec3::ZERO; count],
+/// Colour and world normal of one visible fragment.
+fn shade(mesh: &RenderMesh, eye: Vec3, options: &RenderOptions, f: &Fragment) -> (Vec3, Vec3) {
+    let tri = mesh.triangles[f.triangle as usize];
+    let [p0, p1, p2] = tri.map(|i| mesh.positions[i as usize]);
+    let face = (p1 - p0).cross(p2 - p0).normalize_or_zero();
+    let blend = |values: &[Vec3]| {
+        f.bary.x * values[tri[0] as usize]
+            + f.bary.y * values[tri[1] as usize]
+            + f.bary.z * values[tri[2] as usize]
     };
-    let eye = camera.eye;
-    let pixels: Vec<(Vec3, Vec3)> = fragments
-        .par_iter()
-        .map(|f| {
-            if f.triangle == NO_TRIANGLE {
-                return (options.background, Vec3::ZERO);
-            }
-            let tri = mesh.triangles[f.triangle as usize];
-            let [p0, p1, p2] = tri.map(|i| mesh.positions[i as usize]);
-            let face = (p1 - p0).cross(p2 - p0).normalize_or_zero();
-            let blend = |values: &[Vec3]| {
-                f.bary.x * values[tri[0] as usize]
-                    + f.bary.y * values[tri[1] as usize]
-                    + f.bary.z * values[tri[2] as usize]
-            };
-            let normal = mesh.normals.map(blend).map_or(face, |n| n.try_normalize().unwrap_or(face));
-            let base = mesh.colors.map_or(options.base_color, blend);
-            let color = if options.shaded {
-                let point = f.bary.x * p0 + f.bary.y * p1 + f.bary.z * p2;
-                let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
-                base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
-            } else {
-                base
-            };
-            (color.clamp(Vec3::ZERO, Vec3::ONE), normal)
-        })
-        .collect();
-    for (i, (f, (color, normal))) in fragments.iter().zip(pixels).enumerate() {
-        if f.triangle != NO_TRIANGLE {
-            images.color[i] = color;
-            images.normal[i] = normal;
-            images.depth[i] = f.depth;
-            images.mask[i] = true;
-            images.triangle[i] = f.triangle;
-            images.barycentric[i] = f.bary;
-        }
-    }
-    images
+    let normal = mesh.normals.map(blend).map_or(face, |n| n.try_normalize().unwrap_or(face));
+    let base = mesh.colors.map_or(options.base_color, blend);
+    let color = if options.shaded {
+        let point = f.bary.x * p0 + f.bary.y * p1 + f.bary.z * p2;
+        let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
+        base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
+    } else {
+        base
+    };
+    // `max`/`min` also turn a NaN from user colours into 0.
+    (color.max(Vec3::ZERO).min(Vec3::ONE), normal)
 }
 
 impl Images {
+    /// Zero-sized images, to be filled by `render_into`.
+    pub fn empty() -> Images {
+        Images {
+            width: 0,
+            height: 0,
+            color: Vec::new(),
+            normal: Vec::new(),
+            depth: Vec::new(),
+            mask: Vec::new(),
+            triangle: Vec::new(),
+            barycentric: Vec::new(),
+        }
+    }
+
+    /// Resizes to `width` x `height` and clears every pixel to background.
+    fn reset(&mut self, width: u32, height: u32, background: Vec3) {
+        fn refill<T: Clone>(buffer: &mut Vec<T>, count: usize, value: T) {
+            buffer.clear();
+            buffer.resize(count, value);
+        }
+        let count = width as usize * height as usize;
+        (self.width, self.height) = (width, height);
+        refill(&mut self.color, count, background);
+        refill(&mut self.normal, count, Vec3::ZERO);
+        refill(&mut self.depth, count, f32::INFINITY);
+        refill(&mut self.mask, count, false);
+        refill(&mut self.triangle, count, NO_TRIANGLE);
+        refill(&mut self.barycentric, count, Vec3::ZERO);
+    }
+
     /// The colour image as 8-bit RGBA (alpha 255 on the surface, 0 elsewhere).
     pub fn color_rgba8(&self) -> image::RgbaImage {
         image::RgbaImage::from_fn(self.width, self.height, |x, y| {
