@@ -8,10 +8,13 @@
 //!
 //! Pipeline: vertices to camera space; triangles clipped against the near plane and projected
 //! (parallel over fixed chunks of triangles); binned into bands of `BAND_ROWS` rows; each band
-//! rasterised independently (rayon) into a band-local z-buffer on view depth with perspective-correct
-//! barycentrics, then its visible fragments shaded (deferred, so each pixel is shaded once). Both faces are drawn. Ties keep the lower triangle index (a
-//! band processes its triangles in index order and replaces only on strictly nearer depth), so
-//! images are identical for any thread count.
+//! rasterised independently (rayon), using the band's slices of the depth, triangle and barycentric
+//! images as its z-buffer (view depth, perspective-correct barycentrics), then its visible pixels
+//! shaded (deferred, so each pixel is shaded once) and the rest set to background, so every output
+//! pixel is written once while its band is in cache. A triangle's edge functions and pixel bounds are
+//! set up once, not once per band it touches. Both faces are drawn. Ties keep the lower triangle
+//! index (a band processes its triangles in index order and replaces only on strictly nearer depth),
+//! so images are identical for any thread count.
 
 pub mod camera;
 pub mod preview;
@@ -100,24 +103,20 @@ pub struct Images {
 /// A projected (possibly clipped) triangle ready for scan conversion.
 #[derive(Clone, Copy, Debug)]
 struct ScreenTriangle {
-    xy: [Vec2; 3],
+    /// Edge functions scaled to barycentrics: corner i's screen weight at pixel centre p is
+    /// `edges[i].0 . p + edges[i].1`.
+    edges: [(Vec2, f32); 3],
     /// 1 / view depth at each corner.
-    inv_depth: [f32; 3],
+    inv_depth: Vec3,
     /// Each corner's barycentrics in the original triangle (differ from the identity after clipping).
     source_bary: [Vec3; 3],
     triangle: u32,
-    y_min: f32,
-    y_max: f32,
+    /// Inclusive pixel bounds of the pixel centres it may cover, inside the image.
+    x_first: u32,
+    x_last: u32,
+    y_first: u32,
+    y_last: u32,
 }
-
-#[derive(Clone, Copy)]
-struct Fragment {
-    depth: f32,
-    triangle: u32,
-    bary: Vec3,
-}
-
-const EMPTY_FRAGMENT: Fragment = Fragment { depth: f32::INFINITY, triangle: NO_TRIANGLE, bary: Vec3::ZERO };
 
 /// Renders one view of `mesh`.
 pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Result<Images, RenderError> {
@@ -161,13 +160,11 @@ pub fn render_into(
     let bands = height.div_ceil(BAND_ROWS);
     let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
     for (i, t) in screen.iter().enumerate() {
-        let first = ((t.y_min - 0.5).ceil().max(0.0) as usize) / BAND_ROWS;
-        let last = (((t.y_max - 0.5).floor().max(0.0) as usize).min(height - 1)) / BAND_ROWS;
-        for bin in &mut bins[first..=last] {
+        for bin in &mut bins[t.y_first as usize / BAND_ROWS..=t.y_last as usize / BAND_ROWS] {
             bin.push(i as u32);
         }
     }
-    images.reset(camera.width, camera.height, options.background);
+    images.resize(camera.width, camera.height);
     let chunk = BAND_ROWS * width;
     (
         images.color.par_chunks_mut(chunk),
@@ -181,17 +178,23 @@ pub fn render_into(
         .into_par_iter()
         .enumerate()
         .for_each(|(band, (color, normal, depth, mask, triangle, barycentric, bin))| {
-            // Rasterise the band into a local z-buffer, then shade its visible fragments.
-            let mut fragments = vec![EMPTY_FRAGMENT; color.len()];
+            // Rasterise the band into its depth/triangle/barycentric slices, then shade the covered
+            // pixels and clear the rest to background.
+            depth.fill(f32::INFINITY);
+            triangle.fill(NO_TRIANGLE);
+            let mut zbuffer = ZBuffer { depth, triangle, barycentric };
             for &i in bin {
-                rasterize(&screen[i as usize], &mut fragments, width, band * BAND_ROWS);
+                rasterize(&screen[i as usize], &mut zbuffer, width, band * BAND_ROWS);
             }
-            for (k, f) in fragments.iter().enumerate().filter(|(_, f)| f.triangle != NO_TRIANGLE) {
-                (color[k], normal[k]) = shade(mesh, camera.eye, options, f);
-                depth[k] = f.depth;
-                mask[k] = true;
-                triangle[k] = f.triangle;
-                barycentric[k] = f.bary;
+            for k in 0..color.len() {
+                if zbuffer.triangle[k] == NO_TRIANGLE {
+                    (color[k], normal[k], mask[k], zbuffer.barycentric[k]) =
+                        (options.background, Vec3::ZERO, false, Vec3::ZERO);
+                } else {
+                    (color[k], normal[k]) =
+                        shade(mesh, camera.eye, options, zbuffer.triangle[k], zbuffer.barycentric[k]);
+                    mask[k] = true;
+                }
             }
         });
     Ok(())
@@ -248,45 +251,49 @@ fn setup_triangle(
         if !(xy.iter().all(|p| p.is_finite())) {
             continue;
         }
+        let [a, b, c] = xy;
+        let area = (b - a).perp_dot(c - a);
+        if area == 0.0 || !area.is_finite() {
+            continue;
+        }
+        let inv_area = 1.0 / area;
+        // w_i(p) = ((p - q) x (r - q)) / area for the edge q -> r opposite corner i.
+        let edge = |q: Vec2, r: Vec2| {
+            let d = (r - q) * inv_area;
+            (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
+        };
+        // The checks above guarantee first <= last on both axes once clamped to the image.
         out.push(ScreenTriangle {
-            xy,
-            inv_depth: v.map(|(c, _)| 1.0 / -c.z),
+            edges: [edge(b, c), edge(c, a), edge(a, b)],
+            inv_depth: Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z)),
             source_bary: v.map(|(_, b)| b),
             triangle: id,
-            y_min: lo.y,
-            y_max: hi.y,
+            x_first: (lo.x - 0.5).ceil().max(0.0) as u32,
+            x_last: (hi.x - 0.5).floor().min(camera.width as f32 - 1.0) as u32,
+            y_first: (lo.y - 0.5).ceil().max(0.0) as u32,
+            y_last: (hi.y - 0.5).floor().min(camera.height as f32 - 1.0) as u32,
         });
     }
 }
 
+/// A band's slices of the depth, triangle and barycentric images, used as its z-buffer.
+struct ZBuffer<'a> {
+    depth: &'a mut [f32],
+    triangle: &'a mut [u32],
+    barycentric: &'a mut [Vec3],
+}
+
 /// Scan-converts one triangle into a band of rows starting at image row `y0`.
-fn rasterize(t: &ScreenTriangle, rows: &mut [Fragment], width: usize, y0: usize) {
-    let [a, b, c] = t.xy;
-    let area = (b - a).perp_dot(c - a);
-    if area == 0.0 || !area.is_finite() {
-        return;
-    }
-    let inv_area = 1.0 / area;
-    let band_rows = rows.len() / width;
-    let (lo, hi) = (a.min(b).min(c), a.max(b).max(c));
-    let x_first = (lo.x - 0.5).ceil().max(0.0) as usize;
-    let x_last = ((hi.x - 0.5).floor().min(width as f32 - 1.0)).max(-1.0);
-    let y_first = ((lo.y - 0.5).ceil().max(y0 as f32)) as usize;
-    let y_last = (hi.y - 0.5).floor().min((y0 + band_rows) as f32 - 1.0);
-    if x_last < x_first as f32 || y_last < y_first as f32 {
-        return;
-    }
-    let (x_last, y_last) = (x_last as usize, y_last as usize);
-    // Edge functions scaled to barycentrics: w_i(p) = ((p - q) x (r - q)) / area for the opposite edge.
-    let edge = |q: Vec2, r: Vec2| {
-        let d = (r - q) * inv_area;
-        (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
-    };
-    let edges = [edge(b, c), edge(c, a), edge(a, b)];
+fn rasterize(t: &ScreenTriangle, zbuffer: &mut ZBuffer, width: usize, y0: usize) {
+    let band_rows = zbuffer.depth.len() / width;
+    let y_first = (t.y_first as usize).max(y0);
+    let y_last = (t.y_last as usize).min(y0 + band_rows - 1);
+    let (x_first, x_last) = (t.x_first as usize, t.x_last as usize);
+    let edges = &t.edges;
     for y in y_first..=y_last {
         let py = y as f32 + 0.5;
-        let row = &mut rows[(y - y0) * width..(y - y0 + 1) * width];
-        for (x, fragment) in row.iter_mut().enumerate().take(x_last + 1).skip(x_first) {
+        let row = (y - y0) * width;
+        for x in x_first..=x_last {
             let p = Vec2::new(x as f32 + 0.5, py);
             let w = Vec3::new(
                 edges[0].0.dot(p) + edges[0].1,
@@ -296,33 +303,33 @@ fn rasterize(t: &ScreenTriangle, rows: &mut [Fragment], width: usize, y0: usize)
             if w.min_element() < 0.0 {
                 continue;
             }
-            let weighted = w * Vec3::from_array(t.inv_depth);
+            let weighted = w * t.inv_depth;
             let inv_depth = weighted.element_sum();
             let depth = 1.0 / inv_depth;
-            if depth < fragment.depth {
+            let k = row + x;
+            if depth < zbuffer.depth[k] {
                 let persp = weighted * depth;
-                let bary =
+                zbuffer.depth[k] = depth;
+                zbuffer.triangle[k] = t.triangle;
+                zbuffer.barycentric[k] =
                     persp.x * t.source_bary[0] + persp.y * t.source_bary[1] + persp.z * t.source_bary[2];
-                *fragment = Fragment { depth, triangle: t.triangle, bary };
             }
         }
     }
 }
 
 /// Colour and world normal of one visible fragment.
-fn shade(mesh: &RenderMesh, eye: Vec3, options: &RenderOptions, f: &Fragment) -> (Vec3, Vec3) {
-    let tri = mesh.triangles[f.triangle as usize];
+fn shade(mesh: &RenderMesh, eye: Vec3, options: &RenderOptions, triangle: u32, bary: Vec3) -> (Vec3, Vec3) {
+    let tri = mesh.triangles[triangle as usize];
     let [p0, p1, p2] = tri.map(|i| mesh.positions[i as usize]);
-    let face = (p1 - p0).cross(p2 - p0).normalize_or_zero();
+    let face = || (p1 - p0).cross(p2 - p0).normalize_or_zero();
     let blend = |values: &[Vec3]| {
-        f.bary.x * values[tri[0] as usize]
-            + f.bary.y * values[tri[1] as usize]
-            + f.bary.z * values[tri[2] as usize]
+        bary.x * values[tri[0] as usize] + bary.y * values[tri[1] as usize] + bary.z * values[tri[2] as usize]
     };
-    let normal = mesh.normals.map(blend).map_or(face, |n| n.try_normalize().unwrap_or(face));
+    let normal = mesh.normals.map(blend).and_then(Vec3::try_normalize).unwrap_or_else(face);
     let base = mesh.colors.map_or(options.base_color, blend);
     let color = if options.shaded {
-        let point = f.bary.x * p0 + f.bary.y * p1 + f.bary.z * p2;
+        let point = bary.x * p0 + bary.y * p1 + bary.z * p2;
         let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
         base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
     } else {
@@ -347,20 +354,16 @@ impl Images {
         }
     }
 
-    /// Resizes to `width` x `height` and clears every pixel to background.
-    fn reset(&mut self, width: u32, height: u32, background: Vec3) {
-        fn refill<T: Clone>(buffer: &mut Vec<T>, count: usize, value: T) {
-            buffer.clear();
-            buffer.resize(count, value);
-        }
+    /// Resizes to `width` x `height`, keeping stale pixels: the rasteriser writes every pixel.
+    fn resize(&mut self, width: u32, height: u32) {
         let count = width as usize * height as usize;
         (self.width, self.height) = (width, height);
-        refill(&mut self.color, count, background);
-        refill(&mut self.normal, count, Vec3::ZERO);
-        refill(&mut self.depth, count, f32::INFINITY);
-        refill(&mut self.mask, count, false);
-        refill(&mut self.triangle, count, NO_TRIANGLE);
-        refill(&mut self.barycentric, count, Vec3::ZERO);
+        self.color.resize(count, Vec3::ZERO);
+        self.normal.resize(count, Vec3::ZERO);
+        self.depth.resize(count, f32::INFINITY);
+        self.mask.resize(count, false);
+        self.triangle.resize(count, NO_TRIANGLE);
+        self.barycentric.resize(count, Vec3::ZERO);
     }
 
     /// The colour image as 8-bit RGBA (alpha 255 on the surface, 0 elsewhere).
