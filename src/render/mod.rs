@@ -145,12 +145,13 @@ pub fn render_into(
     let (width, height) = (camera.width as usize, camera.height as usize);
     let camera_space: Vec<Vec3> =
         mesh.positions.par_iter().map(|&p| camera.world_to_camera.transform_point3(p)).collect();
-    let screen: Vec<ScreenTriangle> = mesh
+    // Per-chunk lists, binned by reference in chunk order (triangle order) rather than concatenated.
+    let screen: Vec<Vec<ScreenTriangle>> = mesh
         .triangles
         .par_chunks(SETUP_CHUNK)
         .enumerate()
-        .flat_map_iter(|(chunk, tris)| {
-            let mut out = Vec::new();
+        .map(|(chunk, tris)| {
+            let mut out = Vec::with_capacity(tris.len());
             for (k, tri) in tris.iter().enumerate() {
                 setup_triangle(camera, &camera_space, *tri, (chunk * SETUP_CHUNK + k) as u32, &mut out);
             }
@@ -158,10 +159,10 @@ pub fn render_into(
         })
         .collect();
     let bands = height.div_ceil(BAND_ROWS);
-    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
-    for (i, t) in screen.iter().enumerate() {
+    let mut bins: Vec<Vec<&ScreenTriangle>> = vec![Vec::new(); bands];
+    for t in screen.iter().flatten() {
         for bin in &mut bins[t.y_first as usize / BAND_ROWS..=t.y_last as usize / BAND_ROWS] {
-            bin.push(i as u32);
+            bin.push(t);
         }
     }
     images.resize(camera.width, camera.height);
@@ -183,8 +184,8 @@ pub fn render_into(
             depth.fill(f32::INFINITY);
             triangle.fill(NO_TRIANGLE);
             let mut zbuffer = ZBuffer { depth, triangle, barycentric };
-            for &i in bin {
-                rasterize(&screen[i as usize], &mut zbuffer, width, band * BAND_ROWS);
+            for t in bin {
+                rasterize(t, &mut zbuffer, width, band * BAND_ROWS);
             }
             for k in 0..color.len() {
                 if zbuffer.triangle[k] == NO_TRIANGLE {
