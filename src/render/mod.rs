@@ -246,7 +246,9 @@ fn setup_triangle(
         if hi.x < 0.5 || hi.y < 0.5 || lo.x > camera.width as f32 - 0.5 || lo.y > camera.height as f32 - 0.5 {
             continue;
         }
-        if (lo.x - 0.5).ceil() > (hi.x - 0.5).floor() || (lo.y - 0.5).ceil() > (hi.y - 0.5).floor() {
+        // Pixel centres inside the bounding box: first = ceil(lo - 0.5), last = floor(hi - 0.5).
+        let (first, last) = ((lo - 0.5).ceil(), (hi - 0.5).floor());
+        if first.x > last.x || first.y > last.y {
             continue;
         }
         if !(xy.iter().all(|p| p.is_finite())) {
@@ -269,10 +271,10 @@ fn setup_triangle(
             inv_depth: Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z)),
             source_bary: v.map(|(_, b)| b),
             triangle: id,
-            x_first: (lo.x - 0.5).ceil().max(0.0) as u32,
-            x_last: (hi.x - 0.5).floor().min(camera.width as f32 - 1.0) as u32,
-            y_first: (lo.y - 0.5).ceil().max(0.0) as u32,
-            y_last: (hi.y - 0.5).floor().min(camera.height as f32 - 1.0) as u32,
+            x_first: first.x.max(0.0) as u32,
+            x_last: last.x.min(camera.width as f32 - 1.0) as u32,
+            y_first: first.y.max(0.0) as u32,
+            y_last: last.y.min(camera.height as f32 - 1.0) as u32,
         });
     }
 }
