@@ -293,9 +293,14 @@ fn rasterize(t: &ScreenTriangle, zbuffer: &mut ZBuffer, width: usize, y0: usize)
     let y_last = (t.y_last as usize).min(y0 + band_rows - 1);
     let (x_first, x_last) = (t.x_first as usize, t.x_last as usize);
     let edges = &t.edges;
+    // Along a row each rounded edge function is monotone in x (a product by a fixed factor plus fixed
+    // terms), so the covered pixels form one run: once a pixel after the run fails, the row is done.
+    // Only without NaN, hence the finiteness guard.
+    let single_run = edges.iter().all(|(normal, offset)| normal.is_finite() && offset.is_finite());
     for y in y_first..=y_last {
         let py = y as f32 + 0.5;
         let row = (y - y0) * width;
+        let mut in_run = false;
         for x in x_first..=x_last {
             let p = Vec2::new(x as f32 + 0.5, py);
             let w = Vec3::new(
@@ -304,8 +309,12 @@ fn rasterize(t: &ScreenTriangle, zbuffer: &mut ZBuffer, width: usize, y0: usize)
                 edges[2].0.dot(p) + edges[2].1,
             );
             if w.min_element() < 0.0 {
+                if in_run && single_run {
+                    break;
+                }
                 continue;
             }
+            in_run = true;
             let weighted = w * t.inv_depth;
             let inv_depth = weighted.element_sum();
             let depth = 1.0 / inv_depth;
