@@ -2,11 +2,11 @@
 //! a 50k-triangle sphere: voxelisation, sampling, BVH build and queries, bone rasterisation, rendering.
 //! Run: `cargo bench --bench geometry -- --warm-up-time 1 --measurement-time 2`.
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
 use glam::{Vec2, Vec3};
 use rigel::asset::{self, RiggedAsset};
 use rigel::geometry::{rasterize_bones, sample_surface, skeleton_bones, voxelize_surface, Bvh, SplitMix64};
-use rigel::render::{hammersley_cameras, render, RenderMesh, RenderOptions};
+use rigel::render::{hammersley_cameras, render_into, Images, RenderMesh, RenderOptions};
 use std::hint::black_box;
 use std::path::Path;
 
@@ -85,8 +85,10 @@ fn geometry(c: &mut Criterion) {
     group.bench_function("rasterize_bones_64", |b| b.iter(|| rasterize_bones(&bones, 64).unwrap()));
     let mesh = RenderMesh { positions, triangles, normals: None, colors: None };
     let cameras = hammersley_cameras(4, Vec2::new(0.3, 0.6), 512).unwrap();
+    // Views rendered into reused buffers, as multiview feature lifting does.
+    let mut images = Images::empty();
     group.bench_function("render_512", |b| {
-        b.iter(|| render(&mesh, black_box(&cameras[1]), &RenderOptions::default()).unwrap())
+        b.iter(|| render_into(&mesh, black_box(&cameras[1]), &RenderOptions::default(), &mut images).unwrap())
     });
     group.finish();
 
@@ -96,11 +98,7 @@ fn geometry(c: &mut Criterion) {
     let mesh =
         RenderMesh { positions: &positions, triangles: &triangles, normals: Some(&positions), colors: None };
     group.bench_function("render_512", |b| {
-        b.iter_batched(
-            || cameras[2],
-            |cam| render(&mesh, &cam, &RenderOptions::default()).unwrap(),
-            BatchSize::SmallInput,
-        )
+        b.iter(|| render_into(&mesh, black_box(&cameras[2]), &RenderOptions::default(), &mut images).unwrap())
     });
     group.finish();
 }

@@ -8,10 +8,13 @@
 //!
 //! Pipeline: vertices to camera space; triangles clipped against the near plane and projected
 //! (parallel over fixed chunks of triangles); binned into bands of `BAND_ROWS` rows; each band
-//! rasterised independently (rayon) with a z-buffer on view depth and perspective-correct barycentrics;
-//! then a deferred shading pass. Both faces are drawn. Ties keep the lower triangle index (a
-//! band processes its triangles in index order and replaces only on strictly nearer depth), so
-//! images are identical for any thread count.
+//! rasterised independently (rayon), using the band's slices of the depth, triangle and barycentric
+//! images as its z-buffer (view depth, perspective-correct barycentrics), then its visible pixels
+//! shaded (deferred, so each pixel is shaded once) and the rest set to background, so every output
+//! pixel is written once while its band is in cache. A triangle's edge functions and pixel bounds are
+//! set up once, not once per band it touches. Both faces are drawn. Ties keep the lower triangle
+//! index (a band processes its triangles in index order and replaces only on strictly nearer depth),
+//! so images are identical for any thread count.
 
 pub mod camera;
 pub mod preview;
@@ -21,8 +24,9 @@ pub use camera::{hammersley_cameras, Camera};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
-/// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count).
-const BAND_ROWS: usize = 16;
+/// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
+/// small enough that a band's z-buffer stays in cache and below the allocator's mmap threshold).
+const BAND_ROWS: usize = 8;
 /// Triangles per setup work item.
 const SETUP_CHUNK: usize = 4096;
 
@@ -99,27 +103,36 @@ pub struct Images {
 /// A projected (possibly clipped) triangle ready for scan conversion.
 #[derive(Clone, Copy, Debug)]
 struct ScreenTriangle {
-    xy: [Vec2; 3],
+    /// Edge functions scaled to barycentrics: corner i's screen weight at pixel centre p is
+    /// `edges[i].0 . p + edges[i].1`.
+    edges: [(Vec2, f32); 3],
     /// 1 / view depth at each corner.
-    inv_depth: [f32; 3],
+    inv_depth: Vec3,
     /// Each corner's barycentrics in the original triangle (differ from the identity after clipping).
     source_bary: [Vec3; 3],
     triangle: u32,
-    y_min: f32,
-    y_max: f32,
+    /// Inclusive pixel bounds of the pixel centres it may cover, inside the image.
+    x_first: u32,
+    x_last: u32,
+    y_first: u32,
+    y_last: u32,
 }
-
-#[derive(Clone, Copy)]
-struct Fragment {
-    depth: f32,
-    triangle: u32,
-    bary: Vec3,
-}
-
-const EMPTY_FRAGMENT: Fragment = Fragment { depth: f32::INFINITY, triangle: NO_TRIANGLE, bary: Vec3::ZERO };
 
 /// Renders one view of `mesh`.
 pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Result<Images, RenderError> {
+    let mut images = Images::empty();
+    render_into(mesh, camera, options, &mut images)?;
+    Ok(images)
+}
+
+/// Renders one view into `images`, reusing its buffers (resized to the camera's image): the form to use
+/// when rendering many views, since it spares the allocation and page faults of fresh images.
+pub fn render_into(
+    mesh: &RenderMesh,
+    camera: &Camera,
+    options: &RenderOptions,
+    images: &mut Images,
+) -> Result<(), RenderError> {
     crate::geometry::validate_mesh(mesh.positions, mesh.triangles)?;
     let vertices = mesh.positions.len();
     for (attribute, len) in
@@ -132,12 +145,13 @@ pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Re
     let (width, height) = (camera.width as usize, camera.height as usize);
     let camera_space: Vec<Vec3> =
         mesh.positions.par_iter().map(|&p| camera.world_to_camera.transform_point3(p)).collect();
-    let screen: Vec<ScreenTriangle> = mesh
+    // Per-chunk lists, binned by reference in chunk order (triangle order) rather than concatenated.
+    let screen: Vec<Vec<ScreenTriangle>> = mesh
         .triangles
         .par_chunks(SETUP_CHUNK)
         .enumerate()
-        .flat_map_iter(|(chunk, tris)| {
-            let mut out = Vec::new();
+        .map(|(chunk, tris)| {
+            let mut out = Vec::with_capacity(tris.len());
             for (k, tri) in tris.iter().enumerate() {
                 setup_triangle(camera, &camera_space, *tri, (chunk * SETUP_CHUNK + k) as u32, &mut out);
             }
@@ -145,22 +159,46 @@ pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Re
         })
         .collect();
     let bands = height.div_ceil(BAND_ROWS);
-    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
-    for (i, t) in screen.iter().enumerate() {
-        let first = ((t.y_min - 0.5).ceil().max(0.0) as usize) / BAND_ROWS;
-        let last = (((t.y_max - 0.5).floor().max(0.0) as usize).min(height - 1)) / BAND_ROWS;
-        for bin in &mut bins[first..=last] {
-            bin.push(i as u32);
+    let mut bins: Vec<Vec<&ScreenTriangle>> = vec![Vec::new(); bands];
+    for t in screen.iter().flatten() {
+        for bin in &mut bins[t.y_first as usize / BAND_ROWS..=t.y_last as usize / BAND_ROWS] {
+            bin.push(t);
         }
     }
-    let mut fragments = vec![EMPTY_FRAGMENT; width * height];
-    fragments.par_chunks_mut(BAND_ROWS * width).zip(&bins).enumerate().for_each(|(band, (rows, bin))| {
-        let y0 = band * BAND_ROWS;
-        for &i in bin {
-            rasterize(&screen[i as usize], rows, width, y0);
-        }
-    });
-    Ok(shade(mesh, camera, options, &fragments))
+    images.resize(camera.width, camera.height);
+    let chunk = BAND_ROWS * width;
+    (
+        images.color.par_chunks_mut(chunk),
+        images.normal.par_chunks_mut(chunk),
+        images.depth.par_chunks_mut(chunk),
+        images.mask.par_chunks_mut(chunk),
+        images.triangle.par_chunks_mut(chunk),
+        images.barycentric.par_chunks_mut(chunk),
+        bins.par_iter(),
+    )
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(band, (color, normal, depth, mask, triangle, barycentric, bin))| {
+            // Rasterise the band into its depth/triangle/barycentric slices, then shade the covered
+            // pixels and clear the rest to background.
+            depth.fill(f32::INFINITY);
+            triangle.fill(NO_TRIANGLE);
+            let mut zbuffer = ZBuffer { depth, triangle, barycentric };
+            for t in bin {
+                rasterize(t, &mut zbuffer, width, band * BAND_ROWS);
+            }
+            for k in 0..color.len() {
+                if zbuffer.triangle[k] == NO_TRIANGLE {
+                    (color[k], normal[k], mask[k], zbuffer.barycentric[k]) =
+                        (options.background, Vec3::ZERO, false, Vec3::ZERO);
+                } else {
+                    (color[k], normal[k]) =
+                        shade(mesh, camera.eye, options, zbuffer.triangle[k], zbuffer.barycentric[k]);
+                    mask[k] = true;
+                }
+            }
+        });
+    Ok(())
 }
 
 /// Clips a triangle to the near plane, projects it and appends the (0, 1 or 2) screen triangles.
@@ -178,15 +216,19 @@ fn setup_triangle(
         return;
     }
     // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
-    let mut polygon: Vec<(Vec3, Vec3)> = Vec::with_capacity(4);
+    // At most 4 corners survive clipping a triangle against one plane.
+    let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
+    let mut corners_kept = 0;
     for k in 0..3 {
         let (a, b) = (k, (k + 1) % 3);
         if in_front[a] {
-            polygon.push((corners[a], Vec3::AXES[a]));
+            polygon[corners_kept] = (corners[a], Vec3::AXES[a]);
+            corners_kept += 1;
         }
         if in_front[a] != in_front[b] {
             let t = (-near - corners[a].z) / (corners[b].z - corners[a].z);
-            polygon.push((corners[a].lerp(corners[b], t), Vec3::AXES[a].lerp(Vec3::AXES[b], t)));
+            polygon[corners_kept] = (corners[a].lerp(corners[b], t), Vec3::AXES[a].lerp(Vec3::AXES[b], t));
+            corners_kept += 1;
         }
     }
     let project = |c: Vec3| {
@@ -196,7 +238,7 @@ fn setup_triangle(
             0.5 * camera.height as f32 - camera.focal * c.y / depth,
         )
     };
-    for k in 1..polygon.len() - 1 {
+    for k in 1..corners_kept - 1 {
         let v = [polygon[0], polygon[k], polygon[k + 1]];
         let xy = v.map(|(c, _)| project(c));
         let (lo, hi) = (xy[0].min(xy[1]).min(xy[2]), xy[0].max(xy[1]).max(xy[2]));
@@ -204,51 +246,62 @@ fn setup_triangle(
         if hi.x < 0.5 || hi.y < 0.5 || lo.x > camera.width as f32 - 0.5 || lo.y > camera.height as f32 - 0.5 {
             continue;
         }
-        if (lo.x - 0.5).ceil() > (hi.x - 0.5).floor() || (lo.y - 0.5).ceil() > (hi.y - 0.5).floor() {
+        // Pixel centres inside the bounding box: first = ceil(lo - 0.5), last = floor(hi - 0.5).
+        let (first, last) = ((lo - 0.5).ceil(), (hi - 0.5).floor());
+        if first.x > last.x || first.y > last.y {
             continue;
         }
         if !(xy.iter().all(|p| p.is_finite())) {
             continue;
         }
+        let [a, b, c] = xy;
+        let area = (b - a).perp_dot(c - a);
+        if area == 0.0 || !area.is_finite() {
+            continue;
+        }
+        let inv_area = 1.0 / area;
+        // w_i(p) = ((p - q) x (r - q)) / area for the edge q -> r opposite corner i.
+        let edge = |q: Vec2, r: Vec2| {
+            let d = (r - q) * inv_area;
+            (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
+        };
+        // The checks above guarantee first <= last on both axes once clamped to the image.
         out.push(ScreenTriangle {
-            xy,
-            inv_depth: v.map(|(c, _)| 1.0 / -c.z),
+            edges: [edge(b, c), edge(c, a), edge(a, b)],
+            inv_depth: Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z)),
             source_bary: v.map(|(_, b)| b),
             triangle: id,
-            y_min: lo.y,
-            y_max: hi.y,
+            x_first: first.x.max(0.0) as u32,
+            x_last: last.x.min(camera.width as f32 - 1.0) as u32,
+            y_first: first.y.max(0.0) as u32,
+            y_last: last.y.min(camera.height as f32 - 1.0) as u32,
         });
     }
 }
 
+/// A band's slices of the depth, triangle and barycentric images, used as its z-buffer.
+struct ZBuffer<'a> {
+    depth: &'a mut [f32],
+    triangle: &'a mut [u32],
+    barycentric: &'a mut [Vec3],
+}
+
 /// Scan-converts one triangle into a band of rows starting at image row `y0`.
-fn rasterize(t: &ScreenTriangle, rows: &mut [Fragment], width: usize, y0: usize) {
-    let [a, b, c] = t.xy;
-    let area = (b - a).perp_dot(c - a);
-    if area == 0.0 || !area.is_finite() {
-        return;
-    }
-    let inv_area = 1.0 / area;
-    let band_rows = rows.len() / width;
-    let (lo, hi) = (a.min(b).min(c), a.max(b).max(c));
-    let x_first = (lo.x - 0.5).ceil().max(0.0) as usize;
-    let x_last = ((hi.x - 0.5).floor().min(width as f32 - 1.0)).max(-1.0);
-    let y_first = ((lo.y - 0.5).ceil().max(y0 as f32)) as usize;
-    let y_last = (hi.y - 0.5).floor().min((y0 + band_rows) as f32 - 1.0);
-    if x_last < x_first as f32 || y_last < y_first as f32 {
-        return;
-    }
-    let (x_last, y_last) = (x_last as usize, y_last as usize);
-    // Edge functions scaled to barycentrics: w_i(p) = ((p - q) x (r - q)) / area for the opposite edge.
-    let edge = |q: Vec2, r: Vec2| {
-        let d = (r - q) * inv_area;
-        (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
-    };
-    let edges = [edge(b, c), edge(c, a), edge(a, b)];
+fn rasterize(t: &ScreenTriangle, zbuffer: &mut ZBuffer, width: usize, y0: usize) {
+    let band_rows = zbuffer.depth.len() / width;
+    let y_first = (t.y_first as usize).max(y0);
+    let y_last = (t.y_last as usize).min(y0 + band_rows - 1);
+    let (x_first, x_last) = (t.x_first as usize, t.x_last as usize);
+    let edges = &t.edges;
+    // Along a row each rounded edge function is monotone in x (a product by a fixed factor plus fixed
+    // terms), so the covered pixels form one run: once a pixel after the run fails, the row is done.
+    // Only without NaN, hence the finiteness guard.
+    let single_run = edges.iter().all(|(normal, offset)| normal.is_finite() && offset.is_finite());
     for y in y_first..=y_last {
         let py = y as f32 + 0.5;
-        let row = &mut rows[(y - y0) * width..(y - y0 + 1) * width];
-        for (x, fragment) in row.iter_mut().enumerate().take(x_last + 1).skip(x_first) {
+        let row = (y - y0) * width;
+        let mut in_run = false;
+        for x in x_first..=x_last {
             let p = Vec2::new(x as f32 + 0.5, py);
             let w = Vec3::new(
                 edges[0].0.dot(p) + edges[0].1,
@@ -256,75 +309,75 @@ fn rasterize(t: &ScreenTriangle, rows: &mut [Fragment], width: usize, y0: usize)
                 edges[2].0.dot(p) + edges[2].1,
             );
             if w.min_element() < 0.0 {
+                if in_run && single_run {
+                    break;
+                }
                 continue;
             }
-            let weighted = w * Vec3::from_array(t.inv_depth);
+            in_run = true;
+            let weighted = w * t.inv_depth;
             let inv_depth = weighted.element_sum();
             let depth = 1.0 / inv_depth;
-            if depth < fragment.depth {
+            let k = row + x;
+            if depth < zbuffer.depth[k] {
                 let persp = weighted * depth;
-                let bary =
+                zbuffer.depth[k] = depth;
+                zbuffer.triangle[k] = t.triangle;
+                zbuffer.barycentric[k] =
                     persp.x * t.source_bary[0] + persp.y * t.source_bary[1] + persp.z * t.source_bary[2];
-                *fragment = Fragment { depth, triangle: t.triangle, bary };
             }
         }
     }
 }
 
-/// Deferred pass: normals, shading and the output images from the visible fragments.
-fn shade(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions, fragments: &[Fragment]) -> Images {
-    let count = fragments.len();
-    let mut images = Images {
-        width: camera.width,
-        height: camera.height,
-        color: vec![options.background; count],
-        normal: vec![Vec3::ZERO; count],
-        depth: vec![f32::INFINITY; count],
-        mask: vec![false; count],
-        triangle: vec![NO_TRIANGLE; count],
-        barycentric: vec![Vec3::ZERO; count],
+/// Colour and world normal of one visible fragment.
+fn shade(mesh: &RenderMesh, eye: Vec3, options: &RenderOptions, triangle: u32, bary: Vec3) -> (Vec3, Vec3) {
+    let tri = mesh.triangles[triangle as usize];
+    let [p0, p1, p2] = tri.map(|i| mesh.positions[i as usize]);
+    let face = || (p1 - p0).cross(p2 - p0).normalize_or_zero();
+    let blend = |values: &[Vec3]| {
+        bary.x * values[tri[0] as usize] + bary.y * values[tri[1] as usize] + bary.z * values[tri[2] as usize]
     };
-    let eye = camera.eye;
-    let pixels: Vec<(Vec3, Vec3)> = fragments
-        .par_iter()
-        .map(|f| {
-            if f.triangle == NO_TRIANGLE {
-                return (options.background, Vec3::ZERO);
-            }
-            let tri = mesh.triangles[f.triangle as usize];
-            let [p0, p1, p2] = tri.map(|i| mesh.positions[i as usize]);
-            let face = (p1 - p0).cross(p2 - p0).normalize_or_zero();
-            let blend = |values: &[Vec3]| {
-                f.bary.x * values[tri[0] as usize]
-                    + f.bary.y * values[tri[1] as usize]
-                    + f.bary.z * values[tri[2] as usize]
-            };
-            let normal = mesh.normals.map(blend).map_or(face, |n| n.try_normalize().unwrap_or(face));
-            let base = mesh.colors.map_or(options.base_color, blend);
-            let color = if options.shaded {
-                let point = f.bary.x * p0 + f.bary.y * p1 + f.bary.z * p2;
-                let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
-                base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
-            } else {
-                base
-            };
-            (color.clamp(Vec3::ZERO, Vec3::ONE), normal)
-        })
-        .collect();
-    for (i, (f, (color, normal))) in fragments.iter().zip(pixels).enumerate() {
-        if f.triangle != NO_TRIANGLE {
-            images.color[i] = color;
-            images.normal[i] = normal;
-            images.depth[i] = f.depth;
-            images.mask[i] = true;
-            images.triangle[i] = f.triangle;
-            images.barycentric[i] = f.bary;
-        }
-    }
-    images
+    let normal = mesh.normals.map(blend).and_then(Vec3::try_normalize).unwrap_or_else(face);
+    let base = mesh.colors.map_or(options.base_color, blend);
+    let color = if options.shaded {
+        let point = bary.x * p0 + bary.y * p1 + bary.z * p2;
+        let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
+        base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
+    } else {
+        base
+    };
+    // `max`/`min` also turn a NaN from user colours into 0.
+    (color.max(Vec3::ZERO).min(Vec3::ONE), normal)
 }
 
 impl Images {
+    /// Zero-sized images, to be filled by `render_into`.
+    pub fn empty() -> Images {
+        Images {
+            width: 0,
+            height: 0,
+            color: Vec::new(),
+            normal: Vec::new(),
+            depth: Vec::new(),
+            mask: Vec::new(),
+            triangle: Vec::new(),
+            barycentric: Vec::new(),
+        }
+    }
+
+    /// Resizes to `width` x `height`, keeping stale pixels: the rasteriser writes every pixel.
+    fn resize(&mut self, width: u32, height: u32) {
+        let count = width as usize * height as usize;
+        (self.width, self.height) = (width, height);
+        self.color.resize(count, Vec3::ZERO);
+        self.normal.resize(count, Vec3::ZERO);
+        self.depth.resize(count, f32::INFINITY);
+        self.mask.resize(count, false);
+        self.triangle.resize(count, NO_TRIANGLE);
+        self.barycentric.resize(count, Vec3::ZERO);
+    }
+
     /// The colour image as 8-bit RGBA (alpha 255 on the surface, 0 elsewhere).
     pub fn color_rgba8(&self) -> image::RgbaImage {
         image::RgbaImage::from_fn(self.width, self.height, |x, y| {
