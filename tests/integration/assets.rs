@@ -6,6 +6,7 @@
 //! them fail.
 
 use crate::cli::rigel;
+use crate::rigged_data_dir;
 use glam::{Mat4, Vec3};
 use rigel::asset::{self, AssetError, ExportOptions, ImportOptions, RiggedAsset};
 use std::path::{Path, PathBuf};
@@ -13,20 +14,9 @@ use std::process::Command;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
-/// The shared rigged data: `../shared` beside the repository (CI), or two levels up from a worktree.
-fn data_dir() -> PathBuf {
-    let beside = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
-    let above = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
-    if beside.is_dir() {
-        beside.to_path_buf()
-    } else {
-        above.to_path_buf()
-    }
-}
-
 /// Every `.glb` in the shared data, sorted, with its manifest row.
 fn real_assets() -> Vec<(PathBuf, serde_json::Value)> {
-    let data = data_dir();
+    let data = rigged_data_dir();
     let manifest = std::fs::read_to_string(data.join("manifest.jsonl")).expect("shared data manifest");
     manifest
         .lines()

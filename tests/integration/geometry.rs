@@ -655,14 +655,12 @@ mod posing {
 
 mod previews_and_posing_cli {
     use rigel::asset;
-    use std::path::{Path, PathBuf};
+    use std::path::PathBuf;
     use std::process::Command;
 
-    /// A file of the shared rigged data (beside the repository in CI, two levels up from a worktree).
+    /// A file of the shared rigged data.
     fn data(file: &str) -> PathBuf {
-        let beside = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
-        let above = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
-        (if beside.is_dir() { beside } else { above }).join(file)
+        crate::rigged_data_dir().join(file)
     }
 
     const HORSE: &str = "0ad/skeletal__horse.glb";

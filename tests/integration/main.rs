@@ -8,3 +8,10 @@ mod flexicubes;
 mod geometry;
 mod rig;
 mod sparse;
+
+/// The shared rigged data: `../shared` beside the repository (CI), or two levels up from a worktree.
+pub fn rigged_data_dir() -> std::path::PathBuf {
+    let beside = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
+    let above = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
+    if beside.is_dir() { beside } else { above }.to_path_buf()
+}

@@ -31,11 +31,9 @@ use rigel::rig::metrics::{skin_metrics, DenseWeights};
 use rigel::rig::tokenizer::{dequantise, quantise, Tokenizer};
 use std::process::Command;
 
-/// The shared rigged data: `../shared` beside the repository (CI), or two levels up from a worktree.
+/// A file of the shared rigged data.
 fn real(path: &str) -> std::path::PathBuf {
-    let beside = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
-    let above = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
-    if beside.is_dir() { beside } else { above }.join(path)
+    crate::rigged_data_dir().join(path)
 }
 
 fn real_assets() -> Vec<std::path::PathBuf> {

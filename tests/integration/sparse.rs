@@ -8,16 +8,9 @@ use rigel::rng::Rng;
 use rigel::sparse::{self, SparseConv3d, SparseTensor};
 use rigel::tensor::Tensor;
 
-/// The shared rigged data: `../shared` beside the repository (CI), or two levels up from a worktree.
-fn data_dir() -> std::path::PathBuf {
-    let beside = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
-    let above = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
-    if beside.is_dir() { beside } else { above }.to_path_buf()
-}
-
 /// The 64^3 surface voxels of a real asset as one batch item.
 fn asset_voxels(id: &str) -> Vec<[i32; 4]> {
-    let mut asset = rigel::asset::load(data_dir().join(format!("{id}.glb"))).unwrap();
+    let mut asset = rigel::asset::load(crate::rigged_data_dir().join(format!("{id}.glb"))).unwrap();
     asset.normalize();
     let voxels =
         rigel::geometry::voxel::voxelize_surface(&asset.mesh.positions, &asset.mesh.triangles, 64).unwrap();
