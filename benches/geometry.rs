@@ -5,8 +5,9 @@
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use glam::{Vec2, Vec3};
 use rigel::asset::{self, RiggedAsset};
-use rigel::geometry::{rasterize_bones, sample_surface, skeleton_bones, voxelize_surface, Bvh, SplitMix64};
+use rigel::geometry::{rasterize_bones, sample_surface, skeleton_bones, voxelize_surface, Bvh};
 use rigel::render::{hammersley_cameras, render, RenderMesh, RenderOptions};
+use rigel::rng::Rng;
 use std::hint::black_box;
 use std::path::Path;
 
@@ -47,9 +48,9 @@ fn sphere(stacks: u32, slices: u32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
 }
 
 fn random_points(count: usize, seed: u64, extent: f32) -> Vec<Vec3> {
-    let mut rng = SplitMix64::new(seed);
+    let mut rng = Rng::new(seed);
     (0..count)
-        .map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0) * extent)
+        .map(|_| (Vec3::new(rng.uniform(), rng.uniform(), rng.uniform()) * 2.0 - 1.0) * extent)
         .collect()
 }
 

@@ -66,32 +66,3 @@ pub fn validate_mesh(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<(), G
 pub(crate) fn corners(positions: &[Vec3], tri: [u32; 3]) -> [Vec3; 3] {
     [positions[tri[0] as usize], positions[tri[1] as usize], positions[tri[2] as usize]]
 }
-
-/// A small deterministic generator (SplitMix64) for seeded sampling and random poses.
-/// Local to geometry until the engine's shared RNG lands; same seed, same stream, on every platform.
-#[derive(Clone, Debug)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        SplitMix64(seed)
-    }
-
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1) with 53 random bits.
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-
-    /// Uniform in [0, 1) as f32 (24 random bits, never rounds up to 1).
-    pub fn next_f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 * (1.0 / (1u32 << 24) as f32)
-    }
-}

@@ -7,8 +7,9 @@
 //! v' = v + sum_j w_j (S_j v - v): an identity rotation contributes an exactly identity transform, so
 //! the identity pose reproduces the rest mesh bit for bit. Skin weights are untouched.
 
-use super::{GeometryError, SplitMix64};
+use super::GeometryError;
 use crate::asset::{RiggedAsset, Skeleton};
+use crate::rng::Rng;
 use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
 
 /// Per-joint local rotations (index = joint index).
@@ -93,19 +94,19 @@ impl Pose {
     /// Random rotations of every joint but the roots: uniform axes, angles uniform in
     /// [-max_angle, max_angle]; fixed by `seed`.
     pub fn random(skeleton: &Skeleton, seed: u64, max_angle: f32) -> Pose {
-        let mut rng = SplitMix64::new(seed);
+        let mut rng = Rng::new(seed);
         let rotations = skeleton
             .joints
             .iter()
             .map(|joint| {
                 let axis = loop {
-                    let v = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0;
+                    let v = Vec3::new(rng.uniform(), rng.uniform(), rng.uniform()) * 2.0 - 1.0;
                     let len_sq = v.length_squared();
                     if len_sq > 1e-4 && len_sq <= 1.0 {
                         break v / len_sq.sqrt();
                     }
                 };
-                let angle = (2.0 * rng.next_f32() - 1.0) * max_angle;
+                let angle = (2.0 * rng.uniform() - 1.0) * max_angle;
                 if joint.parent.is_none() {
                     Quat::IDENTITY
                 } else {

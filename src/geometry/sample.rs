@@ -1,12 +1,13 @@
 //! Area-weighted random sampling of a triangle surface, with face normals and barycentric
 //! interpolation of per-vertex attributes (positions, normals, skin weights) at the samples.
 //!
-//! Determinism: one `SplitMix64` stream per call, drawn in sample order, so a seed fixes every
+//! Determinism: one `crate::rng::Rng` stream per call, drawn in sample order, so a seed fixes every
 //! sample bit for bit. Triangles are picked by inverse CDF over f64 cumulative areas; points inside
 //! a triangle use the square-root map, (1 - sqrt(r1), sqrt(r1)(1 - r2), sqrt(r1) r2), uniform in area.
 
-use super::{corners, validate_mesh, GeometryError, SplitMix64};
+use super::{corners, validate_mesh, GeometryError};
 use crate::asset::{Influence, Skin};
+use crate::rng::Rng;
 use glam::Vec3;
 
 /// Points drawn on a surface; entry `k` of every vector describes sample `k`.
@@ -45,16 +46,16 @@ pub fn sample_surface(
     if !(total > 0.0 && total.is_finite()) {
         return Err(GeometryError::ZeroArea);
     }
-    let mut rng = SplitMix64::new(seed);
+    let mut rng = Rng::new(seed);
     let mut samples = SurfaceSamples::default();
     for _ in 0..count {
-        let target = rng.next_f64() * total;
+        let target = rng.uniform_f64() * total;
         // First triangle whose cumulative area exceeds the target: zero-area triangles are never picked.
         let t = cumulative.partition_point(|&c| c <= target).min(triangles.len() - 1);
         let tri = triangles[t];
         let [a, b, c] = corners(positions, tri);
-        let s = rng.next_f32().sqrt();
-        let r2 = rng.next_f32();
+        let s = rng.uniform().sqrt();
+        let r2 = rng.uniform();
         let bary = Vec3::new(1.0 - s, s * (1.0 - r2), s * r2);
         samples.points.push(bary.x * a + bary.y * b + bary.z * c);
         samples.normals.push((b - a).cross(c - a).normalize_or_zero());

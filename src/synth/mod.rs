@@ -5,15 +5,16 @@
 //! along the bones ([`implicit`]), meshed by marching cubes ([`marching_cubes`]), normalised into the frame
 //! of [`crate::rig`] (+Y up, facing +Z, left side on +X, longest side 1), and skinned by bone heat
 //! ([`crate::rig::heat`]) with the mesh BVH for visibility. A seed fixes every bit: sample `i` of family `f`
-//! draws from its own SplitMix64 stream seeded by (seed, f, i).
+//! draws from its own [`Rng`] stream, split from the run seed by family and index.
 
 pub mod families;
 pub mod implicit;
 pub mod marching_cubes;
 
 use crate::asset::{Joint, Mesh, RiggedAsset, Skeleton};
-use crate::geometry::{Bvh, GeometryError, SplitMix64};
+use crate::geometry::{Bvh, GeometryError};
 use crate::rig::heat::{bone_heat, HeatError, HeatOptions};
+use crate::rng::Rng;
 pub use families::Family;
 use glam::{Mat4, Vec3};
 use implicit::{mesh_union, Primitive};
@@ -61,28 +62,28 @@ pub struct Creature {
 
 /// Collects joints and body parts while a family recipe runs.
 pub struct Builder {
-    pub rng: SplitMix64,
+    pub rng: Rng,
     joints: Vec<Joint>,
     parts: Vec<Primitive>,
 }
 
 impl Builder {
     pub fn new(seed: u64) -> Self {
-        Builder { rng: SplitMix64::new(seed), joints: Vec::new(), parts: Vec::new() }
+        Builder { rng: Rng::new(seed), joints: Vec::new(), parts: Vec::new() }
     }
 
     /// A uniform draw in [lo, hi).
     pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.rng.next_f32()
+        self.rng.uniform_range(lo, hi)
     }
 
     /// A uniform integer in [lo, hi].
     pub fn count(&mut self, lo: usize, hi: usize) -> usize {
-        lo + (self.rng.next_u64() % (hi - lo + 1) as u64) as usize
+        lo + self.rng.below((hi - lo + 1) as u64) as usize
     }
 
     pub fn chance(&mut self, p: f32) -> bool {
-        self.rng.next_f32() < p
+        self.rng.uniform() < p
     }
 
     pub fn joint(&mut self, name: &str, parent: Option<usize>, position: Vec3) -> usize {
@@ -164,11 +165,7 @@ pub fn mirror(p: Vec3) -> Vec3 {
 
 /// Seed of sample `index` of `family` under the run seed `seed`.
 pub fn sample_seed(seed: u64, family: Family, index: u64) -> u64 {
-    let mut rng = SplitMix64::new(seed ^ (family as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    for _ in 0..=index % 7 {
-        rng.next_u64();
-    }
-    rng.next_u64() ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03)
+    Rng::new(seed).split(family as u64).split(index).next_u64()
 }
 
 /// Generates one creature of `family` from `seed`.
