@@ -348,7 +348,7 @@ fn best_split(
     let mut best: Option<(usize, usize, f32)> = None;
     for axis in 0..3 {
         let extent = chi[axis] - clo[axis];
-        if !(extent > 0.0) {
+        if extent.is_nan() || extent <= 0.0 {
             continue;
         }
         let scale = BINS as f32 / extent;
@@ -467,7 +467,7 @@ pub fn closest_point_on_triangle(p: Vec3, c: &[Vec3; 3]) -> (Vec3, Vec3) {
         return (b + w * (cc - b), Vec3::new(0.0, 1.0 - w, w));
     }
     let denom = va + vb + vc;
-    if !(denom > 0.0) {
+    if denom.is_nan() || denom <= 0.0 {
         // Degenerate (zero-area) triangle missed by the edge regions: fall back to its corners.
         let best =
             (0..3).min_by(|&i, &j| (c[i] - p).length_squared().total_cmp(&(c[j] - p).length_squared()));

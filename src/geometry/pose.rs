@@ -83,7 +83,7 @@ impl Pose {
                     .or_else(|| joints[j].parent.map(|p| 2.0 * head - joints[p].rest_position));
                 let bone = toward.map_or(Vec3::Y, |t| t - head).try_normalize().unwrap_or(Vec3::Y);
                 let axis = bone.cross(Vec3::Z).try_normalize().unwrap_or(Vec3::X);
-                let sign = if depth[j] % 2 == 0 { 1.0 } else { -1.0 };
+                let sign = if depth[j].is_multiple_of(2) { 1.0 } else { -1.0 };
                 let rest = joints[j].rest_rotation.unwrap_or(Quat::IDENTITY);
                 Quat::from_axis_angle(rest.inverse() * axis, sign * angle)
             })

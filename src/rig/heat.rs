@@ -129,7 +129,7 @@ fn cotangent_system(mesh: &Mesh) -> (Vec<(usize, usize, f64)>, Vec<f64>) {
         let idx = tri.map(|v| v as usize);
         let p = idx.map(|v| mesh.positions[v].as_dvec3());
         let double_area = (p[1] - p[0]).cross(p[2] - p[0]).length();
-        if !(double_area > 1e-20) {
+        if double_area.is_nan() || double_area <= 1e-20 {
             continue;
         }
         for k in 0..3 {
@@ -166,6 +166,9 @@ fn components(n: usize, triplets: &[(usize, usize, f64)]) -> Vec<usize> {
     }
     (0..n).map(|v| find(&mut parent, v)).collect()
 }
+
+/// Per vertex: the nearest visible joint with its distance (if any is visible), and the nearest overall.
+type NearestBones = (Option<(usize, f32)>, (usize, f32));
 
 /// Bone-heat skin weights for `mesh` bound to `skeleton` (see the module docs).
 pub fn bone_heat(
@@ -204,7 +207,7 @@ pub fn bone_heat(
     let nudge = 1e-4 * scale;
 
     // Per vertex: joints sorted by distance to their nearest bone point; the nearest visible one wins.
-    let nearest: Vec<(Option<(usize, f32)>, (usize, f32))> = mesh
+    let nearest: Vec<NearestBones> = mesh
         .positions
         .par_iter()
         .map(|&v| {
@@ -287,7 +290,7 @@ pub fn bone_heat(
             row.sort_by(|a, b| b.weight.total_cmp(&a.weight).then(a.joint.cmp(&b.joint)));
             row.truncate(options.max_influences.max(1));
             let total: f32 = row.iter().map(|i| i.weight).sum();
-            if row.is_empty() || !(total > 0.0) {
+            if row.is_empty() || total.is_nan() || total <= 0.0 {
                 let joint = if owner[v] < joints { owner[v] } else { nearest[v].1 .0 };
                 return vec![Influence { joint: joint as u32, weight: 1.0 }];
             }

@@ -100,7 +100,7 @@ pub fn conjugate_gradient(
     while iterations < max_iterations && relative_residual > relative_tolerance {
         a.multiply(&direction, &mut product);
         let curvature = dot(&direction, &product);
-        if !(curvature > 0.0) {
+        if curvature.is_nan() || curvature <= 0.0 {
             break; // not positive definite along this direction, or converged to round-off
         }
         let step = rz / curvature;

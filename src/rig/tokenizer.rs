@@ -328,14 +328,17 @@ impl Grammar {
     /// The legal next tokens, as disjoint ascending id ranges (empty once complete).
     pub fn legal(&self) -> Vec<Range<Token>> {
         let t = &self.tokenizer;
+        let bos = t.bos()..t.bos() + 1;
         let eos = t.eos()..t.eos() + 1;
+        let coordinates = 0..GRID;
+        // The first joint may only name itself (the root); later ones any joint already placed.
+        let parents = t.parent_token(0)..t.parent_token(self.joints.max(1));
         match self.slot {
-            Slot::Bos => vec![t.bos()..t.bos() + 1],
+            Slot::Bos => vec![bos],
             Slot::Coordinate(0) if self.joints == t.max_joints => vec![eos],
-            Slot::Coordinate(0) if self.joints > 0 => vec![0..GRID, eos],
-            Slot::Coordinate(_) => vec![0..GRID],
-            Slot::Parent if self.joints == 0 => vec![t.parent_token(0)..t.parent_token(1)],
-            Slot::Parent => vec![t.parent_token(0)..t.parent_token(self.joints)],
+            Slot::Coordinate(0) if self.joints > 0 => vec![coordinates, eos],
+            Slot::Coordinate(_) => vec![coordinates],
+            Slot::Parent => vec![parents],
             Slot::Done => Vec::new(),
         }
     }
