@@ -2,15 +2,21 @@
 
 use crate::cli::rigel;
 
-#[test]
-fn bench_gemm_prints_one_json_object_per_shape() {
+/// Runs `rigel --threads 1 bench <kernel> --size <sizes> --repeats <repeats> --json`, which must succeed,
+/// and returns its report: one JSON object per line.
+pub fn bench_json(kernel: &str, sizes: &str, repeats: u32) -> Vec<serde_json::Value> {
+    let repeats = repeats.to_string();
     let out = rigel()
-        .args(["--threads", "1", "bench", "gemm", "--size", "64,8x16x24", "--repeats", "3", "--json"])
+        .args(["--threads", "1", "bench", kernel, "--size", sizes, "--repeats", &repeats, "--json"])
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let lines: Vec<serde_json::Value> =
-        String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+#[test]
+fn bench_gemm_prints_one_json_object_per_shape() {
+    let lines = bench_json("gemm", "64,8x16x24", 3);
     assert_eq!(lines.len(), 2);
     for (line, shape) in lines.iter().zip(["64x64x64", "8x16x24"]) {
         assert_eq!(line["name"], "gemm");

@@ -272,13 +272,7 @@ fn gradient_descent_on_sdf_values_fits_a_target_shape() {
 
 #[test]
 fn bench_flexicubes_reports_quality_fields() {
-    let out = crate::cli::rigel()
-        .args(["--threads", "1", "bench", "flexicubes", "--size", "32,sparse32", "--repeats", "1", "--json"])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let lines: Vec<serde_json::Value> =
-        String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines = crate::bench::bench_json("flexicubes", "32,sparse32", 1);
     assert_eq!(lines.len(), 2);
     for (line, shape) in lines.iter().zip(["32^3", "sparse32^3"]) {
         assert_eq!(line["name"], "flexicubes");

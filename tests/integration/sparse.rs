@@ -76,13 +76,9 @@ fn sparse_and_dense_conv_benchmarks_report_json() {
     for (kernel, size, shape_part) in
         [("sparse-conv", "0ad/skeletal__Croc:4", "C4->4"), ("conv3d", "8x4", "8^3:C4->4")]
     {
-        let out = rigel()
-            .args(["--threads", "1", "bench", kernel, "--size", size, "--repeats", "1", "--json"])
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let line: serde_json::Value =
-            serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+        let lines = crate::bench::bench_json(kernel, size, 1);
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        let line = &lines[0];
         assert_eq!(line["name"], kernel);
         assert!(line["shape"].as_str().unwrap().contains(shape_part), "{line}");
         assert_eq!(line["threads"], 1);
