@@ -32,13 +32,10 @@ pub fn unpack_coord(key: u64) -> Coord {
     [(key >> 48) as i32, (key >> 32 & 0xffff) as i32, (key >> 16 & 0xffff) as i32, (key & 0xffff) as i32]
 }
 
-/// SplitMix64 finaliser: spreads neighbouring keys over the table.
+/// Spreads neighbouring keys over the table.
 #[inline]
 fn mix(key: u64) -> u64 {
-    let mut z = key.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
+    crate::rng::mix64(key.wrapping_add(crate::rng::GOLDEN_GAMMA))
 }
 
 /// Map from voxel coordinate to row, keyed by the exact packed coordinate.
