@@ -8,16 +8,9 @@ use rigel::rng::Rng;
 use rigel::sparse::{self, SparseConv3d, SparseTensor};
 use rigel::tensor::Tensor;
 
-/// The shared rigged data: `../shared` beside the repository (CI), or two levels up from a worktree.
-fn data_dir() -> std::path::PathBuf {
-    let beside = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/rigged"));
-    let above = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
-    if beside.is_dir() { beside } else { above }.to_path_buf()
-}
-
 /// The 64^3 surface voxels of a real asset as one batch item.
 fn asset_voxels(id: &str) -> Vec<[i32; 4]> {
-    let mut asset = rigel::asset::load(data_dir().join(format!("{id}.glb"))).unwrap();
+    let mut asset = rigel::asset::load(crate::rigged_data_dir().join(format!("{id}.glb"))).unwrap();
     asset.normalize();
     let voxels =
         rigel::geometry::voxel::voxelize_surface(&asset.mesh.positions, &asset.mesh.triangles, 64).unwrap();
@@ -83,13 +76,9 @@ fn sparse_and_dense_conv_benchmarks_report_json() {
     for (kernel, size, shape_part) in
         [("sparse-conv", "0ad/skeletal__Croc:4", "C4->4"), ("conv3d", "8x4", "8^3:C4->4")]
     {
-        let out = rigel()
-            .args(["--threads", "1", "bench", kernel, "--size", size, "--repeats", "1", "--json"])
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let line: serde_json::Value =
-            serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+        let lines = crate::bench::bench_json(kernel, size, 1);
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        let line = &lines[0];
         assert_eq!(line["name"], kernel);
         assert!(line["shape"].as_str().unwrap().contains(shape_part), "{line}");
         assert_eq!(line["threads"], 1);
