@@ -18,7 +18,7 @@ use rigel_kernels::gemm::{sgemm, Accum, MatMut, MatRef};
 use rigel_kernels::Par;
 
 use super::kernel_map::KernelMap;
-use super::{shape_err, Result, SparseTensor};
+use super::{bias_grad, shape_err, Result, SparseTensor};
 use crate::nn::{child, Init, Module, Param};
 use crate::rng::Rng;
 use crate::tensor::autograd::CustomBackward;
@@ -153,11 +153,7 @@ impl CustomBackward for SubmConvBackward {
         }));
 
         if let Some(bias) = inputs.get(2) {
-            grads.push(bias.tracks_grad().then(|| {
-                let mut db = vec![0.0f32; c_out];
-                gv.chunks_exact(c_out).for_each(|row| db.iter_mut().zip(row).for_each(|(d, g)| *d += g));
-                Tensor::from_vec(db, &[c_out]).expect("db has the bias's shape")
-            }));
+            grads.push(bias.tracks_grad().then(|| bias_grad(&gv, c_out)));
         }
         Ok(grads)
     }

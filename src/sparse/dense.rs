@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use rigel_kernels::gemm::{sgemm, Accum, MatMut, MatRef};
 use rigel_kernels::Par;
 
-use super::{shape_err, Result};
+use super::{bias_grad, shape_err, Result};
 use crate::tensor::autograd::CustomBackward;
 use crate::tensor::Tensor;
 
@@ -174,11 +174,7 @@ impl CustomBackward for Conv3dBackward {
         }));
 
         if let Some(bias) = inputs.get(2) {
-            grads.push(bias.tracks_grad().then(|| {
-                let mut db = vec![0.0f32; c_out];
-                gv.chunks_exact(c_out).for_each(|row| db.iter_mut().zip(row).for_each(|(d, g)| *d += g));
-                Tensor::from_vec(db, &[c_out]).expect("db has the bias's shape")
-            }));
+            grads.push(bias.tracks_grad().then(|| bias_grad(&gv, c_out)));
         }
         Ok(grads)
     }

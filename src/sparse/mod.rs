@@ -33,7 +33,7 @@ pub use norm::{sparse_group_norm, sparse_layer_norm};
 pub use spatial::{downsample, subdivide, upsample};
 pub use tensor::{SparseCoords, SparseTensor};
 
-use crate::tensor::TensorError;
+use crate::tensor::{Tensor, TensorError};
 
 /// A voxel coordinate `(batch, x, y, z)`.
 pub type Coord = [i32; 4];
@@ -60,6 +60,14 @@ pub enum SparseError {
 }
 
 pub type Result<T> = std::result::Result<T, SparseError>;
+
+/// Gradient of a per-channel bias added to every row of a `[rows, channels]` output: the column sums of
+/// the output gradient `grad_out`, in row order (fixed, so the sum does not depend on threads).
+pub(crate) fn bias_grad(grad_out: &[f32], channels: usize) -> Tensor {
+    let mut db = vec![0.0f32; channels];
+    grad_out.chunks_exact(channels).for_each(|row| db.iter_mut().zip(row).for_each(|(d, g)| *d += g));
+    Tensor::from_vec(db, &[channels]).expect("the bias gradient has the bias's shape")
+}
 
 pub(crate) fn shape_err<T>(op: &'static str, detail: impl Into<String>) -> Result<T> {
     Err(SparseError::Shape { op, detail: detail.into() })
