@@ -7,7 +7,10 @@
 # for 1 thread a second table compares throughput per CPU-second, which preemption by others disturbs less.
 # numpy comes from PyPI into a venv under target/; OpenBLAS runs with OPENBLAS_CORETYPE and
 # OPENBLAS_L2_SIZE unset (for its process only) so it picks its own kernel, which is printed.
-# Usage: benches/vs_reference.sh [ROUNDS]   (default 3)
+# torch comes from RIGEL_TORCH_PYTHON (an interpreter that imports torch, e.g. /work/pyenv-torch/bin/python)
+# when set, else from the numpy venv or python3 if either imports it; without torch the SDPA column is skipped.
+# Attention is timed in ROUNDS interleaved rounds too (Rigel, then torch), medians reported with the ratio.
+# Usage: [RIGEL_TORCH_PYTHON=...] benches/vs_reference.sh [ROUNDS]   (default 3)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS="${1:-3}"
@@ -110,15 +113,28 @@ for t in 1 2; do
 done
 
 echo
-echo "attention B=1 H=8 L=4096 D=64, non-causal forward (ms)"
-have_torch=0
-for candidate in "$PY" python3; do
-    if $candidate -c 'import torch' 2>/dev/null; then have_torch=1; TORCH_PY=$candidate; break; fi
+echo "attention B=1 H=8 L=4096 D=64, non-causal forward (ms, median of $ROUNDS rounds)"
+TORCH_PY=
+for candidate in ${RIGEL_TORCH_PYTHON:+"$RIGEL_TORCH_PYTHON"} "$VENV/bin/python" python3; do
+    if "$candidate" -c 'import torch' 2>/dev/null; then TORCH_PY=$candidate; break; fi
+done
+if [ -n "${RIGEL_TORCH_PYTHON:-}" ] && [ "$TORCH_PY" != "$RIGEL_TORCH_PYTHON" ]; then
+    echo "RIGEL_TORCH_PYTHON=$RIGEL_TORCH_PYTHON cannot import torch"
+fi
+if [ -n "$TORCH_PY" ]; then
+    echo "torch $("$TORCH_PY" -c 'import torch; print(torch.__version__, "from", torch.__file__)')"
+fi
+declare -A A T
+for round in $(seq 1 "$ROUNDS"); do
+    for t in 1 2; do
+        A[$t]+=" $(rigel_field attention 4096 "$t" median_ms)"
+        if [ -n "$TORCH_PY" ]; then T[$t]+=" $("$TORCH_PY" -c "$TORCH_SDPA" "$t")"; fi
+    done
 done
 for t in 1 2; do
-    ms=$(rigel_field attention 4096 "$t" median_ms)
-    if [ "$have_torch" = 1 ]; then
-        torch_ms=$($TORCH_PY -c "$TORCH_SDPA" "$t")
+    ms=$(echo "${A[$t]}" | median)
+    if [ -n "$TORCH_PY" ]; then
+        torch_ms=$(echo "${T[$t]}" | median)
         printf 'threads %s: rigel %.1f ms, torch sdpa %.1f ms, speed-up %.2fx\n' "$t" "$ms" "$torch_ms" "$(echo "$torch_ms / $ms" | bc -l)"
     else
         printf 'threads %s: rigel %.1f ms (torch not importable: SDPA comparison skipped)\n' "$t" "$ms"

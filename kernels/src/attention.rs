@@ -8,16 +8,21 @@
 //! to keys `j <= i + (kv_len - q_len)` of it, so a KV-cache step (one query, all past keys) sees every key.
 //!
 //! # Fast path (flash-style)
-//! Work is split into tasks of one (segment, head, tile of `BR` queries); each task streams the keys of
-//! its segment in tiles of `BC`: `S = Q K^T` (a `BR x BC` SGEMM; Q packed once per query tile, `K^T` and
-//! `V` of every key tile packed once up front and shared by all query tiles), an online softmax update
-//! (running max `m`, running sum `l`, rescale of the output accumulator), then `O += P V`. Any head dim
-//! runs through the same micro-kernels; 32, 64 and 128 fill whole register tiles.
-//! The forward saves `lse = m + ln l`. Tiles: `BR = 84` (a multiple of every micro-kernel's MR: 14, 6, 4)
-//! and `BC = 128`. For D = 64 one step touches Q (21 KiB), K and V tiles (32 KiB each), S (42 KiB) and O
-//! (21 KiB): about 150 KiB, well inside the 2 MiB L2 of a core, with the S tile and one B micro-panel
-//! (8 KiB) within reach of the 48 KiB L1; D = 128 doubles Q/K/V/O and still fits L2. Larger BC would
-//! spill S out of L1; smaller BR would re-stream K and V from L3 more often.
+//! The forward works transposed, so the softmax runs down columns with whole vectors: tasks are blocks of
+//! `FORWARD_BLOCK = 256` queries of one (segment, head), split into sub-tiles of `FORWARD_BR = 32` queries.
+//! Every key tile (`FORWARD_BC = 168` keys) is packed once up front as two GEMM A operands, `K` and `V^T`,
+//! shared by all tasks. A task walks the key tiles outermost and, for each sub-tile, computes
+//! `S^T = K Q^T` (`168 x 32`, Q^T packed once per sub-tile), the online-softmax update with the queries
+//! across vector lanes (running max `m` and sum `l` are vectors too, so no horizontal reductions; the
+//! rescale of `O^T` multiplies its rows by one vector), then `O^T += V^T P^T`. The forward saves
+//! `lse = m + ln l`; `O^T` is transposed into `out` once at the end.
+//! Tile sizes, for D = 64 on a core with 32-48 KiB L1d and 1-2 MiB L2: a sub-tile's `S^T` (21 KiB) and its
+//! B micro-panel (Q^T: 8 KiB, P^T: 21 KiB) stay in L1 while the A panels stream from L2; one key tile's
+//! `K` and `V^T` (43 KiB each) plus the block's 8 sub-tiles' `Q^T` and `O^T` (8 KiB each) stay in L2,
+//! so each key tile comes from memory once per 256 queries instead of once per 32 (a head's K and V,
+//! 2 MiB at L = 4096, do not fit L2). 168 is a multiple of every micro-kernel's MR (14, 6, 4) and 32 of
+//! every NR (32, 16, 8), so full tiles carry no padding; D = 128 doubles the Q/K/V/O tiles and still fits
+//! L2. Any head dim runs through the same micro-kernels.
 //!
 //! The backward starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile.
 //! It runs two deterministic passes instead of atomics: tasks over (segment, head, key tile) accumulate
@@ -33,9 +38,16 @@ use crate::simd::{dispatch, Simd, SimdOp};
 use crate::vecmath::exp_v;
 use rayon::prelude::*;
 
-/// Queries per task tile.
+/// Queries per forward sub-tile: one AVX-512 register tile wide (a multiple of every micro-kernel's NR).
+const FORWARD_BR: usize = 32;
+/// Queries per forward task: its `FORWARD_BLOCK / FORWARD_BR` sub-tiles share each key tile from L2.
+const FORWARD_BLOCK: usize = 256;
+/// Keys per streamed forward tile (a multiple of every micro-kernel's MR: 14, 6, 4).
+const FORWARD_BC: usize = 168;
+/// Queries per backward tile (a multiple of every micro-kernel's MR). The backward's tiles hold
+/// `P`, `dS` (`84 x 128`, 42 KiB each) and the packed K/V tiles (32 KiB each) in L2.
 const BR: usize = 84;
-/// Keys per streamed tile.
+/// Keys per streamed backward tile.
 const BC: usize = 128;
 
 /// Geometry of one attention call.
@@ -138,22 +150,29 @@ pub fn attention_forward_with(
     par: Par,
 ) {
     shape.check(q.len(), k.len(), v.len(), out.len(), lse.len());
-    let (h, dv) = (shape.heads, shape.value_dim);
+    let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
     let (out_ptr, lse_ptr) = (Shared(out.as_mut_ptr()), Shared(lse.as_mut_ptr()));
-    let packed = PackedTiles::new(isa, shape, k, v, &[Operand::KeysT, Operand::Values], par);
-    let task = |&(s, head, r0, rows): &(usize, usize, usize, usize)| {
-        let (o, l) = forward_tile(isa, shape, q, &packed, s, head, r0, rows);
-        let i0 = shape.q_offsets[s] + r0;
-        for r in 0..rows {
-            let row = (i0 + r) * h + head;
-            // SAFETY: each (query, head) row belongs to exactly one task; indices are in bounds by check().
-            unsafe {
-                std::ptr::copy_nonoverlapping(o[r * dv..].as_ptr(), out_ptr.at(row * dv), dv);
-                *lse_ptr.at(row) = l[r];
+    let packed = PackedTiles::new(shape, FORWARD_BC, par, |j, bc, head| ForwardKeys {
+        keys: PackedA::new(isa, head_rows(k, j, bc, h, head, d)),
+        values_t: PackedA::new(isa, head_rows(v, j, bc, h, head, dv).t()),
+    });
+    let task = |&(s, head, b0, block): &(usize, usize, usize, usize)| {
+        forward_block(isa, shape, q, &packed, (s, head, b0, block), |r0, rows, o_t, lse| {
+            let i0 = shape.q_offsets[s] + r0;
+            for r in 0..rows {
+                let row = (i0 + r) * h + head;
+                // SAFETY: each (query, head) row belongs to exactly one task; indices are in bounds by
+                // check().
+                unsafe {
+                    for c in 0..dv {
+                        *out_ptr.at(row * dv + c) = o_t[c * rows + r];
+                    }
+                    *lse_ptr.at(row) = lse[r];
+                }
             }
-        }
+        })
     };
-    let tiles = shape.tiles(false, BR);
+    let tiles = shape.tiles(false, FORWARD_BLOCK);
     match par {
         Par::Seq => tiles.iter().for_each(task),
         Par::Rayon => tiles.par_iter().for_each(task),
@@ -182,41 +201,27 @@ fn head_rows(data: &[f32], first: usize, rows: usize, heads: usize, head: usize,
     MatRef { data: &data[start..end], rows, cols: dim, row_stride: heads * dim, col_stride: 1 }
 }
 
-/// A key-side GEMM operand of one key tile.
-#[derive(Clone, Copy)]
-enum Operand {
-    /// `K^T`: `D x bc`, the B of `S = Q K^T`.
-    KeysT,
-    /// `K`: `bc x D`, the B of `dQ = dS K`.
-    Keys,
-    /// `V`: `bc x Dv`, the B of `O = P V`.
-    Values,
-    /// `V^T`: `Dv x bc`, the B of `dP = dO V^T`.
-    ValuesT,
-}
-
-/// Every key tile of every (segment, head) packed once as GEMM B operands, so the query tiles that
-/// stream past it do not repack it (packing was a third of the run time before).
-struct PackedTiles {
-    /// Index of the first tile of segment `s` (tiles follow `AttentionShape::tiles(true, BC)` order).
+/// Every key tile of every (segment, head) packed once as GEMM operands, so the query tiles that stream
+/// past it do not repack it (packing was a third of the run time before).
+struct PackedTiles<T> {
+    /// Keys per tile.
+    size: usize,
+    /// Index of the first tile of segment `s` (tiles follow `AttentionShape::tiles(true, size)` order).
     first: Vec<usize>,
-    tiles: Vec<Vec<PackedB>>,
+    tiles: Vec<T>,
 }
 
-impl PackedTiles {
-    fn new(isa: Isa, shape: &AttentionShape, k: &[f32], v: &[f32], operands: &[Operand], par: Par) -> Self {
-        let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
-        let pack = |&(s, head, j0, bc): &(usize, usize, usize, usize)| {
-            let j = shape.kv_offsets[s] + j0;
-            let operand = |o: &Operand| match o {
-                Operand::KeysT => PackedB::new(isa, head_rows(k, j, bc, h, head, d).t()),
-                Operand::Keys => PackedB::new(isa, head_rows(k, j, bc, h, head, d)),
-                Operand::Values => PackedB::new(isa, head_rows(v, j, bc, h, head, dv)),
-                Operand::ValuesT => PackedB::new(isa, head_rows(v, j, bc, h, head, dv).t()),
-            };
-            operands.iter().map(operand).collect::<Vec<_>>()
-        };
-        let list = shape.tiles(true, BC);
+impl<T: Send> PackedTiles<T> {
+    /// Packs each key tile with `pack(first global key, keys, head)`.
+    fn new(
+        shape: &AttentionShape,
+        size: usize,
+        par: Par,
+        pack: impl Fn(usize, usize, usize) -> T + Sync,
+    ) -> Self {
+        let pack =
+            |&(s, head, j0, bc): &(usize, usize, usize, usize)| pack(shape.kv_offsets[s] + j0, bc, head);
+        let list = shape.tiles(true, size);
         let tiles = match par {
             Par::Seq => list.iter().map(pack).collect(),
             Par::Rayon => list.par_iter().map(pack).collect(),
@@ -224,88 +229,132 @@ impl PackedTiles {
         let mut first = vec![0];
         for s in 0..shape.kv_offsets.len() - 1 {
             let len = shape.kv_offsets[s + 1] - shape.kv_offsets[s];
-            first.push(first[s] + h * len.div_ceil(BC));
+            first.push(first[s] + shape.heads * len.div_ceil(size));
         }
-        PackedTiles { first, tiles }
+        PackedTiles { size, first, tiles }
     }
 
-    /// The packed operands (in the order requested) of the key tile starting at local key `j0`.
-    fn get(&self, shape: &AttentionShape, s: usize, head: usize, j0: usize) -> &[PackedB] {
-        let per_head = (shape.kv_offsets[s + 1] - shape.kv_offsets[s]).div_ceil(BC);
-        &self.tiles[self.first[s] + head * per_head + j0 / BC]
+    /// The packed operands of the key tile starting at local key `j0`.
+    fn get(&self, shape: &AttentionShape, s: usize, head: usize, j0: usize) -> &T {
+        let per_head = (shape.kv_offsets[s + 1] - shape.kv_offsets[s]).div_ceil(self.size);
+        &self.tiles[self.first[s] + head * per_head + j0 / self.size]
     }
 }
 
-/// One query tile of the forward: returns its output rows (`rows x Dv`, normalised) and lse.
+/// One key tile of the forward: `K` (`bc x D`) and `V^T` (`Dv x bc`), the A operands of `S^T = K Q^T`
+/// and `O^T += V^T P^T`.
+struct ForwardKeys {
+    keys: PackedA,
+    values_t: PackedA,
+}
+
+/// The running state of one sub-tile of at most `FORWARD_BR` queries.
+struct QueryTile {
+    /// Local index of the first query and number of queries.
+    r0: usize,
+    rows: usize,
+    q_t: PackedB,
+    /// Visible keys per query, and their maximum.
+    visible: Vec<usize>,
+    keys: usize,
+    /// `O^T` (`Dv x rows`, unnormalised), running max and running sum per query.
+    o_t: Vec<f32>,
+    m: Vec<f32>,
+    l: Vec<f32>,
+}
+
+/// One block of at most `FORWARD_BLOCK` queries of the forward, in the transposed layout (see the module
+/// header): key tiles outermost, so each packed key tile is read from memory once per block and reused
+/// from L2 by its sub-tiles. Calls `emit(r0, rows, O^T normalised, lse)` per sub-tile.
 #[allow(clippy::too_many_arguments)]
-fn forward_tile(
+fn forward_block(
     isa: Isa,
     shape: &AttentionShape,
     q: &[f32],
-    packed: &PackedTiles,
-    s: usize,
-    head: usize,
-    r0: usize,
-    rows: usize,
-) -> (Vec<f32>, Vec<f32>) {
+    packed: &PackedTiles<ForwardKeys>,
+    (s, head, b0, block): (usize, usize, usize, usize),
+    mut emit: impl FnMut(usize, usize, &[f32], &[f32]),
+) {
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
-    let i0 = shape.q_offsets[s] + r0;
-    // Q is packed once for all key tiles of this query tile.
-    let q_tile = PackedA::new(isa, head_rows(q, i0, rows, h, head, d));
-    let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
-    let keys = visible.iter().copied().max().unwrap_or(0);
-    let mut o = vec![0.0f32; rows * dv];
-    let mut m = vec![f32::NEG_INFINITY; rows];
-    let mut l = vec![0.0f32; rows];
-    let mut scores = vec![0.0f32; rows * BC];
-    for j0 in (0..keys).step_by(BC) {
-        let [keys_t, values] = packed.get(shape, s, head, j0) else { unreachable!("two operands packed") };
-        // The packed tile holds all `BC` keys; a causal tile may need only the first `bc`.
-        let scores = &mut scores[..rows * keys_t.cols()];
-        let bc = keys_t.cols();
-        sgemm_packed_ab(Accum::Replace, &q_tile, keys_t, MatMut::row_major(scores, rows, bc), Par::Seq);
-        let cols: Vec<usize> = visible.iter().map(|&n| n.saturating_sub(j0).min(bc)).collect();
-        dispatch(
-            isa,
-            OnlineSoftmax {
-                scores,
-                bc,
-                cols: &cols,
-                scale: shape.scale,
-                m: &mut m,
-                l: &mut l,
-                o: &mut o,
-                dv,
-            },
-        );
-        let p = MatRef::row_major(scores, rows, bc);
-        sgemm_packed(Accum::Add, p, values, MatMut::row_major(&mut o, rows, dv), Par::Seq);
-    }
-    let lse = (0..rows)
-        .map(|r| {
-            let norm = if l[r] > 0.0 { 1.0 / l[r] } else { 0.0 };
-            o[r * dv..][..dv].iter_mut().for_each(|x| *x *= norm);
-            if l[r] > 0.0 {
-                m[r] + l[r].ln()
-            } else {
-                f32::NEG_INFINITY
+    let mut tiles: Vec<QueryTile> = (b0..b0 + block)
+        .step_by(FORWARD_BR)
+        .map(|r0| {
+            let rows = FORWARD_BR.min(b0 + block - r0);
+            let i0 = shape.q_offsets[s] + r0;
+            let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
+            QueryTile {
+                r0,
+                rows,
+                // Q^T is packed once for all key tiles.
+                q_t: PackedB::new(isa, head_rows(q, i0, rows, h, head, d).t()),
+                keys: visible.iter().copied().max().unwrap_or(0),
+                visible,
+                o_t: vec![0.0; dv * rows],
+                m: vec![f32::NEG_INFINITY; rows],
+                l: vec![0.0; rows],
             }
         })
         .collect();
-    (o, lse)
+    let keys = tiles.iter().map(|t| t.keys).max().unwrap_or(0);
+    let mut scores_t = vec![0.0f32; FORWARD_BC * FORWARD_BR];
+    let mut limits = vec![0.0f32; FORWARD_BR];
+    let mut p_t = PackedB::new(isa, MatRef::row_major(&[], 0, 0));
+    for j0 in (0..keys).step_by(FORWARD_BC) {
+        let keys_tile = packed.get(shape, s, head, j0);
+        // The packed tile holds all its keys; a causal tile may need only the first few of them.
+        let bc = keys_tile.keys.rows();
+        for t in tiles.iter_mut().filter(|t| t.keys > j0) {
+            let rows = t.rows;
+            let scores_t = &mut scores_t[..bc * rows];
+            let s_view = MatMut::row_major(scores_t, bc, rows);
+            sgemm_packed_ab(Accum::Replace, &keys_tile.keys, &t.q_t, s_view, Par::Seq);
+            for (limit, &n) in limits.iter_mut().zip(&t.visible) {
+                *limit = n.saturating_sub(j0).min(bc) as f32;
+            }
+            let masked = t.visible.iter().any(|&n| n < j0 + bc);
+            dispatch(
+                isa,
+                OnlineSoftmax {
+                    scores_t,
+                    rows,
+                    limits: masked.then_some(&limits[..rows]),
+                    scale: shape.scale,
+                    m: &mut t.m,
+                    l: &mut t.l,
+                    o_t: &mut t.o_t,
+                },
+            );
+            p_t.repack(isa, MatRef::row_major(scores_t, bc, rows));
+            let o_view = MatMut::row_major(&mut t.o_t, dv, rows);
+            sgemm_packed_ab(Accum::Add, &keys_tile.values_t, &p_t, o_view, Par::Seq);
+        }
+    }
+    for t in &mut tiles {
+        let norms: Vec<f32> = t.l.iter().map(|&l| if l > 0.0 { 1.0 / l } else { 0.0 }).collect();
+        for row in t.o_t.chunks_exact_mut(t.rows) {
+            row.iter_mut().zip(&norms).for_each(|(x, n)| *x *= n);
+        }
+        let lse: Vec<f32> =
+            t.m.iter()
+                .zip(&t.l)
+                .map(|(&m, &l)| if l > 0.0 { m + l.ln() } else { f32::NEG_INFINITY })
+                .collect();
+        emit(t.r0, t.rows, &t.o_t, &lse);
+    }
 }
 
-/// Online-softmax update of one `rows x bc` score tile, in place: scores become `exp(scale s - m_new)`
-/// (0 past each row's `cols` visible keys), `l` and the output rows are rescaled to the new max.
+/// Online-softmax update of one `bc x rows` transposed score tile (row `j` holds key `j`'s scores against
+/// every query), in place and vectorised across queries: scores become `exp(scale s - m_new)` (0 for keys
+/// at or past each query's limit), `l` and the columns of `O^T` are rescaled to the new max.
 struct OnlineSoftmax<'a> {
-    scores: &'a mut [f32],
-    bc: usize,
-    cols: &'a [usize],
+    scores_t: &'a mut [f32],
+    rows: usize,
+    /// Visible keys of this tile per query (as floats, for a vector compare); `None`: all are visible.
+    limits: Option<&'a [f32]>,
     scale: f32,
     m: &'a mut [f32],
     l: &'a mut [f32],
-    o: &'a mut [f32],
-    dv: usize,
+    o_t: &'a mut [f32],
 }
 
 impl SimdOp for OnlineSoftmax<'_> {
@@ -313,31 +362,42 @@ impl SimdOp for OnlineSoftmax<'_> {
 
     #[inline(always)]
     unsafe fn run<S: Simd>(self) {
-        let scale = S::splat(self.scale);
-        for (r, &n) in self.cols.iter().enumerate() {
-            let row = self.scores.as_mut_ptr().add(r * self.bc);
-            let mut max = S::splat(f32::NEG_INFINITY);
-            for j in (0..n).step_by(S::LANES) {
-                let x = S::load_n(row.add(j), S::LANES.min(n - j), f32::NEG_INFINITY);
-                max = S::max(max, S::mul(x, scale));
+        let (rows, scale) = (self.rows, S::splat(self.scale));
+        let keys = self.scores_t.len() / rows.max(1);
+        let neg_inf = S::splat(f32::NEG_INFINITY);
+        let tile = self.scores_t.as_mut_ptr();
+        for c in (0..rows).step_by(S::LANES) {
+            let lanes = S::LANES.min(rows - c);
+            let limit = self.limits.map(|limits| S::load_n(limits.as_ptr().add(c), lanes, 0.0));
+            // Scaled score of key j for these queries, -inf where the key is not visible.
+            let score = |j: usize| {
+                let x = S::mul(S::load_n(tile.add(j * rows + c), lanes, 0.0), scale);
+                match limit {
+                    Some(limit) => S::select(S::lt(S::splat(j as f32), limit), x, neg_inf),
+                    None => x,
+                }
+            };
+            let mut max = neg_inf;
+            for j in 0..keys {
+                max = S::max(max, score(j));
             }
-            let m_new = self.m[r].max(S::reduce_max(max));
-            // A row with nothing visible yet keeps m = -inf; subtract 0 then so exp gives 0, not NaN.
-            let base = if m_new == f32::NEG_INFINITY { 0.0 } else { m_new };
+            let m_old = S::load_n(self.m.as_ptr().add(c), lanes, f32::NEG_INFINITY);
+            let m_new = S::max(m_old, max);
+            // A query with nothing visible yet keeps m = -inf; subtract 0 then so exp gives 0, not NaN.
+            let base = S::select(S::lt(m_new, S::splat(f32::MIN)), S::splat(0.0), m_new);
             let mut sum = S::splat(0.0);
-            for j in (0..n).step_by(S::LANES) {
-                let lanes = S::LANES.min(n - j);
-                let x = S::load_n(row.add(j), lanes, f32::NEG_INFINITY);
-                let p = exp_v::<S>(S::sub(S::mul(x, scale), S::splat(base)));
-                S::store_n(row.add(j), lanes, p);
+            for j in 0..keys {
+                let p = exp_v::<S>(S::sub(score(j), base));
+                S::store_n(tile.add(j * rows + c), lanes, p);
                 sum = S::add(sum, p);
             }
-            std::slice::from_raw_parts_mut(row.add(n), self.bc - n).fill(0.0);
-            let correction = (self.m[r] - base).exp();
-            self.l[r] = self.l[r] * correction + S::reduce_add(sum);
-            self.m[r] = m_new;
-            if correction != 1.0 {
-                self.o[r * self.dv..][..self.dv].iter_mut().for_each(|x| *x *= correction);
+            let correction = exp_v::<S>(S::sub(m_old, base));
+            let l = S::load_n(self.l.as_ptr().add(c), lanes, 0.0);
+            S::store_n(self.l.as_mut_ptr().add(c), lanes, S::fma(l, correction, sum));
+            S::store_n(self.m.as_mut_ptr().add(c), lanes, m_new);
+            for o in self.o_t.chunks_exact_mut(rows) {
+                let o = o.as_mut_ptr().add(c);
+                S::store_n(o, lanes, S::mul(S::load_n(o, lanes, 0.0), correction));
             }
         }
     }
@@ -371,7 +431,7 @@ struct BackwardInputs<'a> {
     /// `D_i = rowsum(dO_i * O_i)`, `[Lq, H]`.
     delta: Vec<f32>,
     /// Per key tile: `K^T`, `V^T`, `K`.
-    packed: PackedTiles,
+    packed: PackedTiles<[PackedB; 3]>,
 }
 
 impl BackwardInputs<'_> {
@@ -391,9 +451,7 @@ impl BackwardInputs<'_> {
         let shape = self.shape;
         let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
         let i0 = shape.q_offsets[s] + r0;
-        let [keys_t, values_t, keys] = self.packed.get(shape, s, head, j0) else {
-            unreachable!("three operands packed")
-        };
+        let [keys_t, values_t, keys] = self.packed.get(shape, s, head, j0);
         let bc = keys_t.cols();
         p.resize(rows * bc, 0.0);
         ds.resize(rows * bc, 0.0);
@@ -472,7 +530,10 @@ pub fn attention_backward_with(
         .map(|(o, g)| o.iter().zip(g).map(|(a, b)| a * b).sum())
         .collect();
     let delta = if vd == 0 { vec![0.0; lse.len()] } else { delta };
-    let packed = PackedTiles::new(isa, shape, k, v, &[Operand::KeysT, Operand::ValuesT, Operand::Keys], par);
+    let packed = PackedTiles::new(shape, BC, par, |j, bc, head| {
+        let (keys, values) = (head_rows(k, j, bc, h, head, d), head_rows(v, j, bc, h, head, vd));
+        [PackedB::new(isa, keys.t()), PackedB::new(isa, values.t()), PackedB::new(isa, keys)]
+    });
     let inputs = BackwardInputs { isa, shape, q, lse, dout, delta, packed };
     let (dq_ptr, dk_ptr, dv_ptr) =
         (Shared(dq.as_mut_ptr()), Shared(dk.as_mut_ptr()), Shared(dv.as_mut_ptr()));

@@ -33,6 +33,14 @@ pub(crate) trait Simd: Copy {
     unsafe fn floor(a: Self::V) -> Self::V;
     /// `2^n` for integral `n` in `[-126, 127]`.
     unsafe fn pow2i(n: Self::V) -> Self::V;
+    /// `y 2^n` rounded once, for integral `n` in `[-150, 128]` and `1/2 <= |y| < 2`: two exact power-of-two
+    /// factors `2^h`, `2^(n-h)` that stay inside the normal exponent range (AVX-512 has it as one
+    /// instruction, `vscalefps`, with the same single rounding).
+    #[inline(always)]
+    unsafe fn mul_pow2(y: Self::V, n: Self::V) -> Self::V {
+        let h = Self::floor(Self::mul(n, Self::splat(0.5)));
+        Self::mul(Self::mul(y, Self::pow2i(h)), Self::pow2i(Self::sub(n, h)))
+    }
     unsafe fn lt(a: Self::V, b: Self::V) -> Self::M;
     /// Lanes of `a` where `mask`, else of `b`.
     unsafe fn select(mask: Self::M, a: Self::V, b: Self::V) -> Self::V;
@@ -380,6 +388,10 @@ impl Simd for Avx512 {
     unsafe fn pow2i(n: __m512) -> __m512 {
         let bits = _mm512_slli_epi32::<23>(_mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127)));
         _mm512_castsi512_ps(bits)
+    }
+    #[inline(always)]
+    unsafe fn mul_pow2(y: __m512, n: __m512) -> __m512 {
+        _mm512_scalef_ps(y, n)
     }
     #[inline(always)]
     unsafe fn lt(a: __m512, b: __m512) -> __mmask16 {

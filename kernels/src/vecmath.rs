@@ -38,9 +38,8 @@ pub(crate) unsafe fn exp_v<S: Simd>(x: S::V) -> S::V {
         p = S::fma(p, r, S::splat(c));
     }
     let y = S::add(S::fma(p, S::mul(r, r), r), S::splat(1.0));
-    // n in [-150, 128]: two factors 2^h and 2^(n-h) stay inside the normal exponent range.
-    let h = S::floor(S::mul(n, S::splat(0.5)));
-    S::mul(S::mul(y, S::pow2i(h)), S::pow2i(S::sub(n, h)))
+    // n in [-150, 128], y in [0.7, 1.42].
+    S::mul_pow2(y, n)
 }
 
 /// `2/sqrt(pi) * (-1)^k / (k! (2k+1))`, k = 0..=7: the Taylor series of erf in `x^2`.
