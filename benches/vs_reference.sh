@@ -10,7 +10,7 @@
 # torch comes from RIGEL_TORCH_PYTHON (an interpreter that imports torch, e.g. /work/pyenv-torch/bin/python)
 # when set, else from the numpy venv or python3 if either imports it; without torch the SDPA column is skipped.
 # Attention is timed in ROUNDS interleaved rounds too (Rigel, then torch), medians reported with the ratio.
-# Usage: [RIGEL_TORCH_PYTHON=...] benches/vs_reference.sh [ROUNDS]   (default 3)
+# Usage: [RIGEL_TORCH_PYTHON=...] [RIGEL_BIN=...] benches/vs_reference.sh [ROUNDS]   (default 3)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS="${1:-3}"
@@ -19,8 +19,9 @@ if [ ! -x "$VENV/bin/python" ]; then
     python3 -m venv "$VENV"
     "$VENV/bin/pip" install --quiet numpy threadpoolctl
 fi
-cargo build --release --quiet --bin rigel
-RIGEL=target/release/rigel
+# RIGEL_BIN=path times another rigel build instead (e.g. a baseline commit's), without building.
+RIGEL="${RIGEL_BIN:-target/release/rigel}"
+if [ -z "${RIGEL_BIN:-}" ]; then cargo build --release --quiet --bin rigel; fi
 PY="env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE $VENV/bin/python"
 
 # One numpy measurement: args n threads -> "wall-clock GFLOP/s  GFLOP per CPU-second" (medians of 7 after

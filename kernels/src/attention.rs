@@ -312,10 +312,13 @@ fn forward_block(
                 *limit = n.saturating_sub(j0).min(bc) as f32;
             }
             let masked = t.visible.iter().any(|&n| n < j0 + bc);
+            let (nr, probs_t) = p_t.packed_in_place(isa, bc, rows);
             dispatch(
                 isa,
                 OnlineSoftmax {
                     scores_t,
+                    probs_t,
+                    nr,
                     rows,
                     limits: masked.then_some(&limits[..rows]),
                     scale: shape.scale,
@@ -324,7 +327,6 @@ fn forward_block(
                     o_t: &mut t.o_t,
                 },
             );
-            p_t.repack(isa, MatRef::row_major(scores_t, bc, rows));
             let o_view = MatMut::row_major(&mut t.o_t, dv, rows);
             sgemm_packed_ab(Accum::Add, &keys_tile.values_t, &p_t, o_view, Par::Seq);
         }
@@ -344,10 +346,14 @@ fn forward_block(
 }
 
 /// Online-softmax update of one `bc x rows` transposed score tile (row `j` holds key `j`'s scores against
-/// every query), in place and vectorised across queries: scores become `exp(scale s - m_new)` (0 for keys
-/// at or past each query's limit), `l` and the columns of `O^T` are rescaled to the new max.
+/// every query), vectorised across queries: writes `P^T = exp(scale s - m_new)` (0 for keys at or past
+/// each query's limit) straight into the packed B layout of `O^T += V^T P^T` (panels `nr` wide), and
+/// rescales `l` and the columns of `O^T` to the new max.
 struct OnlineSoftmax<'a> {
-    scores_t: &'a mut [f32],
+    scores_t: &'a [f32],
+    probs_t: &'a mut [f32],
+    /// Panel width of `probs_t` (a multiple of the vector width).
+    nr: usize,
     rows: usize,
     /// Visible keys of this tile per query (as floats, for a vector compare); `None`: all are visible.
     limits: Option<&'a [f32]>,
@@ -365,32 +371,49 @@ impl SimdOp for OnlineSoftmax<'_> {
         let (rows, scale) = (self.rows, S::splat(self.scale));
         let keys = self.scores_t.len() / rows.max(1);
         let neg_inf = S::splat(f32::NEG_INFINITY);
-        let tile = self.scores_t.as_mut_ptr();
+        let (tile, nr) = (self.scores_t.as_ptr(), self.nr);
+        debug_assert!(nr.is_multiple_of(S::LANES) && self.probs_t.len() >= keys * rows.next_multiple_of(nr));
         for c in (0..rows).step_by(S::LANES) {
+            // This vector's lanes within its panel of P^T.
+            let probs = self.probs_t.as_mut_ptr().add(c / nr * nr * keys + c % nr);
             let lanes = S::LANES.min(rows - c);
             let limit = self.limits.map(|limits| S::load_n(limits.as_ptr().add(c), lanes, 0.0));
-            // Scaled score of key j for these queries, -inf where the key is not visible.
-            let score = |j: usize| {
-                let x = S::mul(S::load_n(tile.add(j * rows + c), lanes, 0.0), scale);
-                match limit {
-                    Some(limit) => S::select(S::lt(S::splat(j as f32), limit), x, neg_inf),
-                    None => x,
-                }
-            };
-            let mut max = neg_inf;
-            for j in 0..keys {
-                max = S::max(max, score(j));
+            // Two accumulators (even and odd keys) halve the dependency chains of the max and the sum.
+            let (mut max_even, mut max_odd) = (neg_inf, neg_inf);
+            for j in (0..keys.saturating_sub(1)).step_by(2) {
+                max_even =
+                    S::max(max_even, scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit));
+                let j = j + 1;
+                max_odd = S::max(max_odd, scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit));
+            }
+            if keys % 2 == 1 {
+                let j = keys - 1;
+                max_even =
+                    S::max(max_even, scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit));
             }
             let m_old = S::load_n(self.m.as_ptr().add(c), lanes, f32::NEG_INFINITY);
-            let m_new = S::max(m_old, max);
+            let m_new = S::max(m_old, S::max(max_even, max_odd));
             // A query with nothing visible yet keeps m = -inf; subtract 0 then so exp gives 0, not NaN.
             let base = S::select(S::lt(m_new, S::splat(f32::MIN)), S::splat(0.0), m_new);
-            let mut sum = S::splat(0.0);
-            for j in 0..keys {
-                let p = exp_v::<S>(S::sub(score(j), base));
-                S::store_n(tile.add(j * rows + c), lanes, p);
-                sum = S::add(sum, p);
+            // exp(score - base) of key j, stored into P^T and returned for the sum.
+            macro_rules! prob {
+                ($j:expr) => {{
+                    let j = $j;
+                    let x = scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit);
+                    let p = exp_v::<S>(S::sub(x, base));
+                    S::store_n(probs.add(j * nr), lanes, p);
+                    p
+                }};
             }
+            let (mut sum_even, mut sum_odd) = (S::splat(0.0), S::splat(0.0));
+            for j in (0..keys.saturating_sub(1)).step_by(2) {
+                sum_even = S::add(sum_even, prob!(j));
+                sum_odd = S::add(sum_odd, prob!(j + 1));
+            }
+            if keys % 2 == 1 {
+                sum_even = S::add(sum_even, prob!(keys - 1));
+            }
+            let sum = S::add(sum_even, sum_odd);
             let correction = exp_v::<S>(S::sub(m_old, base));
             let l = S::load_n(self.l.as_ptr().add(c), lanes, 0.0);
             S::store_n(self.l.as_mut_ptr().add(c), lanes, S::fma(l, correction, sum));
@@ -400,6 +423,24 @@ impl SimdOp for OnlineSoftmax<'_> {
                 S::store_n(o, lanes, S::mul(S::load_n(o, lanes, 0.0), correction));
             }
         }
+    }
+}
+
+/// `scale` times the scores at `ptr` (key `j`, `lanes` queries), -inf where `j` is not below `limit`.
+/// A function rather than a closure: closures do not inherit the caller's target features, and one that
+/// is not inlined would run its vector code without them.
+#[inline(always)]
+unsafe fn scaled_score<S: Simd>(
+    ptr: *const f32,
+    lanes: usize,
+    j: usize,
+    scale: S::V,
+    limit: Option<S::V>,
+) -> S::V {
+    let x = S::mul(S::load_n(ptr, lanes, 0.0), scale);
+    match limit {
+        Some(limit) => S::select(S::lt(S::splat(j as f32), limit), x, S::splat(f32::NEG_INFINITY)),
+        None => x,
     }
 }
 

@@ -155,6 +155,23 @@ impl PackedB {
         (self.isa, self.rows, self.cols) = (isa, b.rows, b.cols);
     }
 
+    /// Shapes this buffer as a `rows x cols` operand for `isa` without packing anything and returns its
+    /// panel width `nr` and data: the caller writes element `(i, j)` at
+    /// `(j / nr) * nr * rows + i * nr + j % nr` (one depth block, hence `rows <= KC`, `cols <= NC`).
+    /// Producers such as attention's softmax write their result straight into packed form with it. New
+    /// floats are zero; the others keep their values (any finite padding only feeds unstored lanes).
+    pub(crate) fn packed_in_place(&mut self, isa: Isa, rows: usize, cols: usize) -> (usize, &mut [f32]) {
+        let (nr, kc, nc) = match isa {
+            Isa::Scalar => driver::blocking::<scalar::ScalarKernel>(),
+            Isa::Avx2 => driver::blocking::<avx2::Avx2Kernel>(),
+            Isa::Avx512 => driver::blocking::<avx512::Avx512Kernel>(),
+        };
+        assert!(rows <= kc && cols <= nc, "gemm: in-place packing spans one block only");
+        (self.isa, self.rows, self.cols) = (isa, rows, cols);
+        self.data.resize(cols.next_multiple_of(nr) * rows, 0.0);
+        (nr, &mut self.data)
+    }
+
     pub fn rows(&self) -> usize {
         self.rows
     }
