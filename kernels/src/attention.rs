@@ -297,7 +297,7 @@ fn forward_block(
         .collect();
     let keys = tiles.iter().map(|t| t.keys).max().unwrap_or(0);
     let mut scores_t = vec![0.0f32; FORWARD_BC * FORWARD_BR];
-    let mut limits = vec![0.0f32; FORWARD_BR];
+    let mut limits = [0.0f32; FORWARD_BR];
     let mut p_t = PackedB::new(isa, MatRef::row_major(&[], 0, 0));
     for j0 in (0..keys).step_by(FORWARD_BC) {
         let keys_tile = packed.get(shape, s, head, j0);
