@@ -3,7 +3,8 @@
 //!
 //! Algorithms (the tests measure the bounds stated here over dense sweeps of the input range):
 //! - `exp`: Cephes-style range reduction `x = n ln2 + r`, `|r| <= ln2 / 2`, degree-7 polynomial, then
-//!   `2^n` applied as two exact power-of-two factors so results from 2^-149 to f32::MAX come out right.
+//!   `2^n` applied with one rounding (`Simd::mul_pow2`: `vscalefps` on AVX-512, two exact power-of-two
+//!   factors elsewhere, same bits) so results from 2^-149 to f32::MAX come out right.
 //!   Relative error <= 2 ulp (2.4e-7) where the result is normal; results underflow to 0 below about
 //!   -103.97 and overflow to inf above 88.72, like the exact values.
 //! - `erf`: Taylor series to `x^15` for `|x| < 0.8` (relative error <= 3 ulp there), Abramowitz-Stegun
