@@ -137,22 +137,14 @@ pub struct PackedB {
 impl PackedB {
     /// Packs `b` for `isa`'s micro-kernel.
     pub fn new(isa: Isa, b: MatRef) -> PackedB {
-        let mut packed = PackedB { isa, rows: 0, cols: 0, data: Vec::new() };
-        packed.repack(isa, b);
-        packed
-    }
-
-    /// Packs `b` for `isa` into this buffer, reusing its allocation (attention repacks a probability
-    /// tile per key tile).
-    pub fn repack(&mut self, isa: Isa, b: MatRef) {
         b.check_bounds();
         assert!(isa.is_supported(), "gemm: {} is not supported on this CPU", isa.name());
-        match isa {
-            Isa::Scalar => driver::pack_b_all::<scalar::ScalarKernel>(b, &mut self.data),
-            Isa::Avx2 => driver::pack_b_all::<avx2::Avx2Kernel>(b, &mut self.data),
-            Isa::Avx512 => driver::pack_b_all::<avx512::Avx512Kernel>(b, &mut self.data),
-        }
-        (self.isa, self.rows, self.cols) = (isa, b.rows, b.cols);
+        let data = match isa {
+            Isa::Scalar => driver::pack_b_all::<scalar::ScalarKernel>(b),
+            Isa::Avx2 => driver::pack_b_all::<avx2::Avx2Kernel>(b),
+            Isa::Avx512 => driver::pack_b_all::<avx512::Avx512Kernel>(b),
+        };
+        PackedB { isa, rows: b.rows, cols: b.cols, data }
     }
 
     /// Shapes this buffer as a `rows x cols` operand for `isa` without packing anything and returns its

@@ -135,12 +135,10 @@ pub(crate) enum BSource<'a> {
     Packed(&'a [f32]),
 }
 
-/// Packs all of `b` into `packed` (replacing its contents) in the order [`gemm`] consumes it: (jc, pc)
-/// blocks, each its NR panels.
-pub(crate) fn pack_b_all<K: MicroKernel>(b: MatRef, packed: &mut Vec<f32>) {
+/// Packs all of `b` in the order [`gemm`] consumes it: (jc, pc) blocks, each its NR panels.
+pub(crate) fn pack_b_all<K: MicroKernel>(b: MatRef) -> Vec<f32> {
     let (k, n) = (b.rows, b.cols);
-    packed.clear();
-    packed.reserve(k * n.next_multiple_of(K::NR));
+    let mut packed = Vec::with_capacity(k * n.next_multiple_of(K::NR));
     for jc in (0..n).step_by(K::NC) {
         let b_panels = K::NC.min(n - jc).div_ceil(K::NR);
         for pc in (0..k).step_by(K::KC) {
@@ -152,6 +150,7 @@ pub(crate) fn pack_b_all<K: MicroKernel>(b: MatRef, packed: &mut Vec<f32>) {
             }
         }
     }
+    packed
 }
 
 /// `C = A B` or `C += A B` with kernel `K`. Dimensions and bounds are checked by the caller.
