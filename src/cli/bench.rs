@@ -38,6 +38,18 @@ struct Prepared {
     run: Box<dyn FnMut()>,
     /// Further report fields (voxel counts, comparisons), in order.
     extra: Vec<(&'static str, serde_json::Value)>,
+    /// Further runs timed in the same rounds as `run`.
+    companions: Vec<Companion>,
+}
+
+/// A run timed in the same rounds as a benchmark's main one, so their ratio is not skewed by load that
+/// changes between measurements (a backward pass, a kernel-map build, the plain-SGEMM yardstick named
+/// `sgemm`). Reported as `{name}_ms` and, when it does arithmetic, `{name}_gflops` and
+/// `{name}_ratio_to_sgemm`.
+struct Companion {
+    name: &'static str,
+    flops: f64,
+    run: Box<dyn FnMut()>,
 }
 
 /// One entry of the registry.
@@ -102,6 +114,7 @@ fn prepare_gemm(size: &str) -> Result<Prepared, String> {
             sgemm(Accum::Replace, a, b, MatMut::row_major(&mut c, m, n), Par::Rayon)
         }),
         extra: vec![],
+        companions: vec![],
     })
 }
 
@@ -156,6 +169,7 @@ fn prepare_attention_forward(size: &str) -> Result<Prepared, String> {
             attention_forward(&data.shape(), &data.q, &data.k, &data.v, &mut out, &mut lse, Par::Rayon)
         }),
         extra: vec![],
+        companions: vec![],
     })
 }
 
@@ -188,6 +202,7 @@ fn prepare_attention_backward(size: &str) -> Result<Prepared, String> {
             )
         }),
         extra: vec![],
+        companions: vec![],
     })
 }
 
@@ -208,6 +223,7 @@ fn prepare_gathered(size: &str) -> Result<Prepared, String> {
         flops: 2.0 * (rows * c * c) as f64,
         run: Box::new(move || gathered_gemm(&x, c, &w, c, &pairs, &mut y, Par::Rayon)),
         extra: vec![],
+        companions: vec![sgemm_companion(rows, c, c)],
     })
 }
 
@@ -280,6 +296,7 @@ fn prepare_flexicubes(size: &str) -> Result<Prepared, String> {
         flops: 40.0 * mesh.l_dev.numel() as f64,
         run: Box::new(move || drop(extract())),
         extra,
+        companions: vec![],
     })
 }
 
@@ -300,24 +317,26 @@ fn rigged_data() -> std::path::PathBuf {
 /// The asset sparse-conv uses when the size names none.
 const DEFAULT_SPARSE_ASSET: &str = "0ad/skeletal__animal_lion";
 
-/// Median GFLOP/s of a plain `m x k` by `k x n` SGEMM (the yardstick of the convolution benchmarks).
-fn sgemm_gflops(m: usize, n: usize, k: usize) -> f64 {
+/// The plain `m x k` by `k x n` SGEMM yardstick of the convolution benchmarks (as a companion run).
+fn sgemm_companion(m: usize, n: usize, k: usize) -> Companion {
     let (a, b, mut c) = (inputs(m * k, 11), inputs(k * n, 12), vec![0.0f32; m * n]);
-    let mut plain = Prepared {
-        shape: String::new(),
+    Companion {
+        name: "sgemm",
         flops: 2.0 * (m * n * k) as f64,
         run: Box::new(move || {
             let (a, b) = (MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n));
             sgemm(Accum::Replace, a, b, MatMut::row_major(&mut c, m, n), Par::Rayon)
         }),
-        extra: vec![],
-    };
-    plain.flops / measure(&mut plain, 5).wall.as_secs_f64() / 1e9
+    }
 }
 
-/// Submanifold k = 3 convolution, C -> C, on a rigged asset's 64^3 surface voxels; reports the voxel
-/// and pair counts, the kernel-map build time and the ratio to a plain SGEMM of the per-tap shape.
+/// Submanifold k = 3 convolution, C -> C, on a rigged asset's 64^3 surface voxels: the forward pass,
+/// timed in the same rounds as the kernel-map build, the two backward products (`backward_input`: dX,
+/// `backward_weight`: dW, each as many flops as the forward) and a plain SGEMM of the same total flops
+/// (`pairs x C x C`, every neighbour pair one dense row); reports the voxel and pair counts.
 fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
+    use rigel::sparse::conv::{input_grad, weight_grad};
+    use rigel::sparse::KernelMap;
     let (asset_id, channels) = match size.rsplit_once(':') {
         Some((id, c)) => (id, c),
         None => (DEFAULT_SPARSE_ASSET, size),
@@ -330,33 +349,48 @@ fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
         .map_err(|e| format!("{asset_id}: {e}"))?;
     let coords: Vec<[i32; 4]> = voxels.iter().map(|v| [0, v[0] as i32, v[1] as i32, v[2] as i32]).collect();
     let n = coords.len();
-    let feats = rigel::tensor::Tensor::from_vec(inputs(n * c, 13), &[n, c]).map_err(|e| e.to_string())?;
+    let (xv, wv, gv) = (inputs(n * c, 13), inputs(27 * c * c, 14), inputs(n * c, 15));
+    let feats = rigel::tensor::Tensor::from_vec(xv.clone(), &[n, c]).map_err(|e| e.to_string())?;
     let weight =
-        rigel::tensor::Tensor::from_vec(inputs(27 * c * c, 14), &[27, c, c]).map_err(|e| e.to_string())?;
+        rigel::tensor::Tensor::from_vec(wv.clone(), &[27, c, c]).map_err(|e| e.to_string())?;
     let x = rigel::sparse::SparseTensor::new(coords, feats, 1).map_err(|e| e.to_string())?;
-    let build_start = Instant::now();
-    let map = rigel::sparse::KernelMap::build(x.coord_set(), 3).map_err(|e| e.to_string())?;
-    let build_ms = build_start.elapsed().as_secs_f64() * 1e3;
+    let map = x.coord_set().kernel_map(3).map_err(|e| e.to_string())?;
     let pairs = map.total_pairs(n);
-    let mut prepared = Prepared {
+    let flops = 2.0 * (pairs * c * c) as f64;
+    let set = x.coord_set().clone();
+    let build = Companion {
+        name: "kernel_map_build",
+        flops: 0.0,
+        run: Box::new(move || drop(KernelMap::build(&set, 3).expect("kernel 3 is valid"))),
+    };
+    let dx_map = map.clone();
+    let backward_input = Companion {
+        name: "backward_input",
+        flops,
+        run: Box::new(move || drop(input_grad(&dx_map, &wv, c, c, &gv))),
+    };
+    let gv = inputs(n * c, 15);
+    let backward_weight = Companion {
+        name: "backward_weight",
+        flops,
+        run: Box::new(move || drop(weight_grad(&map, &xv, c, &gv, c))),
+    };
+    Ok(Prepared {
         shape: format!("{asset_id}@64^3:N{n}:C{c}->{c}:k3"),
-        flops: 2.0 * (pairs * c * c) as f64,
+        flops,
         run: Box::new(move || {
             rigel::sparse::submanifold_conv(&x, &weight, None).expect("benchmark shapes are valid");
         }),
-        extra: vec![],
-    };
-    prepared.extra = vec![
-        ("voxels", n.into()),
-        ("pairs", pairs.into()),
-        ("kernel_map_build_ms", build_ms.into()),
-        ("sgemm_gflops", sgemm_gflops(n, c, c).into()),
-    ];
-    Ok(prepared)
+        extra: vec![("voxels", n.into()), ("pairs", pairs.into())],
+        companions: vec![build, backward_input, backward_weight, sgemm_companion(pairs, c, c)],
+    })
 }
 
-/// Dense kernel-3 padding-1 convolution of a `R^3 x C` channels-last grid, C -> C.
+/// Dense kernel-3 padding-1 convolution of a `R^3 x C` channels-last grid, C -> C: the forward pass,
+/// timed in the same rounds as a forward + backward step (`train_step`, dX and dW: three times the
+/// flops) and a plain SGEMM of the same flops (`27 R^3 x C x C`).
 fn prepare_conv3d(size: &str) -> Result<Prepared, String> {
+    use rigel::sparse::dense::conv3d;
     let d = dims(size, |d| match d {
         [r] => Some(vec![*r, 32]),
         [r, c] => Some(vec![*r, *c]),
@@ -367,16 +401,23 @@ fn prepare_conv3d(size: &str) -> Result<Prepared, String> {
         .map_err(|e| e.to_string())?;
     let weight =
         rigel::tensor::Tensor::from_vec(inputs(27 * c * c, 16), &[27, c, c]).map_err(|e| e.to_string())?;
-    let mut prepared = Prepared {
-        shape: format!("{r}^3:C{c}->{c}:k3"),
-        flops: 2.0 * (27 * r * r * r * c * c) as f64,
+    let flops = 2.0 * (27 * r * r * r * c * c) as f64;
+    let (x_leaf, w_leaf) = (x.requires_grad(), weight.requires_grad());
+    let train_step = Companion {
+        name: "train_step",
+        flops: 3.0 * flops,
         run: Box::new(move || {
-            rigel::sparse::dense::conv3d(&x, &weight, None).expect("benchmark shapes are valid");
+            let y = conv3d(&x_leaf, &w_leaf, None).expect("benchmark shapes are valid");
+            y.sum_all().backward().expect("a scalar loss");
         }),
-        extra: vec![],
     };
-    prepared.extra = vec![("sgemm_gflops", sgemm_gflops(r * r * r, c, c).into())];
-    Ok(prepared)
+    Ok(Prepared {
+        shape: format!("{r}^3:C{c}->{c}:k3"),
+        flops,
+        run: Box::new(move || drop(conv3d(&x, &weight, None).expect("benchmark shapes are valid"))),
+        extra: vec![],
+        companions: vec![train_step, sgemm_companion(27 * r * r * r, c, c)],
+    })
 }
 
 /// CPU time consumed so far by all threads of this process (Linux `/proc`), `None` elsewhere. On a shared
@@ -390,20 +431,29 @@ fn process_cpu_time() -> Option<Duration> {
     Some(Duration::from_nanos(total))
 }
 
-/// Median wall time and median CPU time of the timed runs.
+/// Median wall time and median CPU time of the timed runs, and the median wall time of each companion.
 struct Timing {
     wall: Duration,
     cpu: Option<Duration>,
+    companions: Vec<Duration>,
 }
 
-/// Runs `prepared` until warm (at least one run and 0.2 s), then `repeats` timed runs.
+fn median(mut v: Vec<Duration>) -> Option<Duration> {
+    v.sort();
+    v.get(v.len() / 2).copied()
+}
+
+/// Runs `prepared` until warm (at least one run and 0.2 s), then `repeats` timed rounds of the main run
+/// followed by each companion.
 fn measure(prepared: &mut Prepared, repeats: usize) -> Timing {
     let warm_start = Instant::now();
     while {
         (prepared.run)();
+        prepared.companions.iter_mut().for_each(|c| (c.run)());
         warm_start.elapsed() < Duration::from_millis(200)
     } {}
     let (mut walls, mut cpus) = (Vec::new(), Vec::new());
+    let mut companion_walls = vec![Vec::new(); prepared.companions.len()];
     for _ in 0..repeats.max(1) {
         let (start, cpu_start) = (Instant::now(), process_cpu_time());
         (prepared.run)();
@@ -411,15 +461,40 @@ fn measure(prepared: &mut Prepared, repeats: usize) -> Timing {
         if let (Some(before), Some(after)) = (cpu_start, process_cpu_time()) {
             cpus.push(after.saturating_sub(before));
         }
+        for (companion, times) in prepared.companions.iter_mut().zip(&mut companion_walls) {
+            let start = Instant::now();
+            (companion.run)();
+            times.push(start.elapsed());
+        }
     }
-    let median = |mut v: Vec<Duration>| {
-        v.sort();
-        v.get(v.len() / 2).copied()
-    };
     let complete = cpus.len() == walls.len();
     // Runs shorter than the scheduler's accounting granularity can read as zero CPU time: no figure then.
     let cpu = median(cpus).filter(|c| complete && !c.is_zero());
-    Timing { wall: median(walls).expect("at least one run"), cpu }
+    let companions = companion_walls.into_iter().map(|t| median(t).expect("at least one run")).collect();
+    Timing { wall: median(walls).expect("at least one run"), cpu, companions }
+}
+
+/// Report fields of the companion runs: times, rates, and rates relative to the `sgemm` companion (whose
+/// rate also becomes the main run's `sgemm_gflops`).
+fn companion_fields(prepared: &Prepared, timing: &Timing) -> Vec<(String, serde_json::Value)> {
+    let rates: Vec<f64> =
+        prepared.companions.iter().zip(&timing.companions).map(|(c, t)| c.flops / t.as_secs_f64() / 1e9).collect();
+    let sgemm = prepared.companions.iter().position(|c| c.name == "sgemm").map(|i| rates[i]);
+    let mut fields = Vec::new();
+    for ((companion, time), rate) in prepared.companions.iter().zip(&timing.companions).zip(&rates) {
+        if companion.name == "sgemm" {
+            fields.push(("sgemm_gflops".to_string(), (*rate).into()));
+            continue;
+        }
+        fields.push((format!("{}_ms", companion.name), (time.as_secs_f64() * 1e3).into()));
+        if companion.flops > 0.0 {
+            fields.push((format!("{}_gflops", companion.name), (*rate).into()));
+            if let Some(sgemm) = sgemm {
+                fields.push((format!("{}_ratio_to_sgemm", companion.name), (rate / sgemm).into()));
+            }
+        }
+    }
+    fields
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -444,10 +519,12 @@ pub fn run(args: Args) -> CliResult {
         let gflops = p.flops / timing.wall.as_secs_f64() / 1e9;
         // Throughput per busy thread from CPU time: what the kernel achieves while it holds a core.
         let gflops_per_cpu_s = timing.cpu.map(|cpu| p.flops / cpu.as_secs_f64() / 1e9);
+        let mut extra: Vec<(String, serde_json::Value)> =
+            p.extra.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
+        extra.extend(companion_fields(&p, &timing));
         // A benchmark that measured a plain-SGEMM yardstick also reports its own speed relative to it.
-        if let Some(sgemm) = p.extra.iter().find(|(k, _)| *k == "sgemm_gflops").and_then(|(_, v)| v.as_f64())
-        {
-            p.extra.push(("ratio_to_sgemm", (gflops / sgemm).into()));
+        if let Some(sgemm) = extra.iter().find(|(k, _)| k == "sgemm_gflops").and_then(|(_, v)| v.as_f64()) {
+            extra.push(("ratio_to_sgemm".to_string(), (gflops / sgemm).into()));
         }
         if args.json {
             let mut report = serde_json::json!({
@@ -460,12 +537,12 @@ pub fn run(args: Args) -> CliResult {
                 "gflops_per_cpu_s": gflops_per_cpu_s,
                 "isa": isa,
             });
-            for (key, value) in &p.extra {
-                report[*key] = value.clone();
+            for (key, value) in &extra {
+                report[key.as_str()] = value.clone();
             }
             println!("{report}");
         } else {
-            let extra: Vec<String> = p.extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            let extra: Vec<String> = extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
             let per_core = gflops_per_cpu_s.map_or(String::new(), |g| format!(" ({g:.1} per CPU-second)"));
             println!(
                 "  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s{per_core}  {}",

@@ -13,7 +13,7 @@
 use std::sync::Arc;
 
 use rayon::prelude::*;
-use rigel_kernels::gathered::gathered_gemm;
+use rigel_kernels::gathered::{gathered_conv, Tap};
 use rigel_kernels::gemm::{sgemm, Accum, MatMut, MatRef};
 use rigel_kernels::Par;
 
@@ -58,17 +58,8 @@ pub fn submanifold_conv(x: &SparseTensor, weight: &Tensor, bias: Option<&Tensor>
     let xv = x.feats().values();
     let wv = weight.values();
     let mut y = vec![0.0f32; n * c_out];
-    let centre = map.centre();
-    sgemm(
-        Accum::Replace,
-        MatRef::row_major(&xv, n, c_in),
-        MatRef::row_major(tap(&wv, centre, c_in, c_out), c_in, c_out),
-        MatMut::row_major(&mut y, n, c_out),
-        Par::Rayon,
-    );
-    for o in (0..map.taps()).filter(|&o| o != centre) {
-        gathered_gemm(&xv, c_in, tap(&wv, o, c_in, c_out), c_out, map.pairs(o), &mut y, Par::Rayon);
-    }
+    let taps = conv_taps(&map, &wv, c_in, c_out, false);
+    gathered_conv(&xv, c_in, &taps, c_out, &mut y, Par::Rayon);
     if let Some(b) = bias {
         let bv = b.values();
         y.chunks_exact_mut(c_out).for_each(|row| row.iter_mut().zip(bv.iter()).for_each(|(v, b)| *v += b));
@@ -84,6 +75,72 @@ fn tap(w: &[f32], o: usize, c_in: usize, c_out: usize) -> &[f32] {
     &w[o * c_in * c_out..][..c_in * c_out]
 }
 
+/// The layer's taps for [`gathered_conv`]: the centre (identity pairing) first, then every other offset
+/// in map order. `transposed`: the input-gradient taps, `W_oᵀ` (a strided view, no copy) over the map's
+/// transposed pairs.
+fn conv_taps<'a>(map: &'a KernelMap, w: &'a [f32], c_in: usize, c_out: usize, transposed: bool) -> Vec<Tap<'a>> {
+    let centre = map.centre();
+    std::iter::once(centre)
+        .chain((0..map.taps()).filter(|&o| o != centre))
+        .map(|o| {
+            let weight = MatRef::row_major(tap(w, o, c_in, c_out), c_in, c_out);
+            let (weight, pairs) =
+                if transposed { (weight.t(), map.transposed_pairs(o)) } else { (weight, map.pairs(o)) };
+            Tap { weight, pairs: (o != centre).then_some(pairs) }
+        })
+        .collect()
+}
+
+/// `dX [N, C_in] = Σ_o scatter(gather(dY) W_oᵀ)` for weight `w: [k^3, C_in, C_out]` and output gradient
+/// `grad: [N, C_out]` (the backward of [`submanifold_conv`] with respect to its features).
+pub fn input_grad(map: &KernelMap, w: &[f32], c_in: usize, c_out: usize, grad: &[f32]) -> Vec<f32> {
+    let mut dx = vec![0.0f32; grad.len() / c_out * c_in];
+    let taps = conv_taps(map, w, c_in, c_out, true);
+    gathered_conv(grad, c_out, &taps, c_in, &mut dx, Par::Rayon);
+    dx
+}
+
+/// `dW_o [C_in, C_out] = gather(X)ᵀ gather(dY)` over offset `o`'s pairs, for features `x: [N, C_in]` and
+/// output gradient `grad: [N, C_out]`; returns `[k^3, C_in, C_out]` (the weight backward of
+/// [`submanifold_conv`]). Offsets run in parallel, each summing its pair chunks in order.
+pub fn weight_grad(map: &KernelMap, x: &[f32], c_in: usize, grad: &[f32], c_out: usize) -> Vec<f32> {
+    let (n, centre) = (x.len() / c_in, map.centre());
+    let per_tap: Vec<Vec<f32>> = (0..map.taps())
+        .into_par_iter()
+        .map(|o| {
+            let mut dw = vec![0.0f32; c_in * c_out];
+            if o == centre {
+                sgemm(
+                    Accum::Replace,
+                    MatRef::row_major(x, n, c_in).t(),
+                    MatRef::row_major(grad, n, c_out),
+                    MatMut::row_major(&mut dw, c_in, c_out),
+                    Par::Seq,
+                );
+                return dw;
+            }
+            let (mut xs, mut gs) = (Vec::new(), Vec::new());
+            for chunk in map.pairs(o).chunks(WEIGHT_GRAD_CHUNK) {
+                xs.clear();
+                gs.clear();
+                for &(i, out) in chunk {
+                    xs.extend_from_slice(&x[i as usize * c_in..][..c_in]);
+                    gs.extend_from_slice(&grad[out as usize * c_out..][..c_out]);
+                }
+                sgemm(
+                    Accum::Add,
+                    MatRef::row_major(&xs, chunk.len(), c_in).t(),
+                    MatRef::row_major(&gs, chunk.len(), c_out),
+                    MatMut::row_major(&mut dw, c_in, c_out),
+                    Par::Seq,
+                );
+            }
+            dw
+        })
+        .collect();
+    per_tap.concat()
+}
+
 struct SubmConvBackward {
     map: Arc<KernelMap>,
 }
@@ -93,78 +150,21 @@ impl CustomBackward for SubmConvBackward {
         let (x, weight) = (&inputs[0], &inputs[1]);
         let (n, c_in, c_out) = (x.shape()[0], weight.shape()[1], weight.shape()[2]);
         let map = &self.map;
-        let centre = map.centre();
         let (xv, wv, gv) = (x.values(), weight.values(), grad.values());
         let mut grads = Vec::with_capacity(inputs.len());
 
         grads.push(x.tracks_grad().then(|| {
-            let mut dx = vec![0.0f32; n * c_in];
-            let w_c = MatRef::row_major(tap(&wv, centre, c_in, c_out), c_in, c_out).t();
-            sgemm(
-                Accum::Replace,
-                MatRef::row_major(&gv, n, c_out),
-                w_c,
-                MatMut::row_major(&mut dx, n, c_in),
-                Par::Rayon,
-            );
-            let mut w_t = vec![0.0f32; c_out * c_in];
-            for o in (0..map.taps()).filter(|&o| o != centre) {
-                transpose_into(tap(&wv, o, c_in, c_out), c_in, c_out, &mut w_t);
-                gathered_gemm(&gv, c_out, &w_t, c_in, map.transposed_pairs(o), &mut dx, Par::Rayon);
-            }
+            let dx = input_grad(map, &wv, c_in, c_out, &gv);
             Tensor::from_vec(dx, &[n, c_in]).expect("dx has the input's shape")
         }));
-
         grads.push(weight.tracks_grad().then(|| {
-            let per_tap: Vec<Vec<f32>> = (0..map.taps())
-                .into_par_iter()
-                .map(|o| {
-                    let mut dw = vec![0.0f32; c_in * c_out];
-                    if o == centre {
-                        sgemm(
-                            Accum::Replace,
-                            MatRef::row_major(&xv, n, c_in).t(),
-                            MatRef::row_major(&gv, n, c_out),
-                            MatMut::row_major(&mut dw, c_in, c_out),
-                            Par::Seq,
-                        );
-                        return dw;
-                    }
-                    let (mut xs, mut gs) = (Vec::new(), Vec::new());
-                    for chunk in map.pairs(o).chunks(WEIGHT_GRAD_CHUNK) {
-                        xs.clear();
-                        gs.clear();
-                        for &(i, out) in chunk {
-                            xs.extend_from_slice(&xv[i as usize * c_in..][..c_in]);
-                            gs.extend_from_slice(&gv[out as usize * c_out..][..c_out]);
-                        }
-                        sgemm(
-                            Accum::Add,
-                            MatRef::row_major(&xs, chunk.len(), c_in).t(),
-                            MatRef::row_major(&gs, chunk.len(), c_out),
-                            MatMut::row_major(&mut dw, c_in, c_out),
-                            Par::Seq,
-                        );
-                    }
-                    dw
-                })
-                .collect();
-            Tensor::from_vec(per_tap.concat(), weight.shape()).expect("dW has the weight's shape")
+            let dw = weight_grad(map, &xv, c_in, &gv, c_out);
+            Tensor::from_vec(dw, weight.shape()).expect("dW has the weight's shape")
         }));
-
         if let Some(bias) = inputs.get(2) {
             grads.push(bias.tracks_grad().then(|| bias_grad(&gv, c_out)));
         }
         Ok(grads)
-    }
-}
-
-/// `dst [cols, rows] = src [rows, cols]ᵀ`, row-major.
-fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-    for r in 0..rows {
-        for c in 0..cols {
-            dst[c * rows + r] = src[r * cols + c];
-        }
     }
 }
 
