@@ -168,7 +168,11 @@ fn check(x: &[f32], c_in: usize, taps: &[Tap], c_out: usize, y: &[f32]) {
     );
     let (n_in, n_out) = (x.len() / c_in, y.len() / c_out);
     for tap in taps {
-        assert_eq!((tap.weight.rows, tap.weight.cols), (c_in, c_out), "gathered gemm: weight is not c_in x c_out");
+        assert_eq!(
+            (tap.weight.rows, tap.weight.cols),
+            (c_in, c_out),
+            "gathered gemm: weight is not c_in x c_out"
+        );
         tap.weight.check_bounds();
         match tap.pairs {
             Some(pairs) => assert!(

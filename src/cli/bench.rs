@@ -351,8 +351,7 @@ fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
     let n = coords.len();
     let (xv, wv, gv) = (inputs(n * c, 13), inputs(27 * c * c, 14), inputs(n * c, 15));
     let feats = rigel::tensor::Tensor::from_vec(xv.clone(), &[n, c]).map_err(|e| e.to_string())?;
-    let weight =
-        rigel::tensor::Tensor::from_vec(wv.clone(), &[27, c, c]).map_err(|e| e.to_string())?;
+    let weight = rigel::tensor::Tensor::from_vec(wv.clone(), &[27, c, c]).map_err(|e| e.to_string())?;
     let x = rigel::sparse::SparseTensor::new(coords, feats, 1).map_err(|e| e.to_string())?;
     let map = x.coord_set().kernel_map(3).map_err(|e| e.to_string())?;
     let pairs = map.total_pairs(n);
@@ -477,8 +476,12 @@ fn measure(prepared: &mut Prepared, repeats: usize) -> Timing {
 /// Report fields of the companion runs: times, rates, and rates relative to the `sgemm` companion (whose
 /// rate also becomes the main run's `sgemm_gflops`).
 fn companion_fields(prepared: &Prepared, timing: &Timing) -> Vec<(String, serde_json::Value)> {
-    let rates: Vec<f64> =
-        prepared.companions.iter().zip(&timing.companions).map(|(c, t)| c.flops / t.as_secs_f64() / 1e9).collect();
+    let rates: Vec<f64> = prepared
+        .companions
+        .iter()
+        .zip(&timing.companions)
+        .map(|(c, t)| c.flops / t.as_secs_f64() / 1e9)
+        .collect();
     let sgemm = prepared.companions.iter().position(|c| c.name == "sgemm").map(|i| rates[i]);
     let mut fields = Vec::new();
     for ((companion, time), rate) in prepared.companions.iter().zip(&timing.companions).zip(&rates) {

@@ -78,7 +78,13 @@ fn tap(w: &[f32], o: usize, c_in: usize, c_out: usize) -> &[f32] {
 /// The layer's taps for [`gathered_conv`]: the centre (identity pairing) first, then every other offset
 /// in map order. `transposed`: the input-gradient taps, `W_oᵀ` (a strided view, no copy) over the map's
 /// transposed pairs.
-fn conv_taps<'a>(map: &'a KernelMap, w: &'a [f32], c_in: usize, c_out: usize, transposed: bool) -> Vec<Tap<'a>> {
+fn conv_taps<'a>(
+    map: &'a KernelMap,
+    w: &'a [f32],
+    c_in: usize,
+    c_out: usize,
+    transposed: bool,
+) -> Vec<Tap<'a>> {
     let centre = map.centre();
     std::iter::once(centre)
         .chain((0..map.taps()).filter(|&o| o != centre))

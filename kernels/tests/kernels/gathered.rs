@@ -2,6 +2,7 @@
 
 use crate::support::{bits, values, with_threads, Tolerance};
 use rigel_kernels::gathered::*;
+use rigel_kernels::gemm::MatRef;
 use rigel_kernels::isa::{self, Isa};
 use rigel_kernels::Par;
 
@@ -109,5 +110,110 @@ proptest::proptest! {
         for isa in isa::supported() {
             case.check(isa);
         }
+    }
+}
+
+/// A convolution-like layer: an identity tap first, then `taps` tapped pair lists (unsorted, repeated
+/// outputs), weights stored transposed (`[c_out, c_in]`) so the views are strided.
+struct ConvCase {
+    n: usize,
+    c_in: usize,
+    c_out: usize,
+    x: Vec<f32>,
+    /// Per tap, `W_tᵀ` row-major.
+    w_t: Vec<Vec<f32>>,
+    pairs: Vec<Vec<(u32, u32)>>,
+    y0: Vec<f32>,
+}
+
+impl ConvCase {
+    fn new(n: usize, c_in: usize, c_out: usize, taps: usize, pairs_per_tap: usize, seed: u64) -> ConvCase {
+        let pair_list = |t: usize| Case::new(n, n, 1, 1, pairs_per_tap, seed + 10 * t as u64).pairs;
+        ConvCase {
+            n,
+            c_in,
+            c_out,
+            x: values(seed, n * c_in),
+            w_t: (0..=taps).map(|t| values(seed + 100 + t as u64, c_in * c_out)).collect(),
+            pairs: (0..taps).map(pair_list).collect(),
+            y0: values(seed + 1, n * c_out),
+        }
+    }
+
+    fn taps(&self) -> Vec<Tap<'_>> {
+        let weight = |t: usize| MatRef::row_major(&self.w_t[t], self.c_out, self.c_in).t();
+        std::iter::once(Tap { weight: weight(0), pairs: None })
+            .chain(self.pairs.iter().enumerate().map(|(t, p)| Tap { weight: weight(t + 1), pairs: Some(p) }))
+            .collect()
+    }
+
+    fn run(&self, isa: Option<Isa>, par: Par) -> Vec<f32> {
+        let mut y = self.y0.clone();
+        match isa {
+            Some(isa) => gathered_conv_with(isa, &self.x, self.c_in, &self.taps(), self.c_out, &mut y, par),
+            None => gathered_conv_reference(&self.x, self.c_in, &self.taps(), self.c_out, &mut y),
+        }
+        y
+    }
+
+    fn check(&self, isa: Isa) {
+        let (c_in, c_out) = (self.c_in, self.c_out);
+        let mut exact: Vec<f64> = self.y0.iter().map(|&v| v as f64).collect();
+        let mut scale: Vec<f64> = exact.iter().map(|v| v.abs()).collect();
+        let identity: Vec<(u32, u32)> = (0..self.n as u32).map(|r| (r, r)).collect();
+        for (t, pairs) in std::iter::once(&identity).chain(&self.pairs).enumerate() {
+            for &(i, o) in pairs {
+                for j in 0..c_out {
+                    for p in 0..c_in {
+                        let term = self.x[i as usize * c_in + p] as f64 * self.w_t[t][j * c_in + p] as f64;
+                        exact[o as usize * c_out + j] += term;
+                        scale[o as usize * c_out + j] += term.abs();
+                    }
+                }
+            }
+        }
+        let what =
+            format!("{isa:?} conv n {} c_in {c_in} c_out {c_out} taps {}", self.n, self.pairs.len() + 1);
+        Tolerance::REORDERED.check(
+            &what,
+            &exact,
+            &self.run(None, Par::Seq),
+            &self.run(Some(isa), Par::Rayon),
+            &scale,
+        );
+    }
+}
+
+#[test]
+fn conv_matches_reference_with_identity_and_strided_weights() {
+    for isa in isa::supported() {
+        for (c_in, c_out) in [(1, 1), (3, 17), (32, 32), (64, 64), (65, 33)] {
+            for (n, taps, pairs) in [(1, 1, 1), (40, 3, 0), (300, 4, 500), (1500, 2, 3000)] {
+                ConvCase::new(n, c_in, c_out, taps, pairs, (c_in * 100 + n) as u64).check(isa);
+            }
+        }
+    }
+}
+
+#[test]
+fn conv_equals_its_taps_one_gathered_gemm_at_a_time_and_is_thread_count_independent() {
+    // 3000 rows: many output blocks, so a block split or thread count that changed a sum would show.
+    let case = ConvCase::new(3000, 48, 40, 5, 6000, 9);
+    let identity: Vec<(u32, u32)> = (0..case.n as u32).map(|r| (r, r)).collect();
+    for isa in isa::supported() {
+        let mut one_by_one = case.y0.clone();
+        for (t, pairs) in std::iter::once(&identity).chain(&case.pairs).enumerate() {
+            let mut w = vec![0.0f32; case.c_in * case.c_out];
+            for (j, row) in case.w_t[t].chunks_exact(case.c_in).enumerate() {
+                row.iter().enumerate().for_each(|(p, &v)| w[p * case.c_out + j] = v);
+            }
+            gathered_gemm_with(isa, &case.x, case.c_in, &w, case.c_out, pairs, &mut one_by_one, Par::Seq);
+        }
+        let seq = case.run(Some(isa), Par::Seq);
+        let one = with_threads(1, || case.run(Some(isa), Par::Rayon));
+        let two = with_threads(2, || case.run(Some(isa), Par::Rayon));
+        assert_eq!(bits(&seq), bits(&one_by_one), "{isa:?}: conv vs one tap at a time");
+        assert_eq!(bits(&seq), bits(&one), "{isa:?}");
+        assert_eq!(bits(&one), bits(&two), "{isa:?}");
     }
 }
