@@ -16,7 +16,7 @@
 //! Everything runs through the SGEMM kernels in a fixed order: results do not depend on the thread count.
 
 use rayon::prelude::*;
-use rigel_kernels::gemm::{sgemm, Accum, MatMut, MatRef};
+use rigel_kernels::gemm::{sgemm, sgemm_packed, Accum, MatMut, MatRef, PackedB};
 use rigel_kernels::Par;
 
 use super::{bias_grad, shape_err, Result};
@@ -96,15 +96,19 @@ pub fn conv3d(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
     }
     let pad = Padded { dims };
     let xp = pad_input(&pad, &x.values(), c_in);
-    let wv = weight.values();
     let m = pad.computed_rows();
     let mut yp = vec![0.0f32; m * c_out];
-    for o in 0..27 {
-        let accum = if o == 0 { Accum::Replace } else { Accum::Add };
-        let a = MatRef::row_major(&xp[pad.offset(o) * c_in..][..m * c_in], m, c_in);
-        let w = MatRef::row_major(&wv[o * c_in * c_out..][..c_in * c_out], c_in, c_out);
-        sgemm(accum, a, w, MatMut::row_major(&mut yp, m, c_out), Par::Rayon);
-    }
+    let weights = packed_taps(&weight.values(), c_in, c_out, false);
+    // Output row r takes input row r + off(δ) for every offset: all 27 products of a block of rows, so
+    // the block's outputs stay in cache across its offsets.
+    yp.par_chunks_mut(BLOCK_ROWS * c_out).enumerate().for_each(|(block, y_block)| {
+        let (r0, rows) = (block * BLOCK_ROWS, y_block.len() / c_out);
+        for (o, w) in weights.iter().enumerate() {
+            let accum = if o == 0 { Accum::Replace } else { Accum::Add };
+            let a = MatRef::row_major(&xp[(r0 + pad.offset(o)) * c_in..][..rows * c_in], rows, c_in);
+            sgemm_packed(accum, a, w, MatMut::row_major(y_block, rows, c_out), Par::Seq);
+        }
+    });
     let mut y = vec![0.0f32; dims[..4].iter().product::<usize>() * c_out];
     let bv = bias.map(|b| b.values().into_owned());
     pad.for_each_voxel(0, |dense, row| {
@@ -117,6 +121,21 @@ pub fn conv3d(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
     let mut inputs = vec![x.clone(), weight.clone()];
     inputs.extend(bias.cloned());
     Ok(Tensor::from_custom_op(y, &out_shape, Conv3dBackward { pad }, inputs)?)
+}
+
+/// Rows per parallel task of the blocked products (a block's output rows stay in L2 across the offsets).
+const BLOCK_ROWS: usize = 1024;
+
+/// The 27 weight matrices `W_δ` of `w: [27, C_in, C_out]` packed once for the GEMM kernels, or their
+/// transposes `W_δᵀ` (the input gradient's).
+fn packed_taps(w: &[f32], c_in: usize, c_out: usize, transposed: bool) -> Vec<PackedB> {
+    let isa = rigel_kernels::isa::active();
+    (0..27)
+        .map(|o| {
+            let w = MatRef::row_major(&w[o * c_in * c_out..][..c_in * c_out], c_in, c_out);
+            PackedB::new(isa, if transposed { w.t() } else { w })
+        })
+        .collect()
 }
 
 /// `x` copied into the interior of a zero grid padded by one voxel on every side.
@@ -146,11 +165,26 @@ impl CustomBackward for Conv3dBackward {
 
         grads.push(x.tracks_grad().then(|| {
             let mut dxp = vec![0.0f32; pad.dims[0] * pad.rows_per_item() * c_in];
-            for o in 0..27 {
-                let w_t = MatRef::row_major(&wv[o * c_in * c_out..][..c_in * c_out], c_in, c_out).t();
-                let dst = MatMut::row_major(&mut dxp[pad.offset(o) * c_in..][..m * c_in], m, c_in);
-                sgemm(Accum::Add, MatRef::row_major(&gp, m, c_out), w_t, dst, Par::Rayon);
-            }
+            let weights = packed_taps(&wv, c_in, c_out, true);
+            // Input row s receives output row s - off(δ) of every offset (rows of `gp` past 0..m are
+            // zero): per block of input rows, its 27 products in offset order.
+            dxp.par_chunks_mut(BLOCK_ROWS * c_in).enumerate().for_each(|(block, dx_block)| {
+                let (s0, rows) = (block * BLOCK_ROWS, dx_block.len() / c_in);
+                for (o, w) in weights.iter().enumerate() {
+                    let off = pad.offset(o);
+                    let (first, last) = (s0.max(off), (s0 + rows).min(off + m));
+                    if first >= last {
+                        continue;
+                    }
+                    let a = MatRef::row_major(
+                        &gp[(first - off) * c_out..][..(last - first) * c_out],
+                        last - first,
+                        c_out,
+                    );
+                    let dst = &mut dx_block[(first - s0) * c_in..][..(last - first) * c_in];
+                    sgemm_packed(Accum::Add, a, w, MatMut::row_major(dst, last - first, c_in), Par::Seq);
+                }
+            });
             let mut dx = vec![0.0f32; x.numel()];
             pad.for_each_voxel(1, |dense, row| {
                 dx[dense * c_in..][..c_in].copy_from_slice(&dxp[row * c_in..][..c_in])
