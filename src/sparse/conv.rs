@@ -4,10 +4,11 @@
 //! Shapes: features `x: [N, C_in]`, weight `[k^3, C_in, C_out]` (one `C_in x C_out` matrix per offset of
 //! the kernel map's order, x-major), bias `[C_out]`, output `[N, C_out]` on the same coordinate set.
 //!
-//! Forward: the centre tap is one plain GEMM over all rows (`Y = X W_c`), then every other offset runs
-//! the kernels crate's gathered GEMM over its pairs (gather -> GEMM -> scatter-add), then the bias.
+//! Forward: one [`gathered_conv`] call over all taps, the centre first (its identity pairing is one plain
+//! GEMM per block of output rows), then every other offset (gather -> GEMM -> scatter-add); then the bias.
 //! Backward (the same map, transposed by mirroring the offset):
-//! `dX = dY W_cᵀ + Σ_δ scatter(gather(dY) W_δᵀ)`, `dW_δ = gather(X)ᵀ gather(dY)`, `db = Σ_rows dY`.
+//! `dX = dY W_cᵀ + Σ_δ scatter(gather(dY) W_δᵀ)` (again one [`gathered_conv`], over `W_δᵀ` views),
+//! `dW_δ = gather(X)ᵀ gather(dY)` (offsets in parallel, pair chunks in order), `db = Σ_rows dY`.
 //! Every sum runs in a fixed order over fixed chunks, so results are bit-identical for any thread count.
 
 use std::sync::Arc;
