@@ -25,8 +25,9 @@ use crate::rng::Rng;
 use crate::tensor::autograd::CustomBackward;
 use crate::tensor::Tensor;
 
-/// Pairs per gathered block in the weight gradient (bounds the scratch to a few MiB).
-const WEIGHT_GRAD_CHUNK: usize = 8192;
+/// Pairs per gathered block in the weight gradient: its gathered copies (at most 2 x 256 KiB at 128
+/// channels) are reused from L2 for every block, never freshly faulted-in pages.
+const WEIGHT_GRAD_CHUNK: usize = 512;
 
 /// Submanifold convolution of `x` by `weight: [k^3, C_in, C_out]` (`k` odd) and an optional bias; the
 /// kernel map comes from (and is cached on) `x`'s coordinate set.
@@ -126,18 +127,19 @@ pub fn weight_grad(map: &KernelMap, x: &[f32], c_in: usize, grad: &[f32], c_out:
                 );
                 return dw;
             }
-            let (mut xs, mut gs) = (Vec::new(), Vec::new());
+            let mut xs = vec![0.0f32; WEIGHT_GRAD_CHUNK * c_in];
+            let mut gs = vec![0.0f32; WEIGHT_GRAD_CHUNK * c_out];
             for chunk in map.pairs(o).chunks(WEIGHT_GRAD_CHUNK) {
-                xs.clear();
-                gs.clear();
-                for &(i, out) in chunk {
-                    xs.extend_from_slice(&x[i as usize * c_in..][..c_in]);
-                    gs.extend_from_slice(&grad[out as usize * c_out..][..c_out]);
+                let rows = xs.chunks_exact_mut(c_in).zip(gs.chunks_exact_mut(c_out));
+                for (&(i, out), (x_row, g_row)) in chunk.iter().zip(rows) {
+                    x_row.copy_from_slice(&x[i as usize * c_in..][..c_in]);
+                    g_row.copy_from_slice(&grad[out as usize * c_out..][..c_out]);
                 }
+                let (xs, gs) = (&xs[..chunk.len() * c_in], &gs[..chunk.len() * c_out]);
                 sgemm(
                     Accum::Add,
-                    MatRef::row_major(&xs, chunk.len(), c_in).t(),
-                    MatRef::row_major(&gs, chunk.len(), c_out),
+                    MatRef::row_major(xs, chunk.len(), c_in).t(),
+                    MatRef::row_major(gs, chunk.len(), c_out),
                     MatMut::row_major(&mut dw, c_in, c_out),
                     Par::Seq,
                 );
