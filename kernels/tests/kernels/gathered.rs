@@ -46,23 +46,42 @@ impl Case {
         let (c_in, c_out) = (self.c_in, self.c_out);
         let mut exact: Vec<f64> = self.y0.iter().map(|&v| v as f64).collect();
         let mut scale: Vec<f64> = exact.iter().map(|v| v.abs()).collect();
-        for &(i, o) in &self.pairs {
-            for j in 0..c_out {
-                for p in 0..c_in {
-                    let term = self.x[i as usize * c_in + p] as f64 * self.w[p * c_out + j] as f64;
-                    exact[o as usize * c_out + j] += term;
-                    scale[o as usize * c_out + j] += term.abs();
-                }
+        let w = |p: usize, j: usize| self.w[p * c_out + j];
+        accumulate_exact(&mut exact, &mut scale, &self.x, (c_in, c_out), w, &self.pairs);
+        let what = format!("{isa:?} c_in {c_in} c_out {c_out} pairs {}", self.pairs.len());
+        check_fast(&what, &exact, &scale, isa, |isa, par| self.run(isa, par));
+    }
+}
+
+/// `run` on `isa` (threaded) within [`Tolerance::REORDERED`] of the f64 `exact`, measured against `run`'s
+/// reference (`None`).
+fn check_fast(
+    what: &str,
+    exact: &[f64],
+    scale: &[f64],
+    isa: Isa,
+    run: impl Fn(Option<Isa>, Par) -> Vec<f32>,
+) {
+    Tolerance::REORDERED.check(what, exact, &run(None, Par::Seq), &run(Some(isa), Par::Rayon), scale);
+}
+
+/// Adds `X[i] W` (in f64) to `exact[o]` and the terms' magnitudes to `scale[o]` for every pair `(i, o)`.
+fn accumulate_exact(
+    exact: &mut [f64],
+    scale: &mut [f64],
+    x: &[f32],
+    (c_in, c_out): (usize, usize),
+    w: impl Fn(usize, usize) -> f32,
+    pairs: &[(u32, u32)],
+) {
+    for &(i, o) in pairs {
+        for j in 0..c_out {
+            for p in 0..c_in {
+                let term = x[i as usize * c_in + p] as f64 * w(p, j) as f64;
+                exact[o as usize * c_out + j] += term;
+                scale[o as usize * c_out + j] += term.abs();
             }
         }
-        let what = format!("{isa:?} c_in {c_in} c_out {c_out} pairs {}", self.pairs.len());
-        Tolerance::REORDERED.check(
-            &what,
-            &exact,
-            &self.run(None, Par::Seq),
-            &self.run(Some(isa), Par::Rayon),
-            &scale,
-        );
     }
 }
 
@@ -162,25 +181,12 @@ impl ConvCase {
         let mut scale: Vec<f64> = exact.iter().map(|v| v.abs()).collect();
         let identity: Vec<(u32, u32)> = (0..self.n as u32).map(|r| (r, r)).collect();
         for (t, pairs) in std::iter::once(&identity).chain(&self.pairs).enumerate() {
-            for &(i, o) in pairs {
-                for j in 0..c_out {
-                    for p in 0..c_in {
-                        let term = self.x[i as usize * c_in + p] as f64 * self.w_t[t][j * c_in + p] as f64;
-                        exact[o as usize * c_out + j] += term;
-                        scale[o as usize * c_out + j] += term.abs();
-                    }
-                }
-            }
+            let w = |p: usize, j: usize| self.w_t[t][j * c_in + p];
+            accumulate_exact(&mut exact, &mut scale, &self.x, (c_in, c_out), w, pairs);
         }
         let what =
             format!("{isa:?} conv n {} c_in {c_in} c_out {c_out} taps {}", self.n, self.pairs.len() + 1);
-        Tolerance::REORDERED.check(
-            &what,
-            &exact,
-            &self.run(None, Par::Seq),
-            &self.run(Some(isa), Par::Rayon),
-            &scale,
-        );
+        check_fast(&what, &exact, &scale, isa, |isa, par| self.run(isa, par));
     }
 }
 
