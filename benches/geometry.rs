@@ -1,11 +1,12 @@
 //! Geometry and rendering benchmarks on the largest shared asset (an MPFB human, 26.8k triangles) and
 //! a 50k-triangle sphere: voxelisation, sampling, BVH build and queries, bone rasterisation, rendering.
-//! Run: `cargo bench --bench geometry -- --warm-up-time 1 --measurement-time 2`.
+//! Run: `cargo bench --bench geometry -- --warm-up-time 1 --measurement-time 2`; the render timings also come
+//! from `rigel bench render --json` (same asset, camera and sphere).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use glam::{Vec2, Vec3};
 use rigel::asset::{self, RiggedAsset};
-use rigel::geometry::{rasterize_bones, sample_surface, skeleton_bones, voxelize_surface, Bvh};
+use rigel::geometry::{rasterize_bones, sample_surface, skeleton_bones, uv_sphere, voxelize_surface, Bvh};
 use rigel::render::{hammersley_cameras, render_into, Images, RenderMesh, RenderOptions};
 use rigel::rng::Rng;
 use std::hint::black_box;
@@ -20,31 +21,6 @@ fn largest_asset() -> RiggedAsset {
     let mut asset = asset::load(data.join(LARGEST)).expect("shared data");
     asset.normalize();
     asset
-}
-
-/// A closed UV sphere of radius 0.45 with 2 * slices * (stacks - 1) triangles.
-fn sphere(stacks: u32, slices: u32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
-    let mut positions = Vec::new();
-    for i in 0..=stacks {
-        let theta = std::f32::consts::PI * i as f32 / stacks as f32;
-        for j in 0..slices {
-            let phi = std::f32::consts::TAU * j as f32 / slices as f32;
-            positions.push(0.45 * Vec3::new(theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin()));
-        }
-    }
-    let at = |i: u32, j: u32| i * slices + j % slices;
-    let mut triangles = Vec::new();
-    for i in 0..stacks {
-        for j in 0..slices {
-            if i > 0 {
-                triangles.push([at(i, j), at(i, j + 1), at(i + 1, j)]);
-            }
-            if i + 1 < stacks {
-                triangles.push([at(i, j + 1), at(i + 1, j + 1), at(i + 1, j)]);
-            }
-        }
-    }
-    (positions, triangles)
 }
 
 fn random_points(count: usize, seed: u64, extent: f32) -> Vec<Vec3> {
@@ -93,7 +69,7 @@ fn geometry(c: &mut Criterion) {
     });
     group.finish();
 
-    let (positions, triangles) = sphere(160, 158);
+    let (positions, triangles) = uv_sphere(Vec3::ZERO, 0.45, 160, 158);
     assert!(triangles.len() >= 50_000);
     let mut group = c.benchmark_group("sphere_50k_tris");
     let mesh =

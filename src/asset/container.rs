@@ -94,24 +94,6 @@ pub fn write_glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
 
 const BASE64_ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
 
-/// Standard base64 with padding.
-pub fn base64_encode(bytes: &[u8]) -> String {
-    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
-    for group in bytes.chunks(3) {
-        let word = (group[0] as u32) << 16
-            | (*group.get(1).unwrap_or(&0) as u32) << 8
-            | *group.get(2).unwrap_or(&0) as u32;
-        for k in 0..4 {
-            if k <= group.len() {
-                out.push(BASE64_ALPHABET[(word >> (18 - 6 * k) & 63) as usize] as char);
-            } else {
-                out.push('=');
-            }
-        }
-    }
-    out
-}
-
 /// Decodes standard base64 (padding optional, ASCII whitespace ignored); `None` on any other character.
 pub fn base64_decode(text: &str) -> Option<Vec<u8>> {
     let mut out = Vec::with_capacity(text.len() / 4 * 3);
@@ -161,9 +143,37 @@ pub fn percent_decode(uri: &str) -> Option<String> {
     String::from_utf8(out).ok()
 }
 
+/// Percent-encodes a file name for a relative URI: every byte but RFC 3986's unreserved characters.
+pub fn percent_encode(name: &str) -> String {
+    name.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'.' | b'_' | b'~' => (b as char).to_string(),
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Standard base64 with padding (the importer only decodes; tests need the encoder).
+    fn base64_encode(bytes: &[u8]) -> String {
+        let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+        for group in bytes.chunks(3) {
+            let word = (group[0] as u32) << 16
+                | (*group.get(1).unwrap_or(&0) as u32) << 8
+                | *group.get(2).unwrap_or(&0) as u32;
+            for k in 0..4 {
+                if k <= group.len() {
+                    out.push(BASE64_ALPHABET[(word >> (18 - 6 * k) & 63) as usize] as char);
+                } else {
+                    out.push('=');
+                }
+            }
+        }
+        out
+    }
 
     #[test]
     fn base64_round_trips_every_length() {
@@ -191,5 +201,7 @@ mod tests {
     fn percent_decoding() {
         assert_eq!(percent_decode("a%20b.bin").unwrap(), "a b.bin");
         assert!(percent_decode("a%2").is_none());
+        assert_eq!(percent_encode("my mesh #2.bin"), "my%20mesh%20%232.bin");
+        assert_eq!(percent_decode(&percent_encode("ünï cödé.bin")).unwrap(), "ünï cödé.bin");
     }
 }

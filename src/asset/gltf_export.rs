@@ -14,7 +14,7 @@
 //! The asset is checked first ([`super::sanity::check_asset`]); anything that would make an invalid file
 //! (NaN, empty mesh, bad weights, a cyclic hierarchy) is an error and nothing is written.
 
-use super::container::{base64_encode, write_glb};
+use super::container::{percent_encode, write_glb};
 use super::sanity::{check_asset, Limits};
 use super::{AssetError, RiggedAsset};
 use glam::{Affine3A, Mat4, Quat, Vec3};
@@ -356,10 +356,15 @@ pub fn to_glb(asset: &RiggedAsset, options: &ExportOptions) -> Result<Vec<u8>, A
     Ok(write_glb(&json, &bin))
 }
 
-/// The asset as glTF JSON with its buffer embedded as a base64 data URI.
-pub fn to_gltf_json(asset: &RiggedAsset, options: &ExportOptions) -> Result<Vec<u8>, AssetError> {
+/// The asset as glTF JSON plus its binary buffer, which the JSON references as `bin_name` (a file name
+/// beside the `.gltf`, percent-encoded into the URI): returns (JSON, buffer bytes).
+pub fn to_gltf(
+    asset: &RiggedAsset,
+    options: &ExportOptions,
+    bin_name: &str,
+) -> Result<(Vec<u8>, Vec<u8>), AssetError> {
     let (mut root, bin) = build(asset, options)?;
-    let uri = format!("data:application/octet-stream;base64,{}", base64_encode(&bin));
-    root["buffers"] = json!([{ "byteLength": bin.len(), "uri": uri }]);
-    serde_json::to_vec(&root).map_err(|e| AssetError::Export(e.to_string()))
+    root["buffers"] = json!([{ "byteLength": bin.len(), "uri": percent_encode(bin_name) }]);
+    let json = serde_json::to_vec(&root).map_err(|e| AssetError::Export(e.to_string()))?;
+    Ok((json, bin))
 }

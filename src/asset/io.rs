@@ -104,7 +104,14 @@ pub fn save(path: impl AsRef<Path>, asset: &RiggedAsset, options: &ExportOptions
     }
     match format {
         Format::Glb => write_atomic(path, &gltf_export::to_glb(&source, options)?),
-        Format::Gltf => write_atomic(path, &gltf_export::to_gltf_json(&source, options)?),
+        Format::Gltf => {
+            // The buffer first, so a `.gltf` never names a `.bin` that is not there.
+            let bin_path = path.with_extension("bin");
+            let bin_name = bin_path.file_name().and_then(|n| n.to_str()).unwrap_or("buffer.bin");
+            let (json, bin) = gltf_export::to_gltf(&source, options, bin_name)?;
+            write_atomic(&bin_path, &bin)?;
+            write_atomic(path, &json)
+        }
         Format::Obj => write_atomic(path, &obj::export(&source)?),
         Format::RigNet => {
             let rig = rignet::export(&source)?;

@@ -20,7 +20,7 @@ pub mod rignet;
 pub mod sanity;
 
 pub use error::AssetError;
-pub use gltf_export::{to_glb, to_gltf_json};
+pub use gltf_export::{to_glb, to_gltf};
 pub use io::{
     load, load_glb_bytes, load_gltf_bytes, load_with, save, write_atomic, ExportOptions, Format,
     ImportOptions, Imported,

@@ -15,12 +15,14 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Kernel to run: gemm, attention, attention-backward, gathered-gemm, sparse-conv, conv3d, flexicubes.
+    /// Kernel to run: gemm, attention, attention-backward, gathered-gemm, sparse-conv, conv3d, flexicubes,
+    /// render.
     kernel: String,
     /// Shapes (repeatable or comma-separated); the kernel's representative shapes when absent.
     /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC;
     /// sparse-conv: C or ASSET_ID:C (a rigged asset voxelised at 64^3, C -> C, k = 3); conv3d: RxC;
-    /// flexicubes: N (dense N^3) or sparseN.
+    /// flexicubes: N (dense N^3) or sparseN; render: PX (the largest rigged asset) or spherePX (a
+    /// 50k-triangle sphere), a PX x PX view.
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -67,6 +69,7 @@ const KERNELS: &[BenchKernel] = &[
         default_sizes: &["64", "128", "256", "sparse256"],
         prepare: prepare_flexicubes,
     },
+    BenchKernel { name: "render", default_sizes: &["512", "sphere512"], prepare: prepare_render },
 ];
 
 /// Parses `AxBx...` into exactly one of the accepted arities, filling missing dimensions by `expand`.
@@ -283,6 +286,40 @@ fn prepare_flexicubes(size: &str) -> Result<Prepared, String> {
     })
 }
 
+/// One `PX x PX` view (a Hammersley camera, as multiview lifting renders) of the largest shared asset or
+/// of a 50,244-triangle UV sphere, into reused images. Its work unit is the output pixel, so `gflops`
+/// reads as gigapixels per second; `triangles` and `covered` (pixels on the surface) come with it.
+fn prepare_render(size: &str) -> Result<Prepared, String> {
+    use rigel::render::{hammersley_cameras, render_into, Images, RenderMesh, RenderOptions};
+    let sphere = size.starts_with("sphere");
+    let px = dims(size.trim_start_matches("sphere"), |d| (d.len() == 1).then(|| d.to_vec()))?[0];
+    let px = u32::try_from(px).map_err(|_| format!("render size {px} is too large"))?;
+    let (positions, triangles, label) = if sphere {
+        let (positions, triangles) = rigel::geometry::uv_sphere(glam::Vec3::ZERO, 0.45, 160, 158);
+        (positions, triangles, "sphere".to_string())
+    } else {
+        let path = rigged_data().join(format!("{LARGEST_ASSET}.glb"));
+        let mut asset = rigel::asset::load(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        asset.normalize();
+        (asset.mesh.positions, asset.mesh.triangles, LARGEST_ASSET.to_string())
+    };
+    let triangle_count = triangles.len();
+    let camera = hammersley_cameras(4, glam::Vec2::new(0.3, 0.6), px).map_err(|e| e.to_string())?.remove(1);
+    let mut images = Images::empty();
+    let draw = move |images: &mut Images| {
+        let mesh = RenderMesh { positions: &positions, triangles: &triangles, normals: None, colors: None };
+        render_into(&mesh, &camera, &RenderOptions::default(), images).map_err(|e| e.to_string())
+    };
+    draw(&mut images)?;
+    let extra = vec![("triangles", triangle_count.into()), ("covered", images.coverage().into())];
+    Ok(Prepared {
+        shape: format!("{label}:{px}x{px}"),
+        flops: px as f64 * px as f64,
+        run: Box::new(move || draw(&mut images).expect("benchmark meshes render")),
+        extra,
+    })
+}
+
 fn gcd(a: usize, b: usize) -> usize {
     if b == 0 {
         a
@@ -297,6 +334,8 @@ fn rigged_data() -> std::path::PathBuf {
     let above = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/rigged"));
     if beside.is_dir() { beside } else { above }.to_path_buf()
 }
+/// The largest shared rigged asset (26.8k triangles), which the render benchmark draws.
+const LARGEST_ASSET: &str = "mpfb/mpfb_game_engine_female_child_averagemuscle_averageweight";
 /// The asset sparse-conv uses when the size names none.
 const DEFAULT_SPARSE_ASSET: &str = "0ad/skeletal__animal_lion";
 

@@ -66,3 +66,35 @@ pub fn validate_mesh(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<(), G
 pub(crate) fn corners(positions: &[Vec3], tri: [u32; 3]) -> [Vec3; 3] {
     [positions[tri[0] as usize], positions[tri[1] as usize], positions[tri[2] as usize]]
 }
+
+/// A closed UV sphere with counter-clockwise faces seen from outside: `2 + (stacks - 1) * slices`
+/// vertices, `2 * slices * (stacks - 1)` triangles (test and benchmark input with known geometry).
+/// `stacks` below 2 and `slices` below 3 are raised to those.
+pub fn uv_sphere(centre: Vec3, radius: f32, stacks: u32, slices: u32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+    let (stacks, slices) = (stacks.max(2), slices.max(3));
+    let mut positions = vec![centre + Vec3::Y * radius];
+    for i in 1..stacks {
+        let theta = std::f32::consts::PI * i as f32 / stacks as f32;
+        for j in 0..slices {
+            let phi = std::f32::consts::TAU * j as f32 / slices as f32;
+            let dir = Vec3::new(theta.sin() * phi.cos(), theta.cos(), -theta.sin() * phi.sin());
+            positions.push(centre + dir * radius);
+        }
+    }
+    positions.push(centre - Vec3::Y * radius);
+    let ring = |i: u32, j: u32| 1 + (i - 1) * slices + j % slices;
+    let bottom = positions.len() as u32 - 1;
+    let mut triangles = Vec::new();
+    for j in 0..slices {
+        triangles.push([0, ring(1, j), ring(1, j + 1)]);
+        triangles.push([bottom, ring(stacks - 1, j + 1), ring(stacks - 1, j)]);
+    }
+    for i in 1..stacks - 1 {
+        for j in 0..slices {
+            let (a, b, c, d) = (ring(i, j), ring(i, j + 1), ring(i + 1, j), ring(i + 1, j + 1));
+            triangles.push([a, c, d]);
+            triangles.push([a, d, b]);
+        }
+    }
+    (positions, triangles)
+}

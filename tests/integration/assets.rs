@@ -85,7 +85,7 @@ fn validate(paths: &[PathBuf]) -> Option<Vec<Report>> {
 }
 
 /// Validates and requires 0 errors and 0 warnings for every file; returns (files, infos, hints).
-fn assert_valid(paths: &[PathBuf]) -> Option<(usize, u64, u64)> {
+pub fn assert_valid(paths: &[PathBuf]) -> Option<(usize, u64, u64)> {
     let reports = validate(paths)?;
     for r in &reports {
         assert!(
@@ -398,11 +398,14 @@ fn strip_rig_round_trips_through_glb_gltf_rignet_and_validates() {
     assert_eq!(back.mesh.colors.len(), rig.mesh.colors.len());
     assert_eq!(back.mesh.uvs, rig.mesh.uvs);
     assert_eq!(back.mesh.base_color_texture, rig.mesh.base_color_texture);
-    // glTF JSON with a data URI buffer.
-    let gltf = dir.path().join("strip.gltf");
+    // glTF JSON with its buffer in a `.bin` beside it (the name percent-encoded in the URI).
+    let gltf = dir.path().join("strip rig.gltf");
     asset::save(&gltf, &rig, &ExportOptions::default()).unwrap();
-    let from_json = asset::load_glb_bytes(&std::fs::read(&gltf).unwrap()).unwrap();
-    assert_same_rig(&rig, &from_json, 1e-6, "gltf data URI");
+    assert!(dir.path().join("strip rig.bin").is_file());
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&gltf).unwrap()).unwrap();
+    assert_eq!(json["buffers"][0]["uri"], "strip%20rig.bin");
+    assert_same_rig(&rig, &asset::load(&gltf).unwrap(), 1e-6, "gltf + bin");
+    assert!(asset::load_glb_bytes(&std::fs::read(&gltf).unwrap()).is_err(), "the buffer is external");
     // RigNet text + OBJ: positions at 8 decimals, weights at 4.
     let txt = dir.path().join("strip_rig.txt");
     asset::save(&txt, &rig, &ExportOptions::default()).unwrap();

@@ -9,35 +9,6 @@ use rigel::geometry::voxel::{triangle_overlaps_box, voxel_of_point};
 use rigel::geometry::*;
 use std::collections::BTreeSet;
 
-/// A closed UV sphere with counter-clockwise faces seen from outside.
-pub fn uv_sphere(centre: Vec3, radius: f32, stacks: u32, slices: u32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
-    let mut positions = vec![centre + Vec3::Y * radius];
-    for i in 1..stacks {
-        let theta = std::f32::consts::PI * i as f32 / stacks as f32;
-        for j in 0..slices {
-            let phi = std::f32::consts::TAU * j as f32 / slices as f32;
-            let dir = Vec3::new(theta.sin() * phi.cos(), theta.cos(), -theta.sin() * phi.sin());
-            positions.push(centre + dir * radius);
-        }
-    }
-    positions.push(centre - Vec3::Y * radius);
-    let ring = |i: u32, j: u32| 1 + (i - 1) * slices + j % slices;
-    let bottom = positions.len() as u32 - 1;
-    let mut triangles = Vec::new();
-    for j in 0..slices {
-        triangles.push([0, ring(1, j), ring(1, j + 1)]);
-        triangles.push([bottom, ring(stacks - 1, j + 1), ring(stacks - 1, j)]);
-    }
-    for i in 1..stacks - 1 {
-        for j in 0..slices {
-            let (a, b, c, d) = (ring(i, j), ring(i, j + 1), ring(i + 1, j), ring(i + 1, j + 1));
-            triangles.push([a, c, d]);
-            triangles.push([a, d, b]);
-        }
-    }
-    (positions, triangles)
-}
-
 /// An axis-aligned box as 12 outward-facing triangles.
 pub fn cuboid(lo: Vec3, hi: Vec3) -> (Vec<Vec3>, Vec<[u32; 3]>) {
     let positions: Vec<Vec3> = (0..8)
@@ -393,8 +364,9 @@ fn bones_share_voxels_at_joints() {
 }
 
 mod rendering {
-    use super::{cuboid, uv_sphere};
+    use super::cuboid;
     use glam::{Vec2, Vec3};
+    use rigel::geometry::uv_sphere;
     use rigel::render::camera::hammersley_pitch_yaw;
     use rigel::render::*;
 
@@ -489,7 +461,9 @@ mod rendering {
                 cameras.iter().map(|c| render(&m, c, &RenderOptions::default()).unwrap()).collect::<Vec<_>>()
             })
         };
-        assert_eq!(run(1), run(2));
+        let one = run(1);
+        assert_eq!(one, run(2));
+        assert_eq!(one, run(3));
     }
 
     #[test]
@@ -524,11 +498,11 @@ mod rendering {
 }
 
 mod posing {
-    use super::uv_sphere;
     use glam::{Quat, Vec3};
     use proptest::prelude::*;
     use rigel::asset::{Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
     use rigel::geometry::pose::*;
+    use rigel::geometry::uv_sphere;
     use rigel::geometry::GeometryError;
 
     /// A vertical chain of `n` joints through a sphere, each vertex weighted to its two nearest joints.
@@ -787,6 +761,7 @@ mod previews_and_posing_cli {
             .iter()
             .zip(&again.mesh.positions)
             .all(|(p, q)| (*p - *q).length() < 1e-5));
+        crate::assets::assert_valid(&[out, rest_out]);
     }
 
     #[test]
