@@ -7,14 +7,14 @@
 //! at the top; images are row-major, `width * height` entries.
 //!
 //! Pipeline: vertices to camera space; triangles clipped against the near plane and projected
-//! (parallel over fixed chunks of triangles), each with its edge functions, 1/depth plane and pixel
-//! bounds set up once; binned into bands of `BAND_ROWS` rows; each band rasterised independently
-//! (rayon) into in-cache slices: a 1/depth z-buffer and the index of the nearest triangle, the scan
-//! loop doing only coverage and depth. Then each pixel is resolved once (deferred): depth,
-//! perspective-correct barycentrics and shading, with background fills for the rest. Both faces are
-//! drawn (user meshes are often open or inconsistently wound, so culling is not valid in general).
-//! Ties keep the lower triangle index (a band processes its triangles in index order and replaces only
-//! on strictly nearer depth), so images are identical for any thread count.
+//! (parallel over fixed chunks of triangles); binned into bands of `BAND_ROWS` rows; each band
+//! rasterised independently (rayon), using the band's slices of the depth, triangle and barycentric
+//! images as its z-buffer (view depth, perspective-correct barycentrics), then its visible pixels
+//! shaded (deferred, so each pixel is shaded once) and the rest set to background, so every output
+//! pixel is written once while its band is in cache. A triangle's edge functions and pixel bounds are
+//! set up once, not once per band it touches. Both faces are drawn. Ties keep the lower triangle
+//! index (a band processes its triangles in index order and replaces only on strictly nearer depth),
+//! so images are identical for any thread count.
 
 pub mod camera;
 pub mod preview;
@@ -104,14 +104,12 @@ pub struct Images {
 #[derive(Clone, Copy, Debug)]
 struct ScreenTriangle {
     /// Edge functions scaled to barycentrics: corner i's screen weight at pixel centre p is
-    /// `edges[i].0 . p + edges[i].1` (evaluated by `screen_weights`).
+    /// `edges[i].0 . p + edges[i].1`.
     edges: [(Vec2, f32); 3],
     /// 1 / view depth at each corner.
     inv_depth: Vec3,
-    /// 1 / view depth is affine in screen space: `inv_depth_plane.0 . p + inv_depth_plane.1`, the z-test key.
-    inv_depth_plane: (Vec2, f32),
-    /// Each corner's barycentrics in the original triangle, when clipping moved the corners.
-    source_bary: Option<[Vec3; 3]>,
+    /// Each corner's barycentrics in the original triangle (differ from the identity after clipping).
+    source_bary: [Vec3; 3],
     triangle: u32,
     /// Inclusive pixel bounds of the pixel centres it may cover, inside the image.
     x_first: u32,
@@ -181,42 +179,26 @@ pub fn render_into(
         .into_par_iter()
         .enumerate()
         .for_each(|(band, (color, normal, depth, mask, triangle, barycentric, bin))| {
-            // Rasterise the band with the depth slice as a 1/depth z-buffer and the triangle slice holding
-            // indices into `bin`, then resolve each pixel once: depth, barycentrics, shading.
-            depth.fill(0.0);
+            // Rasterise the band into its depth/triangle/barycentric slices, then shade the covered
+            // pixels and clear the rest to background.
+            depth.fill(f32::INFINITY);
             triangle.fill(NO_TRIANGLE);
-            let y0 = band * BAND_ROWS;
-            for (index, t) in bin.iter().enumerate() {
-                rasterize(t, index as u32, depth, triangle, width, y0);
+            let mut zbuffer = ZBuffer { depth, triangle, barycentric };
+            for t in bin {
+                rasterize(t, &mut zbuffer, width, band * BAND_ROWS);
             }
-            // Background first with plain fills (the band stays in cache), then the covered pixels.
-            color.fill(options.background);
-            normal.fill(Vec3::ZERO);
-            mask.fill(false);
-            barycentric.fill(Vec3::ZERO);
-            for (k, (owner, z)) in triangle.iter_mut().zip(depth.iter_mut()).enumerate() {
-                let Some(&t) = bin.get(*owner as usize) else {
-                    *z = f32::INFINITY;
-                    continue;
-                };
-                let (px, py) = ((k % width) as f32 + 0.5, (y0 + k / width) as f32 + 0.5);
-                let weighted = t.inv_depth * screen_weights(t, px, py);
-                let inv_depth = weighted.element_sum();
-                let persp = weighted / inv_depth;
-                let bary =
-                    t.source_bary.map_or(persp, |[b0, b1, b2]| persp.x * b0 + persp.y * b1 + persp.z * b2);
-                (color[k], normal[k]) = shade(mesh, camera.eye, options, t.triangle, bary);
-                (*z, mask[k], barycentric[k], *owner) = (1.0 / inv_depth, true, bary, t.triangle);
+            for k in 0..color.len() {
+                if zbuffer.triangle[k] == NO_TRIANGLE {
+                    (color[k], normal[k], mask[k], zbuffer.barycentric[k]) =
+                        (options.background, Vec3::ZERO, false, Vec3::ZERO);
+                } else {
+                    (color[k], normal[k]) =
+                        shade(mesh, camera.eye, options, zbuffer.triangle[k], zbuffer.barycentric[k]);
+                    mask[k] = true;
+                }
             }
         });
     Ok(())
-}
-
-/// The three corner weights of `t` at pixel centre (px, py), in the association the scan loop hoists.
-#[inline(always)]
-fn screen_weights(t: &ScreenTriangle, px: f32, py: f32) -> Vec3 {
-    let [(n0, c0), (n1, c1), (n2, c2)] = t.edges;
-    Vec3::new(n0.x * px + (n0.y * py + c0), n1.x * px + (n1.y * py + c1), n2.x * px + (n2.y * py + c2))
 }
 
 /// Clips a triangle to the near plane, projects it and appends the (0, 1 or 2) screen triangles.
@@ -249,7 +231,6 @@ fn setup_triangle(
             corners_kept += 1;
         }
     }
-    let clipped = in_front.contains(&false);
     let project = |c: Vec3| {
         let depth = -c.z;
         Vec2::new(
@@ -257,27 +238,20 @@ fn setup_triangle(
             0.5 * camera.height as f32 - camera.focal * c.y / depth,
         )
     };
-    let max_pixel = Vec2::new(camera.width as f32 - 1.0, camera.height as f32 - 1.0);
     for k in 1..corners_kept - 1 {
         let v = [polygon[0], polygon[k], polygon[k + 1]];
         let xy = v.map(|(c, _)| project(c));
+        let (lo, hi) = (xy[0].min(xy[1]).min(xy[2]), xy[0].max(xy[1]).max(xy[2]));
+        // Off-screen or covering no pixel centre: nothing to draw.
+        if hi.x < 0.5 || hi.y < 0.5 || lo.x > camera.width as f32 - 0.5 || lo.y > camera.height as f32 - 0.5 {
+            continue;
+        }
+        // Pixel centres inside the bounding box: first = ceil(lo - 0.5), last = floor(hi - 0.5).
+        let (first, last) = ((lo - 0.5).ceil(), (hi - 0.5).floor());
+        if first.x > last.x || first.y > last.y {
+            continue;
+        }
         if !(xy.iter().all(|p| p.is_finite())) {
-            continue;
-        }
-        // Pixel centres inside the bounding box and the image: ceil(lo - 0.5) to floor(hi - 0.5), with
-        // the rounding done by casts of non-negative values (`ceil`/`floor` are library calls here).
-        let lo = (xy[0].min(xy[1]).min(xy[2]) - 0.5).max(Vec2::ZERO);
-        let hi = xy[0].max(xy[1]).max(xy[2]) - 0.5;
-        if hi.x < 0.0 || hi.y < 0.0 || lo.x > max_pixel.x || lo.y > max_pixel.y {
-            continue;
-        }
-        let hi = hi.min(max_pixel);
-        let ceil = |v: f32| {
-            let t = v as u32;
-            t + u32::from((t as f32) < v)
-        };
-        let (x_first, y_first, x_last, y_last) = (ceil(lo.x), ceil(lo.y), hi.x as u32, hi.y as u32);
-        if x_first > x_last || y_first > y_last {
             continue;
         }
         let [a, b, c] = xy;
@@ -291,67 +265,66 @@ fn setup_triangle(
             let d = (r - q) * inv_area;
             (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
         };
-        let edges = [edge(b, c), edge(c, a), edge(a, b)];
-        let inv_depth = Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z));
-        let inv_depth_plane = (
-            inv_depth.x * edges[0].0 + inv_depth.y * edges[1].0 + inv_depth.z * edges[2].0,
-            inv_depth.x * edges[0].1 + inv_depth.y * edges[1].1 + inv_depth.z * edges[2].1,
-        );
+        // The checks above guarantee first <= last on both axes once clamped to the image.
         out.push(ScreenTriangle {
-            edges,
-            inv_depth,
-            inv_depth_plane,
-            source_bary: clipped.then(|| v.map(|(_, b)| b)),
+            edges: [edge(b, c), edge(c, a), edge(a, b)],
+            inv_depth: Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z)),
+            source_bary: v.map(|(_, b)| b),
             triangle: id,
-            x_first,
-            x_last,
-            y_first,
-            y_last,
+            x_first: first.x.max(0.0) as u32,
+            x_last: last.x.min(camera.width as f32 - 1.0) as u32,
+            y_first: first.y.max(0.0) as u32,
+            y_last: last.y.min(camera.height as f32 - 1.0) as u32,
         });
     }
 }
 
-/// Scan-converts triangle `t` (index `index` of its band's bin) into a band of rows starting at image
-/// row `y0`: `inv_depth` is the band's 1/depth z-buffer (0 = empty), `owner` its bin indices.
-fn rasterize(
-    t: &ScreenTriangle,
-    index: u32,
-    inv_depth: &mut [f32],
-    owner: &mut [u32],
-    width: usize,
-    y0: usize,
-) {
-    let band_rows = inv_depth.len() / width;
+/// A band's slices of the depth, triangle and barycentric images, used as its z-buffer.
+struct ZBuffer<'a> {
+    depth: &'a mut [f32],
+    triangle: &'a mut [u32],
+    barycentric: &'a mut [Vec3],
+}
+
+/// Scan-converts one triangle into a band of rows starting at image row `y0`.
+fn rasterize(t: &ScreenTriangle, zbuffer: &mut ZBuffer, width: usize, y0: usize) {
+    let band_rows = zbuffer.depth.len() / width;
     let y_first = (t.y_first as usize).max(y0);
     let y_last = (t.y_last as usize).min(y0 + band_rows - 1);
     let (x_first, x_last) = (t.x_first as usize, t.x_last as usize);
-    let (depth_slope, depth_offset) = t.inv_depth_plane;
-    // Along a row each rounded edge function is monotone in x (a product by a fixed factor plus a fixed
-    // term), so the covered pixels form one run: once a pixel after the run fails, the row is done.
+    let edges = &t.edges;
+    // Along a row each rounded edge function is monotone in x (a product by a fixed factor plus fixed
+    // terms), so the covered pixels form one run: once a pixel after the run fails, the row is done.
     // Only without NaN, hence the finiteness guard.
-    let single_run = t.edges.iter().all(|(normal, offset)| normal.is_finite() && offset.is_finite());
+    let single_run = edges.iter().all(|(normal, offset)| normal.is_finite() && offset.is_finite());
     for y in y_first..=y_last {
         let py = y as f32 + 0.5;
-        let row_depth = depth_slope.y * py + depth_offset;
         let row = (y - y0) * width;
         let mut in_run = false;
         for x in x_first..=x_last {
-            let px = x as f32 + 0.5;
-            let w = screen_weights(t, px, py);
-            // Written so that NaN counts as outside.
-            if !(w.x >= 0.0 && w.y >= 0.0 && w.z >= 0.0) {
+            let p = Vec2::new(x as f32 + 0.5, py);
+            let w = Vec3::new(
+                edges[0].0.dot(p) + edges[0].1,
+                edges[1].0.dot(p) + edges[1].1,
+                edges[2].0.dot(p) + edges[2].1,
+            );
+            if w.min_element() < 0.0 {
                 if in_run && single_run {
                     break;
                 }
                 continue;
             }
             in_run = true;
-            let z = depth_slope.x * px + row_depth;
+            let weighted = w * t.inv_depth;
+            let inv_depth = weighted.element_sum();
+            let depth = 1.0 / inv_depth;
             let k = row + x;
-            // Strictly nearer only, so ties keep the earlier (lower-index) triangle.
-            if z > inv_depth[k] {
-                inv_depth[k] = z;
-                owner[k] = index;
+            if depth < zbuffer.depth[k] {
+                let persp = weighted * depth;
+                zbuffer.depth[k] = depth;
+                zbuffer.triangle[k] = t.triangle;
+                zbuffer.barycentric[k] =
+                    persp.x * t.source_bary[0] + persp.y * t.source_bary[1] + persp.z * t.source_bary[2];
             }
         }
     }
