@@ -334,6 +334,7 @@ fn prepare_render(size: &str) -> Result<Prepared, String> {
         flops: px as f64 * px as f64,
         run: Box::new(move || draw(&mut images).expect("benchmark meshes render")),
         extra,
+        companions: vec![],
     })
 }
 
