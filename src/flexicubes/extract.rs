@@ -6,11 +6,11 @@
 //! corner rows. Several vertices may share one row (the sparse entry's default vertex): topology keys
 //! vertices by grid coordinate, never by row.
 
-use std::collections::HashMap;
+use rayon::prelude::*;
 
 use super::tables::{case_tables, corner_offset, CUBE_EDGES};
 use super::{FlexiError, Result, WEIGHT_CHANNELS, WEIGHT_SCALE};
-use crate::sparse::hash::{VoxelHash, MAX_COMPONENT};
+use crate::sparse::hash::{pack_coord, unpack_coord, VoxelHash, MAX_COMPONENT};
 use crate::sparse::Coord;
 use crate::tensor::{IndexTensor, Tensor};
 
@@ -76,48 +76,75 @@ fn row_of(table: &mut VoxelHash, c: [i32; 3], next: usize) -> u32 {
     table.insert(hash_coord(c), next as u32).expect("grid coordinates fit the hash").unwrap_or(next as u32)
 }
 
+/// The exact packed key of a grid point (x-major order, like the grid).
+fn grid_key(c: [i32; 3]) -> u64 {
+    pack_coord(hash_coord(c)).expect("grid coordinates fit the hash")
+}
+
+/// A surface cube found by [`SurfaceCubes::collect`], before the vertices are numbered.
+struct Found {
+    coord: [i32; 3],
+    weight_row: Option<usize>,
+}
+
 impl SurfaceCubes {
-    /// Keeps the candidate cubes (x-major order) with 1..7 inside corners. `corner(c)` gives a vertex's
-    /// field row and sdf; `weight_row(cube)` its weight row.
-    pub fn collect(
+    /// Keeps the candidate cubes with 1..7 inside corners. The candidates come in `chunks` pieces,
+    /// `chunk(i)` listing piece `i`; the pieces are scanned in parallel and concatenated in order, so the
+    /// result follows the candidates' (x-major) order whatever the thread count. `corner(c)` gives a
+    /// vertex's field row and sdf; `weight_row(cube)` its weight row. Compact vertex ids follow the
+    /// vertices' grid order.
+    pub fn collect<I: Iterator<Item = [i32; 3]>>(
         res: usize,
-        candidates: impl Iterator<Item = [i32; 3]>,
-        corner: impl Fn([i32; 3]) -> (usize, f32),
-        weight_row: impl Fn([i32; 3]) -> Option<usize>,
+        chunks: usize,
+        chunk: impl Fn(usize) -> I + Sync,
+        corner: impl Fn([i32; 3]) -> (usize, f32) + Sync,
+        weight_row: impl Fn([i32; 3]) -> Option<usize> + Sync,
     ) -> SurfaceCubes {
-        let mut cubes = SurfaceCubes {
+        let found: Vec<Found> = (0..chunks)
+            .into_par_iter()
+            .flat_map_iter(|i| {
+                chunk(i).filter_map(|cube| {
+                    let inside = (0..8).filter(|&k| corner(corner_at(cube, k)).1 < 0.0).count();
+                    (inside != 0 && inside != 8).then(|| Found { coord: cube, weight_row: weight_row(cube) })
+                })
+            })
+            .collect();
+        // Several vertices may share a row, so number them by grid key (sorted, unique).
+        let mut vertices: Vec<u64> =
+            found.par_iter().flat_map_iter(|f| (0..8).map(|k| grid_key(corner_at(f.coord, k)))).collect();
+        vertices.par_sort_unstable();
+        vertices.dedup();
+        let corners = found
+            .par_iter()
+            .map(|f| {
+                std::array::from_fn(|k| {
+                    let key = grid_key(corner_at(f.coord, k));
+                    vertices.binary_search(&key).expect("every corner was listed") as u32
+                })
+            })
+            .collect();
+        let vertex_coords: Vec<[i32; 3]> = vertices
+            .iter()
+            .map(|&key| {
+                let [_, x, y, z] = unpack_coord(key);
+                [x, y, z]
+            })
+            .collect();
+        SurfaceCubes {
             res,
-            weight_rows: Vec::new(),
-            corners: Vec::new(),
-            coords: Vec::new(),
-            vertex_rows: Vec::new(),
-            vertex_coords: Vec::new(),
-        };
-        let mut compact = VoxelHash::with_capacity(1024);
-        for cube in candidates {
-            let at = |k: usize| {
-                let o = corner_offset(k);
-                [cube[0] + o[0], cube[1] + o[1], cube[2] + o[2]]
-            };
-            let inside = (0..8).filter(|&k| corner(at(k)).1 < 0.0).count();
-            if inside == 0 || inside == 8 {
-                continue;
-            }
-            let ids = std::array::from_fn(|k| {
-                let c = at(k);
-                let id = row_of(&mut compact, c, cubes.vertex_rows.len());
-                if id as usize == cubes.vertex_rows.len() {
-                    cubes.vertex_rows.push(corner(c).0);
-                    cubes.vertex_coords.push(c);
-                }
-                id
-            });
-            cubes.corners.push(ids);
-            cubes.coords.push(cube);
-            cubes.weight_rows.push(weight_row(cube));
+            weight_rows: found.iter().map(|f| f.weight_row).collect(),
+            corners,
+            coords: found.iter().map(|f| f.coord).collect(),
+            vertex_rows: vertex_coords.iter().map(|&c| corner(c).0).collect(),
+            vertex_coords,
         }
-        cubes
     }
+}
+
+/// Grid point of corner `k` of `cube`.
+pub(crate) fn corner_at(cube: [i32; 3], k: usize) -> [i32; 3] {
+    let o = corner_offset(k);
+    [cube[0] + o[0], cube[1] + o[1], cube[2] + o[2]]
 }
 
 /// The vertex and cube tables the core gathers from.
@@ -182,11 +209,26 @@ pub fn extract_dense(fields: &DenseFields, training: bool) -> Result<FlexiMesh> 
     }
     let sdf = fields.sdf.values();
     let vertex = |c: [i32; 3]| (c[0] as usize * n + c[1] as usize) * n + c[2] as usize;
-    let r = res as i32;
-    let candidates = (0..r).flat_map(|x| (0..r).flat_map(move |y| (0..r).map(move |z| [x, y, z])));
+    // Corner k's offset in the vertex array; a plain sign scan per slab keeps only the surface cubes.
+    let step: [usize; 8] = std::array::from_fn(|k| (k & 1) * n * n + (k >> 1 & 1) * n + (k >> 2 & 1));
+    let sdf: &[f32] = &sdf;
+    let slab = |x: usize| {
+        let mut out = Vec::new();
+        for y in 0..res {
+            let row = (x * n + y) * n;
+            for z in 0..res {
+                let inside = step.iter().filter(|&&d| sdf[row + z + d] < 0.0).count();
+                if inside != 0 && inside != 8 {
+                    out.push([x as i32, y as i32, z as i32]);
+                }
+            }
+        }
+        out.into_iter()
+    };
     let cubes = SurfaceCubes::collect(
         res,
-        candidates,
+        res,
+        slab,
         |c| (vertex(c), sdf[vertex(c)]),
         |c| Some((c[0] as usize * res + c[1] as usize) * res + c[2] as usize),
     );
@@ -292,7 +334,8 @@ pub(crate) fn extract_surface(cubes: &SurfaceCubes, fields: &Fields, training: b
     let (mut pair_vd, mut pair_a, mut pair_b, mut pair_alpha_a, mut pair_alpha_b, mut pair_beta) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut vd_cube = Vec::new();
-    let mut edge_slot: HashMap<u64, usize> = HashMap::new();
+    // Global edges keyed by (axis, lower endpoint) in a voxel hash.
+    let mut edge_slot = VoxelHash::with_capacity(cubes.corners.len() * 3);
     // Per surface edge: its first endpoint and the dual vertices around it in cube order.
     let mut surface_edges: Vec<(u32, Vec<usize>)> = Vec::new();
     for (cube, (&case, ids)) in cases.iter().zip(&cubes.corners).enumerate() {
@@ -307,11 +350,18 @@ pub(crate) fn extract_surface(cubes: &SurfaceCubes, fields: &Fields, training: b
                 pair_alpha_a.push(cube * 8 + a);
                 pair_alpha_b.push(cube * 8 + b);
                 pair_beta.push(cube * 12 + e);
-                let key = (ids[a] as u64) << 32 | ids[b] as u64;
-                let slot = *edge_slot.entry(key).or_insert_with(|| {
-                    surface_edges.push((ids[a], Vec::new()));
-                    surface_edges.len() - 1
-                });
+                let (ca, cb) = (cubes.vertex_coords[ids[a] as usize], cubes.vertex_coords[ids[b] as usize]);
+                let axis = (0..3).find(|&i| ca[i] != cb[i]).expect("an edge joins two grid points");
+                let lower = if ca[axis] < cb[axis] { ca } else { cb };
+                let key = [axis as i32, lower[0], lower[1], lower[2]];
+                let next = surface_edges.len() as u32;
+                let slot = match edge_slot.insert(key, next).expect("grid coordinates fit the hash") {
+                    Some(slot) => slot as usize,
+                    None => {
+                        surface_edges.push((ids[a], Vec::new()));
+                        next as usize
+                    }
+                };
                 surface_edges[slot].1.push(vd);
             }
         }
@@ -561,7 +611,8 @@ mod tests {
         sdf[at(2, 2, 2)] = -1.0;
         let cubes = SurfaceCubes::collect(
             4,
-            (0..4).flat_map(|x| (0..4).flat_map(move |y| (0..4).map(move |z| [x, y, z]))),
+            4,
+            |x| (0..4).flat_map(move |y| (0..4).map(move |z| [x as i32, y, z])),
             |c| {
                 (
                     at(c[0] as usize, c[1] as usize, c[2] as usize),

@@ -8,7 +8,11 @@
 //! defaults (sdf +1, deform 0, colour 0) and its weights the defaults (raw 0). Without the dilation the
 //! surface has holes.
 
-use super::extract::{check_finite, extract_surface, hash_coord, Fields, FlexiMesh, SurfaceCubes, MAX_RES};
+use rayon::prelude::*;
+
+use super::extract::{
+    check_finite, corner_at, extract_surface, hash_coord, Fields, FlexiMesh, SurfaceCubes, MAX_RES,
+};
 use super::tables::corner_offset;
 use super::{FlexiError, Result, WEIGHT_CHANNELS};
 use crate::sparse::hash::{pack_coord, unpack_coord, VoxelHash};
@@ -88,13 +92,9 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
     };
 
     // Shared corners: vertex rows in x-major order, attributes averaged over the voxels touching them.
-    let corner_coord = |c: [i32; 3], corner: usize| {
-        let o = corner_offset(corner);
-        [c[0] + o[0], c[1] + o[1], c[2] + o[2]]
-    };
     let mut vertex_keys: Vec<u64> =
-        voxels.coords.iter().flat_map(|&c| (0..8).map(move |j| key(corner_coord(c, j)))).collect();
-    vertex_keys.sort_unstable();
+        voxels.coords.par_iter().flat_map_iter(|&c| (0..8).map(move |j| key(corner_at(c, j)))).collect();
+    vertex_keys.par_sort_unstable();
     vertex_keys.dedup();
     let mut vertex_rows = VoxelHash::with_capacity(vertex_keys.len());
     for (row, &k) in vertex_keys.iter().enumerate() {
@@ -106,8 +106,8 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
     let touched = vertex_keys.len();
     let corner_rows: Vec<usize> = voxels
         .coords
-        .iter()
-        .flat_map(|&c| (0..8).map(move |j| corner_coord(c, j)))
+        .par_iter()
+        .flat_map_iter(|&c| (0..8).map(move |j| corner_at(c, j)))
         .map(|v| vertex_row(v).expect("every corner of an active voxel is a vertex"))
         .collect();
     let f = &voxels.features;
@@ -141,23 +141,30 @@ pub fn extract_sparse(voxels: &SparseVoxels, training: bool) -> Result<SparseExt
     let color = if k > 0 { Some(table.narrow(1, 4, k)?) } else { None };
     let sdf_values = sdf.to_vec();
 
+    // A surface cube has an inside corner, and only touched vertices can be inside (the default is
+    // +1), so the candidates are the in-grid cubes around inside touched vertices: all of them in the
+    // dilation, and every surface cube of the dilation among them.
     let r = res as i32;
-    let mut cube_keys: Vec<u64> = voxels
-        .coords
-        .iter()
-        .flat_map(|&c| {
-            (0..27).filter_map(move |n| {
-                let d = [n / 9 - 1, n / 3 % 3 - 1, n % 3 - 1];
-                let q = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
-                q.iter().all(|&v| (0..r).contains(&v)).then(|| key(q))
+    let mut cube_keys: Vec<u64> = vertex_keys
+        .par_iter()
+        .zip(&sdf_values[..touched])
+        .filter(|(_, &s)| s < 0.0)
+        .flat_map_iter(|(&v, _)| {
+            let v = unpack(v);
+            (0..8).filter_map(move |k| {
+                let o = corner_offset(k);
+                let q = [v[0] - o[0], v[1] - o[1], v[2] - o[2]];
+                q.iter().all(|&c| (0..r).contains(&c)).then(|| key(q))
             })
         })
         .collect();
-    cube_keys.sort_unstable();
+    cube_keys.par_sort_unstable();
     cube_keys.dedup();
+    const CHUNK: usize = 4096;
     let cubes = SurfaceCubes::collect(
         res,
-        cube_keys.iter().map(|&key| unpack(key)),
+        cube_keys.len().div_ceil(CHUNK),
+        |i| cube_keys[i * CHUNK..cube_keys.len().min((i + 1) * CHUNK)].iter().map(|&key| unpack(key)),
         |v| {
             let row = vertex_row(v).unwrap_or(touched);
             (row, sdf_values[row])

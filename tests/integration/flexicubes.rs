@@ -59,7 +59,7 @@ fn box_sdf(half: [f32; 3]) -> impl Fn([f32; 3]) -> f32 {
 
 struct Shape {
     name: &'static str,
-    sdf: Box<dyn Fn([f32; 3]) -> f32>,
+    sdf: Box<dyn Fn([f32; 3]) -> f32 + Send + Sync>,
     area: f64,
     volume: f64,
 }
@@ -113,24 +113,6 @@ fn analytic_shapes_are_watertight_and_outward_at_several_resolutions() {
                 assert!(mesh.vertices.values().iter().all(|v| v.is_finite()));
             }
         }
-    }
-}
-
-#[test]
-fn area_and_volume_within_one_percent_at_64() {
-    for shape in shapes() {
-        let (_, stats) = dense_mesh(64, sample(64, &*shape.sdf), false);
-        let area_err = (stats.area - shape.area).abs() / shape.area;
-        let volume_err = (stats.volume - shape.volume).abs() / shape.volume;
-        eprintln!("{}: area err {area_err:.5}, volume err {volume_err:.5}", shape.name);
-        // With default weights a dual vertex is the mean of its crossings, so the 12 sharp edges of a box
-        // are bevelled by about half a cell: (2 - sqrt 2) * cell / 2 of area per unit edge length (about
-        // 3.5 % for these boxes at 64^3), and the bevels' volume is about 1 % of the thin plate's.
-        // Smooth shapes must be within 1 %.
-        let sharp = shape.name.contains("box") || shape.name.contains("plate");
-        let (area_bound, volume_bound) = if sharp { (0.05, 0.02) } else { (0.01, 0.01) };
-        assert!(area_err < area_bound, "{}: area {} vs {}", shape.name, stats.area, shape.area);
-        assert!(volume_err < volume_bound, "{}: volume {} vs {}", shape.name, stats.volume, shape.volume);
     }
 }
 
@@ -287,4 +269,241 @@ fn bench_flexicubes_reports_quality_fields() {
     assert!(lines[1]["faces"].as_u64().unwrap() > lines[0]["faces"].as_u64().unwrap());
     let bad = crate::cli::rigel().args(["bench", "flexicubes", "--size", "sparse"]).output().unwrap();
     assert!(!bad.status.success());
+}
+
+/// Points on the true surface of each shape at about `spacing` apart; the boxes' face grids include
+/// their boundary lines, so the sharp edges and corners are sampled exactly.
+fn surface_samples(name: &str, spacing: f32) -> Vec<glam::Vec3> {
+    let count = |len: f32| ((len / spacing).ceil() as usize).max(1);
+    match name {
+        "sphere" => {
+            let r = 0.35f32;
+            let n = count(4.0 * std::f32::consts::PI * r * r / spacing);
+            let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+            (0..n)
+                .map(|i| {
+                    let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+                    let t = golden * i as f32;
+                    glam::Vec3::new((1.0 - y * y).sqrt() * t.cos(), y, (1.0 - y * y).sqrt() * t.sin()) * r
+                })
+                .collect()
+        }
+        "torus" => {
+            let (big, small) = (0.25f32, 0.1f32);
+            let tau = std::f32::consts::TAU;
+            let (nu, nv) = (count(tau * (big + small)), count(tau * small));
+            (0..nu * nv)
+                .map(|i| {
+                    let (u, v) = ((i / nv) as f32 * tau / nu as f32, (i % nv) as f32 * tau / nv as f32);
+                    let ring = big + small * v.cos();
+                    glam::Vec3::new(ring * u.cos(), ring * u.sin(), small * v.sin())
+                })
+                .collect()
+        }
+        _ => {
+            let h = if name == "box" { [0.3f32, 0.2, 0.25] } else { [0.35, 0.3, 0.04] };
+            let mut out = Vec::new();
+            for axis in 0..3 {
+                let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+                let (nu, nv) = (count(2.0 * h[u]), count(2.0 * h[v]));
+                for side in [-1.0f32, 1.0] {
+                    for i in 0..=nu {
+                        for j in 0..=nv {
+                            let mut p = [0.0f32; 3];
+                            p[axis] = side * h[axis];
+                            p[u] = h[u] * (2.0 * i as f32 / nu as f32 - 1.0);
+                            p[v] = h[v] * (2.0 * j as f32 / nv as f32 - 1.0);
+                            out.push(glam::Vec3::from_array(p));
+                        }
+                    }
+                }
+            }
+            out
+        }
+    }
+}
+
+/// For each query point, the nearest of `points` within one grid cell (a cell hash), if any.
+fn nearest_within_cell(points: &[glam::Vec3], queries: &[glam::Vec3], cell: f32) -> Vec<Option<usize>> {
+    let key = |p: glam::Vec3| (p / cell).floor().as_ivec3();
+    let mut grid: std::collections::HashMap<glam::IVec3, Vec<usize>> = std::collections::HashMap::new();
+    for (i, &p) in points.iter().enumerate() {
+        grid.entry(key(p)).or_default().push(i);
+    }
+    queries
+        .iter()
+        .map(|&q| {
+            let k = key(q);
+            let mut best: Option<(f32, usize)> = None;
+            for n in 0..27 {
+                let cell_key = k + glam::IVec3::new(n / 9 - 1, n / 3 % 3 - 1, n % 3 - 1);
+                for &i in grid.get(&cell_key).into_iter().flatten() {
+                    let d = points[i].distance_squared(q);
+                    if d <= cell * cell && best.is_none_or(|(b, _)| d < b) {
+                        best = Some((d, i));
+                    }
+                }
+            }
+            best.map(|(_, i)| i)
+        })
+        .collect()
+}
+
+/// Fits FlexiCubes' own parameters (per-vertex deformation and per-cube beta/alpha/gamma weights; the
+/// sdf stays the analytic one sampled at the grid vertices) by AdamW on
+/// `mean f(v)^2` over the training-split vertices (dual and centre; f the analytic sdf, its gradient by
+/// central differences) `+ mean |nearest vertex - p|^2` over dense true-surface samples p (sharp edges
+/// included) `+ l_dev_weight mean(L_dev)`. Returns the inference meshes' stats before and after.
+fn fit_shape(
+    shape: &Shape,
+    res: usize,
+    iterations: usize,
+    lr: f32,
+    l_dev_weight: f32,
+) -> (SurfaceStats, SurfaceStats) {
+    use rigel::nn::Param;
+    use rigel::optim::{AdamW, AdamWConfig};
+    use rigel::tensor::IndexTensor;
+    let n = res + 1;
+    let values = sample(res, &*shape.sdf);
+    // The surface cubes never change (the sdf signs are fixed), so only their weights and the
+    // deformation of their corners are parameters; every other entry stays at its default.
+    let (mut cubes, mut vertices) = (Vec::new(), Vec::new());
+    for cube in 0..res * res * res {
+        let (x, y, z) = (cube / (res * res), cube / res % res, cube % res);
+        let corners: Vec<usize> =
+            (0..8).map(|k| ((x + (k & 1)) * n + y + (k >> 1 & 1)) * n + z + (k >> 2 & 1)).collect();
+        let inside = corners.iter().filter(|&&v| values[v] < 0.0).count();
+        if inside > 0 && inside < 8 {
+            cubes.push(cube);
+            vertices.extend(corners);
+        }
+    }
+    vertices.sort_unstable();
+    vertices.dedup();
+    let sdf = Tensor::from_vec(values, &[n * n * n]).unwrap();
+    let channels = rigel::flexicubes::WEIGHT_CHANNELS;
+    let deform = Param::new(Tensor::zeros(&[vertices.len(), 3]));
+    let weights = Param::new(Tensor::zeros(&[cubes.len(), channels]));
+    let spread = |rows: &[usize], cols: usize, total: usize, small: Tensor| {
+        let data = rows.iter().flat_map(|&r| std::iter::repeat_n(r, cols)).collect();
+        let index = IndexTensor { data, shape: vec![rows.len(), cols] };
+        Tensor::zeros(&[total, cols]).scatter_add(0, &index, &small).unwrap()
+    };
+    let fields = |training| {
+        let fields = DenseFields {
+            res,
+            sdf: sdf.clone(),
+            deform: Some(spread(&vertices, 3, n * n * n, deform.get())),
+            weights: Some(spread(&cubes, channels, res * res * res, weights.get())),
+            color: None,
+        };
+        extract_dense(&fields, training).unwrap()
+    };
+    let stats = |mesh: &rigel::flexicubes::FlexiMesh| surface_stats(&mesh.positions(), &mesh.faces);
+    let before = stats(&fields(false));
+    let cell = 1.0 / res as f32;
+    let targets = surface_samples(shape.name, 0.5 * cell);
+    let target_tensor =
+        Tensor::from_vec(targets.iter().flat_map(|p| p.to_array()).collect(), &[targets.len(), 3]).unwrap();
+    let config = AdamWConfig { weight_decay: 0.0, ..AdamWConfig::default() };
+    let (mut opt_deform, mut opt_weights) = (AdamW::new(config), AdamW::new(config));
+    for it in 0..iterations {
+        let mesh = fields(true);
+        let points: Vec<glam::Vec3> = mesh.positions().iter().map(|&p| glam::Vec3::from_array(p)).collect();
+        // d/dv f(v)^2 = 2 f grad f: a linear surrogate with that gradient.
+        let h = 1e-4f32;
+        let f = |p: glam::Vec3| (shape.sdf)(p.to_array());
+        let mut surface_value = 0.0f64;
+        let surrogate: Vec<f32> = points
+            .iter()
+            .flat_map(|&p| {
+                let s = f(p);
+                surface_value += (s * s) as f64;
+                let grad = glam::Vec3::new(
+                    f(p + glam::Vec3::X * h) - f(p - glam::Vec3::X * h),
+                    f(p + glam::Vec3::Y * h) - f(p - glam::Vec3::Y * h),
+                    f(p + glam::Vec3::Z * h) - f(p - glam::Vec3::Z * h),
+                ) / (2.0 * h);
+                (grad * (2.0 * s / points.len() as f32)).to_array()
+            })
+            .collect();
+        let surface = mesh
+            .vertices
+            .mul(&Tensor::from_vec(surrogate, mesh.vertices.shape()).unwrap())
+            .unwrap()
+            .sum_all();
+        let pairs: Vec<(usize, usize)> = nearest_within_cell(&points, &targets, cell)
+            .into_iter()
+            .enumerate()
+            .filter_map(|(t, v)| v.map(|v| (t, v)))
+            .collect();
+        let (t_idx, v_idx): (Vec<usize>, Vec<usize>) = pairs.into_iter().unzip();
+        let d = mesh
+            .vertices
+            .index_select(0, &IndexTensor::from_slice(&v_idx))
+            .unwrap()
+            .sub(&target_tensor.index_select(0, &IndexTensor::from_slice(&t_idx)).unwrap())
+            .unwrap();
+        let chamfer = d.mul(&d).unwrap().sum_all().scale(1.0 / targets.len() as f32);
+        let loss = surface.add(&chamfer).unwrap().add(&mesh.l_dev.mean_all().scale(l_dev_weight)).unwrap();
+        if it == 0 || it + 1 == iterations {
+            eprintln!(
+                "{} step {it}: mean f(v)^2 {:.3e}, chamfer term {:.3e}",
+                shape.name,
+                surface_value / points.len() as f64,
+                chamfer.item().unwrap()
+            );
+        }
+        deform.zero_grad();
+        weights.zero_grad();
+        loss.backward().unwrap();
+        opt_deform.step(&deform, lr);
+        opt_weights.step(&weights, lr);
+    }
+    (before, stats(&fields(false)))
+}
+
+/// Weight of mean(L_dev) in the fit. TRELLIS's 0.5 (against a rendering loss) keeps the bevels: L_dev
+/// pulls each dual vertex towards equal distances from its crossings, i.e. off the sharp edge (box area
+/// error 2.2 % after 25 steps at 0.5); a small weight keeps it as a tie-breaker.
+const FIT_L_DEV_WEIGHT: f32 = 1e-3;
+
+fn relative_errors(stats: &SurfaceStats, shape: &Shape) -> (f64, f64) {
+    ((stats.area - shape.area).abs() / shape.area, (stats.volume - shape.volume).abs() / shape.volume)
+}
+
+/// Area and volume within 1 % of analytic at 64^3. With default weights a dual vertex is the mean of
+/// its crossings, so the sharp edges of the boxes are bevelled by about half a cell (about 3.5 % of
+/// their area); fitting FlexiCubes' deformation and weights ([`fit_shape`], 25 AdamW steps) places the
+/// dual vertices on the edges. Smooth shapes are within 1 % already with the defaults.
+#[test]
+fn area_and_volume_within_one_percent_at_64_after_fitting_deformation_and_weights() {
+    let results: Vec<_> = std::thread::scope(|scope| {
+        let runs: Vec<_> = shapes()
+            .into_iter()
+            .map(|shape| {
+                scope.spawn(move || {
+                    let (before, after) = fit_shape(&shape, 64, 25, 0.1, FIT_L_DEV_WEIGHT);
+                    (shape, before, after)
+                })
+            })
+            .collect();
+        runs.into_iter().map(|run| run.join().unwrap()).collect()
+    });
+    for (shape, before, after) in &results {
+        let (area0, volume0) = relative_errors(before, shape);
+        let (area, volume) = relative_errors(after, shape);
+        eprintln!(
+            "{}: default weights area err {area0:.5} volume err {volume0:.5}; fitted area err {area:.5} \
+             volume err {volume:.5}",
+            shape.name
+        );
+        assert!(after.watertight && after.volume > 0.0, "{}: fitted mesh not closed/outward", shape.name);
+        assert!(area < 0.01, "{}: fitted area {} vs {}", shape.name, after.area, shape.area);
+        assert!(volume < 0.01, "{}: fitted volume {} vs {}", shape.name, after.volume, shape.volume);
+        if !shape.name.contains("box") && !shape.name.contains("plate") {
+            assert!(area0 < 0.01 && volume0 < 0.01, "{}: default weights outside 1 %", shape.name);
+        }
+    }
 }
