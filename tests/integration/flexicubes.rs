@@ -116,14 +116,9 @@ fn analytic_shapes_are_watertight_and_outward_at_several_resolutions() {
     }
 }
 
-#[test]
-fn sparse_dilated_extraction_equals_dense() {
-    // sdf quantised to 2^-16 so that averaging up to 8 equal copies is exact.
-    let res = 32;
-    let quantised = |p: [f32; 3]| (torus(p) * 65536.0).round() / 65536.0;
-    let band = 1.5 / res as f32;
+/// The voxels with a corner sdf within `band` of zero, in the TRELLIS layout (zero deform and weights).
+fn shell_voxels(res: usize, exact: &[f32], band: f32) -> SparseVoxels {
     let n = res + 1;
-    let exact = sample(res, &quantised);
     let at = |c: [usize; 3]| exact[(c[0] * n + c[1]) * n + c[2]];
     let mut coords = Vec::new();
     let mut features = Vec::new();
@@ -142,16 +137,26 @@ fn sparse_dilated_extraction_equals_dense() {
         }
     }
     let m = coords.len();
-    let voxels = SparseVoxels {
+    SparseVoxels {
         res,
-        coords: coords.clone(),
+        coords,
         features: Tensor::from_vec(features, &[m, 53]).unwrap(),
         color_channels: 0,
         sdf_bias: 0.0,
-    };
+    }
+}
+
+#[test]
+fn sparse_dilated_extraction_equals_dense() {
+    // sdf quantised to 2^-16 so that averaging up to 8 equal copies is exact.
+    let res = 32;
+    let quantised = |p: [f32; 3]| (torus(p) * 65536.0).round() / 65536.0;
+    let n = res + 1;
+    let exact = sample(res, &quantised);
+    let voxels = shell_voxels(res, &exact, 1.5 / res as f32);
     // The dense field as the sparse path sees it: owned corners exact, every other vertex +1.
     let mut owned = vec![false; n * n * n];
-    for c in &coords {
+    for c in &voxels.coords {
         for k in 0..8 {
             let v = [c[0] as usize + (k & 1), c[1] as usize + (k >> 1 & 1), c[2] as usize + (k >> 2 & 1)];
             owned[(v[0] * n + v[1]) * n + v[2]] = true;
@@ -165,6 +170,32 @@ fn sparse_dilated_extraction_equals_dense() {
         assert!(sparse.mesh.vertices.bit_eq(&dense.vertices));
         assert_eq!(sparse.mesh.faces, dense.faces);
         assert_eq!(sparse.con_loss.item().unwrap(), 0.0);
+    }
+}
+
+#[test]
+fn extraction_is_bit_identical_with_one_and_two_threads() {
+    // 64^3 so that both the dense slabs and the sparse candidate chunks split over several tasks.
+    let res = 64;
+    let exact = sample(res, &torus);
+    let voxels = shell_voxels(res, &exact, 2.0 / res as f32);
+    let run = |threads: usize, training: bool| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let sparse = extract_sparse(&voxels, training).unwrap();
+            let (dense, _) = dense_mesh(res, exact.clone(), training);
+            (sparse, dense)
+        })
+    };
+    for training in [false, true] {
+        let ((sparse1, dense1), (sparse2, dense2)) = (run(1, training), run(2, training));
+        assert!(
+            sparse1.mesh.vertices.bit_eq(&sparse2.mesh.vertices) && sparse1.mesh.faces == sparse2.mesh.faces
+        );
+        assert!(sparse1.mesh.l_dev.bit_eq(&sparse2.mesh.l_dev) && sparse1.tsdf_v.bit_eq(&sparse2.tsdf_v));
+        assert!(dense1.vertices.bit_eq(&dense2.vertices) && dense1.faces == dense2.faces);
+        assert!(dense1.l_dev.bit_eq(&dense2.l_dev));
+        assert!(!dense1.faces.is_empty() && !sparse1.mesh.faces.is_empty());
     }
 }
 
