@@ -538,3 +538,25 @@ fn area_and_volume_within_one_percent_at_64_after_fitting_deformation_and_weight
         }
     }
 }
+
+#[test]
+fn consistency_loss_is_the_mean_squared_deviation_from_the_shared_corner_average() {
+    // Voxels (0,0,0) and (1,0,0) share the 4 vertices at x = 1: corners 1, 3, 5, 7 of the first and
+    // 0, 2, 4, 6 of the second. sdf 0.5 vs 0.7 there average to 0.6, a deviation of 0.1 in 8 of the
+    // 2 x 8 x 4 (sdf + deform) corner attributes: con_loss = 8 * 0.01 / 64.
+    let mut features = vec![0.0f32; 2 * 53];
+    features[..8].fill(0.5);
+    features[53..53 + 8].fill(0.7);
+    let voxels = SparseVoxels {
+        res: 4,
+        coords: vec![[0, 0, 0], [1, 0, 0]],
+        features: Tensor::from_vec(features, &[2, 53]).unwrap(),
+        color_channels: 0,
+        sdf_bias: 0.0,
+    };
+    let result = extract_sparse(&voxels, false).unwrap();
+    assert!((result.con_loss.item().unwrap() - 0.08 / 64.0).abs() < 1e-7);
+    assert_eq!(result.tsdf_s.shape(), [12]);
+    let shared = result.tsdf_s.values().iter().filter(|&&s| (s - 0.6).abs() < 1e-6).count();
+    assert_eq!(shared, 4);
+}
