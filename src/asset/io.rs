@@ -105,18 +105,18 @@ pub fn save(path: impl AsRef<Path>, asset: &RiggedAsset, options: &ExportOptions
     match format {
         Format::Glb => write_atomic(path, &gltf_export::to_glb(&source, options)?),
         Format::Gltf => {
-            // The buffer first, so a `.gltf` never names a `.bin` that is not there.
+            // The buffer is renamed into place first, so a `.gltf` never names a `.bin` that is not there.
             let bin_path = path.with_extension("bin");
-            let bin_name = bin_path.file_name().and_then(|n| n.to_str()).unwrap_or("buffer.bin");
+            let bin_name = bin_path.file_name().and_then(|n| n.to_str()).ok_or_else(|| {
+                AssetError::Export(format!("{}: the buffer's file name is not UTF-8", bin_path.display()))
+            })?;
             let (json, bin) = gltf_export::to_gltf(&source, options, bin_name)?;
-            write_atomic(&bin_path, &bin)?;
-            write_atomic(path, &json)
+            write_atomic_files(&[(&bin_path, &bin), (path, &json)])
         }
         Format::Obj => write_atomic(path, &obj::export(&source)?),
         Format::RigNet => {
             let rig = rignet::export(&source)?;
-            write_atomic(&rignet::obj_path_for(path), &obj::export(&source)?)?;
-            write_atomic(path, &rig)
+            write_atomic_files(&[(&rignet::obj_path_for(path), &obj::export(&source)?), (path, &rig)])
         }
     }
 }
@@ -125,20 +125,37 @@ static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AssetError> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
+    write_atomic_files(&[(path, bytes)])
+}
+
+/// Writes every file's temporary copy first and renames them into place, in order, only once all were
+/// written: a failed write (full disk, bad directory) leaves no file of the set behind.
+fn write_atomic_files(files: &[(&Path, &[u8])]) -> Result<(), AssetError> {
+    let temp_of = |path: &Path| {
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
+        dir.join(format!(
+            ".{name}.{}.{}.tmp",
+            std::process::id(),
+            TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+        ))
     };
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-    let temp = dir.join(format!(
-        ".{name}.{}.{}.tmp",
-        std::process::id(),
-        TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let result = std::fs::write(&temp, bytes).and_then(|()| std::fs::rename(&temp, path));
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&temp);
-        return Err(AssetError::io(path, e));
+    let temps: Vec<PathBuf> = files.iter().map(|(path, _)| temp_of(path)).collect();
+    let remove_temps = || temps.iter().for_each(|t| drop(std::fs::remove_file(t)));
+    for ((path, bytes), temp) in files.iter().zip(&temps) {
+        if let Err(e) = std::fs::write(temp, bytes) {
+            remove_temps();
+            return Err(AssetError::io(path, e));
+        }
+    }
+    for ((path, _), temp) in files.iter().zip(&temps) {
+        if let Err(e) = std::fs::rename(temp, path) {
+            remove_temps();
+            return Err(AssetError::io(path, e));
+        }
     }
     Ok(())
 }

@@ -390,6 +390,7 @@ fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
     let coords: Vec<[i32; 4]> = voxels.iter().map(|v| [0, v[0] as i32, v[1] as i32, v[2] as i32]).collect();
     let n = coords.len();
     let (xv, wv, gv) = (inputs(n * c, 13), inputs(27 * c * c, 14), inputs(n * c, 15));
+    let dy = gv.clone();
     let feats = rigel::tensor::Tensor::from_vec(xv.clone(), &[n, c]).map_err(|e| e.to_string())?;
     let weight = rigel::tensor::Tensor::from_vec(wv.clone(), &[27, c, c]).map_err(|e| e.to_string())?;
     let x = rigel::sparse::SparseTensor::new(coords, feats, 1).map_err(|e| e.to_string())?;
@@ -406,9 +407,8 @@ fn prepare_sparse_conv(size: &str) -> Result<Prepared, String> {
     let backward_input = Companion {
         name: "backward_input",
         flops,
-        run: Box::new(move || drop(input_grad(&dx_map, &wv, c, c, &gv))),
+        run: Box::new(move || drop(input_grad(&dx_map, &wv, c, c, &dy))),
     };
-    let gv = inputs(n * c, 15);
     let backward_weight = Companion {
         name: "backward_weight",
         flops,

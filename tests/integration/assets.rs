@@ -388,6 +388,17 @@ impl GlbParts {
 }
 
 #[test]
+fn gltf_export_with_a_non_utf8_name_fails_without_output() {
+    use std::os::unix::ffi::OsStrExt;
+    let rig = strip_rig();
+    let dir = tempfile::tempdir().unwrap();
+    // A `.gltf` whose `.bin` name cannot go into a URI: an error, and neither file.
+    let bad_name = dir.path().join(std::ffi::OsStr::from_bytes(b"strip\xff.gltf"));
+    assert!(matches!(asset::save(&bad_name, &rig, &ExportOptions::default()), Err(AssetError::Export(_))));
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no file, temporary or final, is left");
+}
+
+#[test]
 fn strip_rig_round_trips_through_glb_gltf_rignet_and_validates() {
     let rig = strip_rig();
     let dir = tempfile::tempdir().unwrap();
