@@ -7,7 +7,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use glam::{Vec2, Vec3};
 use rigel::asset::{self, RiggedAsset};
 use rigel::geometry::{rasterize_bones, sample_surface, skeleton_bones, uv_sphere, voxelize_surface, Bvh};
-use rigel::render::{hammersley_cameras, render_into, Images, RenderMesh, RenderOptions};
+use rigel::render::{hammersley_cameras, RenderMesh, RenderOptions, Renderer};
 use rigel::rng::Rng;
 use std::hint::black_box;
 use std::path::Path;
@@ -63,9 +63,9 @@ fn geometry(c: &mut Criterion) {
     let mesh = RenderMesh { positions, triangles, normals: None, colors: None };
     let cameras = hammersley_cameras(4, Vec2::new(0.3, 0.6), 512).unwrap();
     // Views rendered into reused buffers, as multiview feature lifting does.
-    let mut images = Images::empty();
+    let mut renderer = Renderer::default();
     group.bench_function("render_512", |b| {
-        b.iter(|| render_into(&mesh, black_box(&cameras[1]), &RenderOptions::default(), &mut images).unwrap())
+        b.iter(|| renderer.render(&mesh, black_box(&cameras[1]), &RenderOptions::default()).unwrap().width)
     });
     group.finish();
 
@@ -75,7 +75,7 @@ fn geometry(c: &mut Criterion) {
     let mesh =
         RenderMesh { positions: &positions, triangles: &triangles, normals: Some(&positions), colors: None };
     group.bench_function("render_512", |b| {
-        b.iter(|| render_into(&mesh, black_box(&cameras[2]), &RenderOptions::default(), &mut images).unwrap())
+        b.iter(|| renderer.render(&mesh, black_box(&cameras[2]), &RenderOptions::default()).unwrap().width)
     });
     group.finish();
 }

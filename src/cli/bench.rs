@@ -22,7 +22,8 @@ pub struct Args {
     /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC;
     /// sparse-conv: C or ASSET_ID:C (a rigged asset voxelised at 64^3, C -> C, k = 3); conv3d: RxC;
     /// flexicubes: N (dense N^3) or sparseN; render: PX (the largest rigged asset) or spherePX (a
-    /// 50k-triangle sphere), a PX x PX view.
+    /// 50k-triangle sphere), a PX x PX view, optionally :IMAGES, the images to fill joined by '+' (color,
+    /// normal, depth, mask, triangle, barycentric; all when absent).
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -305,9 +306,28 @@ fn prepare_flexicubes(size: &str) -> Result<Prepared, String> {
 
 /// One `PX x PX` view (a Hammersley camera, as multiview lifting renders) of the largest shared asset or
 /// of a 50,244-triangle UV sphere, into reused images. Its work unit is the output pixel, so `gflops`
-/// reads as gigapixels per second; `triangles` and `covered` (pixels on the surface) come with it.
+/// reads as gigapixels per second; `triangles` and `covered` (pixels on the surface, when the mask is
+/// filled) come with it.
 fn prepare_render(size: &str) -> Result<Prepared, String> {
-    use rigel::render::{hammersley_cameras, render_into, Images, RenderMesh, RenderOptions};
+    use rigel::render::{hammersley_cameras, ImageSet, RenderMesh, RenderOptions, Renderer};
+    let (size, images) = match size.split_once(':') {
+        None => (size, ImageSet::ALL),
+        Some((size, names)) => {
+            let mut images = ImageSet::NONE;
+            for name in names.split('+') {
+                *match name {
+                    "color" => &mut images.color,
+                    "normal" => &mut images.normal,
+                    "depth" => &mut images.depth,
+                    "mask" => &mut images.mask,
+                    "triangle" => &mut images.triangle,
+                    "barycentric" => &mut images.barycentric,
+                    _ => return Err(format!("render image {name:?} is not one of color, normal, depth, mask, triangle, barycentric")),
+                } = true;
+            }
+            (size, images)
+        }
+    };
     let sphere = size.starts_with("sphere");
     let px = dims(size.trim_start_matches("sphere"), |d| (d.len() == 1).then(|| d.to_vec()))?[0];
     let px = u32::try_from(px).map_err(|_| format!("render size {px} is too large"))?;
@@ -322,17 +342,20 @@ fn prepare_render(size: &str) -> Result<Prepared, String> {
     };
     let triangle_count = triangles.len();
     let camera = hammersley_cameras(4, glam::Vec2::new(0.3, 0.6), px).map_err(|e| e.to_string())?.remove(1);
-    let mut images = Images::empty();
-    let draw = move |images: &mut Images| {
+    let mut renderer = Renderer::default();
+    let draw = move |renderer: &mut Renderer| {
         let mesh = RenderMesh { positions: &positions, triangles: &triangles, normals: None, colors: None };
-        render_into(&mesh, &camera, &RenderOptions::default(), images).map_err(|e| e.to_string())
+        let options = RenderOptions { images, ..RenderOptions::default() };
+        renderer.render(&mesh, &camera, &options).map(|images| images.coverage())
     };
-    draw(&mut images)?;
-    let extra = vec![("triangles", triangle_count.into()), ("covered", images.coverage().into())];
+    let covered = draw(&mut renderer).map_err(|e| e.to_string())?;
+    let extra = vec![("triangles", triangle_count.into()), ("covered", covered.into())];
     Ok(Prepared {
         shape: format!("{label}:{px}x{px}"),
         flops: px as f64 * px as f64,
-        run: Box::new(move || draw(&mut images).expect("benchmark meshes render")),
+        run: Box::new(move || {
+            draw(&mut renderer).expect("benchmark meshes render");
+        }),
         extra,
         companions: vec![],
     })

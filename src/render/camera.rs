@@ -83,13 +83,16 @@ impl Camera {
     pub fn project(&self, p: Vec3) -> Option<(Vec2, f32)> {
         let c = self.world_to_camera.transform_point3(p);
         let depth = -c.z;
-        (depth > self.near).then(|| {
-            let xy = Vec2::new(
-                0.5 * self.width as f32 + self.focal * c.x / depth,
-                0.5 * self.height as f32 - self.focal * c.y / depth,
-            );
-            (xy, depth)
-        })
+        (depth > self.near).then(|| (self.pixel_of(c), depth))
+    }
+
+    /// Pixel position of a camera-space point in front of the camera.
+    pub(crate) fn pixel_of(&self, c: Vec3) -> Vec2 {
+        let depth = -c.z;
+        Vec2::new(
+            0.5 * self.width as f32 + self.focal * c.x / depth,
+            0.5 * self.height as f32 - self.focal * c.y / depth,
+        )
     }
 }
 

@@ -1,4 +1,5 @@
-//! Software rasteriser: cameras in, images out (colour, normal, depth, mask, triangle id, barycentrics).
+//! Software rasteriser: cameras in, images out (colour, normal, depth, mask, triangle id, barycentrics),
+//! each image optional (`RenderOptions::images`).
 //!
 //! Frame: Rigel's +Y-up right-handed frame. Cameras follow OpenGL: they look down their -Z axis with
 //! +Y up; `world_to_camera` is the view matrix and `camera_to_world` its inverse (TRELLIS's
@@ -6,15 +7,15 @@
 //! `camera_angle_x` for its square renders). Pixel (x, y) has its centre at (x + 0.5, y + 0.5), row 0
 //! at the top; images are row-major, `width * height` entries.
 //!
-//! Pipeline: vertices to camera space; triangles clipped against the near plane and projected
-//! (parallel over fixed chunks of triangles); binned into bands of `BAND_ROWS` rows; each band
-//! rasterised independently (rayon), using the band's slices of the depth, triangle and barycentric
-//! images as its z-buffer (view depth, perspective-correct barycentrics), then its visible pixels
-//! shaded (deferred, so each pixel is shaded once) and the rest set to background, so every output
-//! pixel is written once while its band is in cache. A triangle's edge functions and pixel bounds are
-//! set up once, not once per band it touches. Both faces are drawn. Ties keep the lower triangle
-//! index (a band processes its triangles in index order and replaces only on strictly nearer depth),
-//! so images are identical for any thread count.
+//! Pipeline: vertices to camera space and projected, once per vertex; triangles set up (clipped against
+//! the near plane only when they cross it) and binned into bands of `BAND_ROWS` rows, in parallel over
+//! fixed chunks of triangles, each chunk keeping its own bins; each band rasterised independently
+//! (rayon) into a band-sized z-buffer (view depth, triangle, perspective-correct barycentrics), visiting
+//! the chunks in order, then resolved: visible pixels shaded once (deferred), the rest set to
+//! background, and only the requested images written, while the band is in cache. Both faces are
+//! drawn. Ties keep the lower triangle index (a band sees its triangles in index order and replaces
+//! only on strictly nearer depth), so images are identical for any thread count. A `Renderer` keeps
+//! the images and every scratch buffer across views, so a run of views allocates nothing after the first.
 
 pub mod camera;
 pub mod preview;
@@ -25,8 +26,8 @@ use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
 /// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
-/// small enough that a band's z-buffer stays in cache and below the allocator's mmap threshold).
-const BAND_ROWS: usize = 8;
+/// small enough that a band's z-buffer stays in cache, tall enough that few small triangles straddle two).
+const BAND_ROWS: usize = 16;
 /// Triangles per setup work item.
 const SETUP_CHUNK: usize = 4096;
 
@@ -54,9 +55,34 @@ pub struct RenderMesh<'a> {
     pub colors: Option<&'a [Vec3]>,
 }
 
-/// How the colour image is shaded.
+/// Which images a render fills; the others are left empty (length 0).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ImageSet {
+    pub color: bool,
+    pub normal: bool,
+    pub depth: bool,
+    pub mask: bool,
+    pub triangle: bool,
+    pub barycentric: bool,
+}
+
+impl ImageSet {
+    pub const ALL: ImageSet =
+        ImageSet { color: true, normal: true, depth: true, mask: true, triangle: true, barycentric: true };
+    pub const NONE: ImageSet = ImageSet {
+        color: false,
+        normal: false,
+        depth: false,
+        mask: false,
+        triangle: false,
+        barycentric: false,
+    };
+}
+
+/// Which images a view produces and how its colour image is shaded.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderOptions {
+    pub images: ImageSet,
     pub base_color: Vec3,
     pub background: Vec3,
     /// Direction towards the light, in world space; `None` lights from the camera (headlight).
@@ -70,6 +96,7 @@ pub struct RenderOptions {
 impl Default for RenderOptions {
     fn default() -> Self {
         RenderOptions {
+            images: ImageSet::ALL,
             base_color: Vec3::splat(0.8),
             background: Vec3::ZERO,
             light_direction: None,
@@ -83,8 +110,8 @@ impl Default for RenderOptions {
 pub const NO_TRIANGLE: u32 = u32::MAX;
 
 /// One rendered view. Background pixels: colour = background, normal 0, depth +inf, mask false,
-/// triangle `NO_TRIANGLE`, barycentric 0.
-#[derive(Clone, Debug, PartialEq)]
+/// triangle `NO_TRIANGLE`, barycentric 0. Images not requested in `RenderOptions::images` are empty.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Images {
     pub width: u32,
     pub height: u32,
@@ -100,7 +127,17 @@ pub struct Images {
     pub barycentric: Vec<Vec3>,
 }
 
-/// A projected (possibly clipped) triangle ready for scan conversion.
+/// A vertex in screen space.
+#[derive(Clone, Copy, Debug, Default)]
+struct ProjectedVertex {
+    /// Pixel position; meaningful only in front of the near plane.
+    xy: Vec2,
+    inv_depth: f32,
+    /// View depth (-z in camera space).
+    depth: f32,
+}
+
+/// A projected (possibly clipped) triangle ready for scan conversion (64 bytes, one cache line).
 #[derive(Clone, Copy, Debug)]
 struct ScreenTriangle {
     /// Edge functions scaled to barycentrics: corner i's screen weight at pixel centre p is
@@ -108,115 +145,167 @@ struct ScreenTriangle {
     edges: [(Vec2, f32); 3],
     /// 1 / view depth at each corner.
     inv_depth: Vec3,
-    /// Each corner's barycentrics in the original triangle (differ from the identity after clipping).
-    source_bary: [Vec3; 3],
     triangle: u32,
+    /// Index into its chunk's `clipped_corners` when clipped, `NOT_CLIPPED` otherwise.
+    clipped: u32,
     /// Inclusive pixel bounds of the pixel centres it may cover, inside the image.
-    x_first: u32,
-    x_last: u32,
-    y_first: u32,
-    y_last: u32,
+    x_first: u16,
+    x_last: u16,
+    y_first: u16,
+    y_last: u16,
+}
+
+/// `ScreenTriangle::clipped` of a triangle drawn whole (its corners are the source triangle's).
+const NOT_CLIPPED: u32 = u32::MAX;
+
+/// The screen triangles set up from one chunk of `SETUP_CHUNK` source triangles.
+#[derive(Clone, Debug, Default)]
+struct SetupChunk {
+    triangles: Vec<ScreenTriangle>,
+    /// Each clipped screen triangle's corners as barycentrics of its source triangle.
+    clipped_corners: Vec<[Vec3; 3]>,
+    /// Per band, the indices into `triangles` of those touching it, in triangle order.
+    bins: Vec<Vec<u32>>,
+}
+
+/// Renders views one after another into the same images, keeping every scratch buffer (projected
+/// vertices, screen triangles, bins) between views: the form to use for many views, since it spares
+/// the allocations and page faults of fresh buffers.
+#[derive(Clone, Debug, Default)]
+pub struct Renderer {
+    images: Images,
+    camera_space: Vec<Vec3>,
+    projected: Vec<ProjectedVertex>,
+    chunks: Vec<SetupChunk>,
 }
 
 /// Renders one view of `mesh`.
 pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Result<Images, RenderError> {
-    let mut images = Images::empty();
-    render_into(mesh, camera, options, &mut images)?;
-    Ok(images)
+    let mut renderer = Renderer::default();
+    renderer.render(mesh, camera, options)?;
+    Ok(renderer.images)
 }
 
-/// Renders one view into `images`, reusing its buffers (resized to the camera's image): the form to use
-/// when rendering many views, since it spares the allocation and page faults of fresh images.
-pub fn render_into(
-    mesh: &RenderMesh,
-    camera: &Camera,
-    options: &RenderOptions,
-    images: &mut Images,
-) -> Result<(), RenderError> {
-    crate::geometry::validate_mesh(mesh.positions, mesh.triangles)?;
-    let vertices = mesh.positions.len();
-    for (attribute, len) in
-        [("normals", mesh.normals.map(<[_]>::len)), ("colors", mesh.colors.map(<[_]>::len))]
-    {
-        if let Some(got) = len.filter(|&n| n != vertices) {
-            return Err(RenderError::AttributeSize { attribute, got, vertices });
-        }
-    }
-    let (width, height) = (camera.width as usize, camera.height as usize);
-    let camera_space: Vec<Vec3> =
-        mesh.positions.par_iter().map(|&p| camera.world_to_camera.transform_point3(p)).collect();
-    // Per-chunk lists, binned by reference in chunk order (triangle order) rather than concatenated.
-    let screen: Vec<Vec<ScreenTriangle>> = mesh
-        .triangles
-        .par_chunks(SETUP_CHUNK)
-        .enumerate()
-        .map(|(chunk, tris)| {
-            let mut out = Vec::with_capacity(tris.len());
-            for (k, tri) in tris.iter().enumerate() {
-                setup_triangle(camera, &camera_space, *tri, (chunk * SETUP_CHUNK + k) as u32, &mut out);
+impl Renderer {
+    /// Renders one view of `mesh`; the images stay valid until the next call.
+    pub fn render(
+        &mut self,
+        mesh: &RenderMesh,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) -> Result<&Images, RenderError> {
+        crate::geometry::validate_mesh(mesh.positions, mesh.triangles)?;
+        let vertices = mesh.positions.len();
+        for (attribute, len) in
+            [("normals", mesh.normals.map(<[_]>::len)), ("colors", mesh.colors.map(<[_]>::len))]
+        {
+            if let Some(got) = len.filter(|&n| n != vertices) {
+                return Err(RenderError::AttributeSize { attribute, got, vertices });
             }
-            out
-        })
-        .collect();
-    let bands = height.div_ceil(BAND_ROWS);
-    let mut bins: Vec<Vec<&ScreenTriangle>> = vec![Vec::new(); bands];
-    for t in screen.iter().flatten() {
-        for bin in &mut bins[t.y_first as usize / BAND_ROWS..=t.y_last as usize / BAND_ROWS] {
-            bin.push(t);
         }
-    }
-    images.resize(camera.width, camera.height);
-    let chunk = BAND_ROWS * width;
-    (
-        images.color.par_chunks_mut(chunk),
-        images.normal.par_chunks_mut(chunk),
-        images.depth.par_chunks_mut(chunk),
-        images.mask.par_chunks_mut(chunk),
-        images.triangle.par_chunks_mut(chunk),
-        images.barycentric.par_chunks_mut(chunk),
-        bins.par_iter(),
-    )
-        .into_par_iter()
-        .enumerate()
-        .for_each(|(band, (color, normal, depth, mask, triangle, barycentric, bin))| {
-            // Rasterise the band into its depth/triangle/barycentric slices, then shade the covered
-            // pixels and clear the rest to background.
-            depth.fill(f32::INFINITY);
-            triangle.fill(NO_TRIANGLE);
-            let mut zbuffer = ZBuffer { depth, triangle, barycentric };
-            for t in bin {
-                rasterize(t, &mut zbuffer, width, band * BAND_ROWS);
-            }
-            for k in 0..color.len() {
-                if zbuffer.triangle[k] == NO_TRIANGLE {
-                    (color[k], normal[k], mask[k], zbuffer.barycentric[k]) =
-                        (options.background, Vec3::ZERO, false, Vec3::ZERO);
-                } else {
-                    (color[k], normal[k]) =
-                        shade(mesh, camera.eye, options, zbuffer.triangle[k], zbuffer.barycentric[k]);
-                    mask[k] = true;
+        let (width, height) = (camera.width as usize, camera.height as usize);
+        let bands = height.div_ceil(BAND_ROWS);
+        mesh.positions
+            .par_iter()
+            .map(|&p| {
+                let c = camera.world_to_camera.transform_point3(p);
+                let depth = -c.z;
+                (c, ProjectedVertex { xy: camera.pixel_of(c), inv_depth: 1.0 / depth, depth })
+            })
+            .unzip_into_vecs(&mut self.camera_space, &mut self.projected);
+        self.chunks.resize_with(mesh.triangles.len().div_ceil(SETUP_CHUNK), SetupChunk::default);
+        let (camera_space, projected) = (&self.camera_space, &self.projected);
+        self.chunks.par_iter_mut().zip(mesh.triangles.par_chunks(SETUP_CHUNK)).enumerate().for_each(
+            |(chunk_index, (chunk, triangles))| {
+                chunk.triangles.clear();
+                chunk.clipped_corners.clear();
+                chunk.bins.resize_with(bands, Vec::new);
+                chunk.bins.iter_mut().for_each(Vec::clear);
+                for (k, tri) in triangles.iter().enumerate() {
+                    let id = (chunk_index * SETUP_CHUNK + k) as u32;
+                    let first_new = chunk.triangles.len();
+                    setup_triangle(camera, camera_space, projected, *tri, id, chunk);
+                    for (index, t) in chunk.triangles.iter().enumerate().skip(first_new) {
+                        let (first, last) = (t.y_first as usize / BAND_ROWS, t.y_last as usize / BAND_ROWS);
+                        for bin in &mut chunk.bins[first..=last] {
+                            bin.push(index as u32);
+                        }
+                    }
                 }
-            }
-        });
-    Ok(())
+            },
+        );
+        let images = &mut self.images;
+        images.resize(camera.width, camera.height, &options.images);
+        let band_pixels = BAND_ROWS * width;
+        let mut color = images.color.chunks_mut(band_pixels);
+        let mut normal = images.normal.chunks_mut(band_pixels);
+        let mut depth = images.depth.chunks_mut(band_pixels);
+        let mut mask = images.mask.chunks_mut(band_pixels);
+        let mut triangle = images.triangle.chunks_mut(band_pixels);
+        let mut barycentric = images.barycentric.chunks_mut(band_pixels);
+        // Unrequested images have no chunks: their bands get empty slices.
+        let outputs: Vec<BandImages> = (0..bands)
+            .map(|_| BandImages {
+                color: color.next().unwrap_or_default(),
+                normal: normal.next().unwrap_or_default(),
+                depth: depth.next().unwrap_or_default(),
+                mask: mask.next().unwrap_or_default(),
+                triangle: triangle.next().unwrap_or_default(),
+                barycentric: barycentric.next().unwrap_or_default(),
+            })
+            .collect();
+        let chunks = &self.chunks;
+        outputs.into_par_iter().enumerate().for_each_init(
+            || ZBuffer::new(band_pixels),
+            |zbuffer, (band, out)| {
+                let y0 = band * BAND_ROWS;
+                let rows = BAND_ROWS.min(height - y0);
+                let pixels = rows * width;
+                zbuffer.depth[..pixels].fill(f32::INFINITY);
+                zbuffer.triangle[..pixels].fill(NO_TRIANGLE);
+                for chunk in chunks {
+                    for &index in &chunk.bins[band] {
+                        let t = &chunk.triangles[index as usize];
+                        // `NOT_CLIPPED` is past the end of any list.
+                        let corners = chunk.clipped_corners.get(t.clipped as usize);
+                        rasterize(t, corners, zbuffer, rows, width, y0);
+                    }
+                }
+                zbuffer.resolve(out, pixels, mesh, camera, options);
+            },
+        );
+        Ok(&self.images)
+    }
 }
 
-/// Clips a triangle to the near plane, projects it and appends the (0, 1 or 2) screen triangles.
+/// Clips a triangle to the near plane when it crosses it, projects it and appends the (0, 1 or 2)
+/// screen triangles to `chunk.triangles`.
 fn setup_triangle(
     camera: &Camera,
     camera_space: &[Vec3],
+    projected: &[ProjectedVertex],
     tri: [u32; 3],
     id: u32,
-    out: &mut Vec<ScreenTriangle>,
+    chunk: &mut SetupChunk,
 ) {
     let near = camera.near;
-    let corners = tri.map(|i| camera_space[i as usize]);
-    let in_front = corners.map(|c| -c.z >= near);
+    let vertices = tri.map(|i| projected[i as usize]);
+    let in_front = vertices.map(|v| v.depth >= near);
+    if in_front == [true; 3] {
+        // The common case: the corners as projected once per vertex.
+        let xy = vertices.map(|v| v.xy);
+        let inv_depth = Vec3::from_array(vertices.map(|v| v.inv_depth));
+        if let Some(t) = screen_triangle(camera, xy, inv_depth, id, NOT_CLIPPED) {
+            chunk.triangles.push(t);
+        }
+        return;
+    }
     if !in_front.iter().any(|&f| f) {
         return;
     }
     // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
     // At most 4 corners survive clipping a triangle against one plane.
+    let corners = tri.map(|i| camera_space[i as usize]);
     let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
     let mut corners_kept = 0;
     for k in 0..3 {
@@ -231,64 +320,165 @@ fn setup_triangle(
             corners_kept += 1;
         }
     }
-    let project = |c: Vec3| {
-        let depth = -c.z;
-        Vec2::new(
-            0.5 * camera.width as f32 + camera.focal * c.x / depth,
-            0.5 * camera.height as f32 - camera.focal * c.y / depth,
-        )
-    };
     for k in 1..corners_kept - 1 {
         let v = [polygon[0], polygon[k], polygon[k + 1]];
-        let xy = v.map(|(c, _)| project(c));
-        let (lo, hi) = (xy[0].min(xy[1]).min(xy[2]), xy[0].max(xy[1]).max(xy[2]));
-        // Off-screen or covering no pixel centre: nothing to draw.
-        if hi.x < 0.5 || hi.y < 0.5 || lo.x > camera.width as f32 - 0.5 || lo.y > camera.height as f32 - 0.5 {
-            continue;
+        let xy = v.map(|(c, _)| camera.pixel_of(c));
+        let inv_depth = Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z));
+        if let Some(t) = screen_triangle(camera, xy, inv_depth, id, chunk.clipped_corners.len() as u32) {
+            chunk.triangles.push(t);
+            chunk.clipped_corners.push(v.map(|(_, b)| b));
         }
-        // Pixel centres inside the bounding box: first = ceil(lo - 0.5), last = floor(hi - 0.5).
-        let (first, last) = ((lo - 0.5).ceil(), (hi - 0.5).floor());
-        if first.x > last.x || first.y > last.y {
-            continue;
-        }
-        if !(xy.iter().all(|p| p.is_finite())) {
-            continue;
-        }
-        let [a, b, c] = xy;
-        let area = (b - a).perp_dot(c - a);
-        if area == 0.0 || !area.is_finite() {
-            continue;
-        }
-        let inv_area = 1.0 / area;
-        // w_i(p) = ((p - q) x (r - q)) / area for the edge q -> r opposite corner i.
-        let edge = |q: Vec2, r: Vec2| {
-            let d = (r - q) * inv_area;
-            (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
-        };
-        // The checks above guarantee first <= last on both axes once clamped to the image.
-        out.push(ScreenTriangle {
-            edges: [edge(b, c), edge(c, a), edge(a, b)],
-            inv_depth: Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z)),
-            source_bary: v.map(|(_, b)| b),
-            triangle: id,
-            x_first: first.x.max(0.0) as u32,
-            x_last: last.x.min(camera.width as f32 - 1.0) as u32,
-            y_first: first.y.max(0.0) as u32,
-            y_last: last.y.min(camera.height as f32 - 1.0) as u32,
-        });
     }
 }
 
-/// A band's slices of the depth, triangle and barycentric images, used as its z-buffer.
-struct ZBuffer<'a> {
+/// Edge functions and pixel bounds of a projected triangle; `None` when it covers no pixel centre.
+fn screen_triangle(
+    camera: &Camera,
+    xy: [Vec2; 3],
+    inv_depth: Vec3,
+    triangle: u32,
+    clipped: u32,
+) -> Option<ScreenTriangle> {
+    if !xy.iter().all(|p| p.is_finite()) {
+        return None;
+    }
+    let (lo, hi) = (xy[0].min(xy[1]).min(xy[2]), xy[0].max(xy[1]).max(xy[2]));
+    let (width, height) = (camera.width as f32, camera.height as f32);
+    // Off-screen: nothing to draw.
+    if hi.x < 0.5 || hi.y < 0.5 || lo.x > width - 0.5 || lo.y > height - 0.5 {
+        return None;
+    }
+    let (x_first, x_last) = (first_pixel(lo.x), last_pixel(hi.x, camera.width));
+    let (y_first, y_last) = (first_pixel(lo.y), last_pixel(hi.y, camera.height));
+    // No pixel centre inside the bounding box.
+    if x_first > x_last || y_first > y_last {
+        return None;
+    }
+    let [a, b, c] = xy;
+    let area = (b - a).perp_dot(c - a);
+    if area == 0.0 || !area.is_finite() {
+        return None;
+    }
+    let inv_area = 1.0 / area;
+    // w_i(p) = ((p - q) x (r - q)) / area for the edge q -> r opposite corner i.
+    let edge = |q: Vec2, r: Vec2| {
+        let d = (r - q) * inv_area;
+        (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
+    };
+    // Image sides are at most `MAX_IMAGE_SIDE` (16384), so pixel indices fit in u16.
+    Some(ScreenTriangle {
+        edges: [edge(b, c), edge(c, a), edge(a, b)],
+        inv_depth,
+        triangle,
+        clipped,
+        x_first: x_first as u16,
+        x_last: x_last as u16,
+        y_first: y_first as u16,
+        y_last: y_last as u16,
+    })
+}
+
+/// First pixel whose centre is at or after `v` (ceil(v - 0.5), at least 0), for `v <= side - 0.5`.
+/// Integer rounding: `f32::ceil` is a libm call on the baseline x86-64 target.
+fn first_pixel(v: f32) -> u32 {
+    let s = v - 0.5;
+    if s <= 0.0 {
+        return 0;
+    }
+    let below = s as u32;
+    below + u32::from((below as f32) < s)
+}
+
+/// Last pixel whose centre is at or before `v` (floor(v - 0.5), at most `side - 1`), for `v >= 0.5`.
+fn last_pixel(v: f32, side: u32) -> u32 {
+    // Truncation is the floor here (v - 0.5 >= 0) and saturates for huge `v`.
+    ((v - 0.5) as u32).min(side - 1)
+}
+
+/// One band's slices of the output images (empty for the images not requested).
+struct BandImages<'a> {
+    color: &'a mut [Vec3],
+    normal: &'a mut [Vec3],
     depth: &'a mut [f32],
+    mask: &'a mut [bool],
     triangle: &'a mut [u32],
     barycentric: &'a mut [Vec3],
 }
 
-/// Scan-converts one triangle into a band of rows starting at image row `y0`.
-fn rasterize(t: &ScreenTriangle, zbuffer: &mut ZBuffer, width: usize, y0: usize) {
-    let band_rows = zbuffer.depth.len() / width;
+/// A band's z-buffer: nearest depth, its triangle and barycentrics per pixel.
+struct ZBuffer {
+    depth: Vec<f32>,
+    triangle: Vec<u32>,
+    barycentric: Vec<Vec3>,
+}
+
+impl ZBuffer {
+    fn new(pixels: usize) -> ZBuffer {
+        ZBuffer {
+            depth: vec![f32::INFINITY; pixels],
+            triangle: vec![NO_TRIANGLE; pixels],
+            barycentric: vec![Vec3::ZERO; pixels],
+        }
+    }
+
+    /// Writes the band's first `pixels` pixels into the requested images: visible ones shaded once,
+    /// the rest background.
+    fn resolve(
+        &self,
+        out: BandImages,
+        pixels: usize,
+        mesh: &RenderMesh,
+        camera: &Camera,
+        options: &RenderOptions,
+    ) {
+        let triangle = &self.triangle[..pixels];
+        if !(out.color.is_empty() && out.normal.is_empty()) {
+            // Neighbouring pixels mostly show the same triangle: its corners are fetched once per run.
+            let mut surface: Option<Surface> = None;
+            for (k, &t) in triangle.iter().enumerate() {
+                let (color, normal) = if t == NO_TRIANGLE {
+                    (options.background, Vec3::ZERO)
+                } else {
+                    let s = match surface {
+                        Some(s) if s.triangle == t => s,
+                        _ => *surface.insert(Surface::new(mesh, t)),
+                    };
+                    s.shade(mesh, camera.eye, options, self.barycentric[k])
+                };
+                if let Some(c) = out.color.get_mut(k) {
+                    *c = color;
+                }
+                if let Some(n) = out.normal.get_mut(k) {
+                    *n = normal;
+                }
+            }
+        }
+        for (d, &z) in out.depth.iter_mut().zip(&self.depth) {
+            *d = z;
+        }
+        for (m, &t) in out.mask.iter_mut().zip(triangle) {
+            *m = t != NO_TRIANGLE;
+        }
+        for (id, &t) in out.triangle.iter_mut().zip(triangle) {
+            *id = t;
+        }
+        for (b, (&t, &weights)) in out.barycentric.iter_mut().zip(triangle.iter().zip(&self.barycentric)) {
+            // The z-buffer's barycentrics are stale where nothing was drawn.
+            *b = if t == NO_TRIANGLE { Vec3::ZERO } else { weights };
+        }
+    }
+}
+
+/// Scan-converts one triangle into a band of `band_rows` rows starting at image row `y0`; `corners`
+/// maps a clipped triangle's barycentrics to its source triangle's.
+fn rasterize(
+    t: &ScreenTriangle,
+    corners: Option<&[Vec3; 3]>,
+    zbuffer: &mut ZBuffer,
+    band_rows: usize,
+    width: usize,
+    y0: usize,
+) {
     let y_first = (t.y_first as usize).max(y0);
     let y_last = (t.y_last as usize).min(y0 + band_rows - 1);
     let (x_first, x_last) = (t.x_first as usize, t.x_last as usize);
@@ -323,71 +513,82 @@ fn rasterize(t: &ScreenTriangle, zbuffer: &mut ZBuffer, width: usize, y0: usize)
                 let persp = weighted * depth;
                 zbuffer.depth[k] = depth;
                 zbuffer.triangle[k] = t.triangle;
-                zbuffer.barycentric[k] =
-                    persp.x * t.source_bary[0] + persp.y * t.source_bary[1] + persp.z * t.source_bary[2];
+                zbuffer.barycentric[k] = match corners {
+                    None => persp,
+                    Some(c) => persp.x * c[0] + persp.y * c[1] + persp.z * c[2],
+                };
             }
         }
     }
 }
 
-/// Colour and world normal of one visible fragment.
-fn shade(mesh: &RenderMesh, eye: Vec3, options: &RenderOptions, triangle: u32, bary: Vec3) -> (Vec3, Vec3) {
-    let tri = mesh.triangles[triangle as usize];
-    let [p0, p1, p2] = tri.map(|i| mesh.positions[i as usize]);
-    let face = || (p1 - p0).cross(p2 - p0).normalize_or_zero();
-    let blend = |values: &[Vec3]| {
-        bary.x * values[tri[0] as usize] + bary.y * values[tri[1] as usize] + bary.z * values[tri[2] as usize]
-    };
-    let normal = mesh.normals.map(blend).and_then(Vec3::try_normalize).unwrap_or_else(face);
-    let base = mesh.colors.map_or(options.base_color, blend);
-    let color = if options.shaded {
-        let point = bary.x * p0 + bary.y * p1 + bary.z * p2;
-        let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
-        base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
-    } else {
-        base
-    };
-    // `max`/`min` also turn a NaN from user colours into 0.
-    (color.max(Vec3::ZERO).min(Vec3::ONE), normal)
+/// A visible triangle's corners and face normal, as shading needs them.
+#[derive(Clone, Copy)]
+struct Surface {
+    triangle: u32,
+    corners: [usize; 3],
+    positions: [Vec3; 3],
+    face_normal: Vec3,
+}
+
+impl Surface {
+    fn new(mesh: &RenderMesh, triangle: u32) -> Surface {
+        let corners = mesh.triangles[triangle as usize].map(|i| i as usize);
+        let positions = corners.map(|i| mesh.positions[i]);
+        let [p0, p1, p2] = positions;
+        Surface { triangle, corners, positions, face_normal: (p1 - p0).cross(p2 - p0).normalize_or_zero() }
+    }
+
+    /// Colour and world normal of the fragment at barycentrics `bary`.
+    fn shade(&self, mesh: &RenderMesh, eye: Vec3, options: &RenderOptions, bary: Vec3) -> (Vec3, Vec3) {
+        let [c0, c1, c2] = self.corners;
+        let blend = |values: &[Vec3]| bary.x * values[c0] + bary.y * values[c1] + bary.z * values[c2];
+        let normal = mesh.normals.map(blend).and_then(Vec3::try_normalize).unwrap_or(self.face_normal);
+        let base = mesh.colors.map_or(options.base_color, blend);
+        let color = if options.shaded {
+            let [p0, p1, p2] = self.positions;
+            let point = bary.x * p0 + bary.y * p1 + bary.z * p2;
+            let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
+            base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
+        } else {
+            base
+        };
+        // `max`/`min` also turn a NaN from user colours into 0.
+        (color.max(Vec3::ZERO).min(Vec3::ONE), normal)
+    }
 }
 
 impl Images {
-    /// Zero-sized images, to be filled by `render_into`.
-    pub fn empty() -> Images {
-        Images {
-            width: 0,
-            height: 0,
-            color: Vec::new(),
-            normal: Vec::new(),
-            depth: Vec::new(),
-            mask: Vec::new(),
-            triangle: Vec::new(),
-            barycentric: Vec::new(),
+    /// Sizes the requested images to `width` x `height` (keeping stale pixels: the resolve writes every
+    /// pixel) and empties the others.
+    fn resize(&mut self, width: u32, height: u32, set: &ImageSet) {
+        fn fit<T: Clone>(image: &mut Vec<T>, wanted: bool, count: usize, fill: T) {
+            image.resize(if wanted { count } else { 0 }, fill);
         }
-    }
-
-    /// Resizes to `width` x `height`, keeping stale pixels: the rasteriser writes every pixel.
-    fn resize(&mut self, width: u32, height: u32) {
         let count = width as usize * height as usize;
         (self.width, self.height) = (width, height);
-        self.color.resize(count, Vec3::ZERO);
-        self.normal.resize(count, Vec3::ZERO);
-        self.depth.resize(count, f32::INFINITY);
-        self.mask.resize(count, false);
-        self.triangle.resize(count, NO_TRIANGLE);
-        self.barycentric.resize(count, Vec3::ZERO);
+        fit(&mut self.color, set.color, count, Vec3::ZERO);
+        fit(&mut self.normal, set.normal, count, Vec3::ZERO);
+        fit(&mut self.depth, set.depth, count, f32::INFINITY);
+        fit(&mut self.mask, set.mask, count, false);
+        fit(&mut self.triangle, set.triangle, count, NO_TRIANGLE);
+        fit(&mut self.barycentric, set.barycentric, count, Vec3::ZERO);
     }
 
-    /// The colour image as 8-bit RGBA (alpha 255 on the surface, 0 elsewhere).
-    pub fn color_rgba8(&self) -> image::RgbaImage {
-        image::RgbaImage::from_fn(self.width, self.height, |x, y| {
-            let i = (y * self.width + x) as usize;
-            let c = (self.color[i] * 255.0).round();
-            image::Rgba([c.x as u8, c.y as u8, c.z as u8, if self.mask[i] { 255 } else { 0 }])
+    /// The colour image as 8-bit RGBA: alpha 255 on the surface and 0 elsewhere, or 255 everywhere
+    /// when the mask was not rendered; `None` when the colour image was not rendered.
+    pub fn color_rgba8(&self) -> Option<image::RgbaImage> {
+        (!self.color.is_empty()).then(|| {
+            image::RgbaImage::from_fn(self.width, self.height, |x, y| {
+                let i = (y * self.width + x) as usize;
+                let c = (self.color[i] * 255.0).round();
+                let alpha = self.mask.get(i).map_or(255, |&covered| if covered { 255 } else { 0 });
+                image::Rgba([c.x as u8, c.y as u8, c.z as u8, alpha])
+            })
         })
     }
 
-    /// Number of covered pixels.
+    /// Number of covered pixels (0 when the mask was not rendered).
     pub fn coverage(&self) -> usize {
         self.mask.iter().filter(|&&m| m).count()
     }

@@ -5,7 +5,7 @@
 //! The asset is shown in the TRELLIS frame (a normalised copy): the front view looks from +Z
 //! (characters face +Z), the side view from +X (the character's left), both with +Y up.
 
-use super::{render, Camera, RenderError, RenderMesh, RenderOptions};
+use super::{Camera, ImageSet, RenderError, RenderMesh, RenderOptions, Renderer};
 use crate::asset::{RiggedAsset, Skin};
 use glam::{Vec2, Vec3};
 use image::{Rgba, RgbaImage};
@@ -77,20 +77,20 @@ pub fn preview_image(asset: &RiggedAsset, size: u32, names: bool) -> Result<Rgba
         normals: None,
         colors: Some(&colors),
     };
+    // The colour image alone; without a mask its alpha is opaque everywhere.
     let options = RenderOptions {
+        images: ImageSet { color: true, ..ImageSet::NONE },
         background: BACKGROUND,
         light_direction: None,
         ambient: 0.35,
         ..RenderOptions::default()
     };
     let mut out = RgbaImage::new(2 * size, size);
+    let mut renderer = Renderer::default();
     for (view, eye) in [Vec3::Z, Vec3::X].into_iter().enumerate() {
         let camera = Camera::look_at(eye * VIEW_DISTANCE, Vec3::ZERO, Vec3::Y, VIEW_FOV_DEGREES, size, size)?;
-        let images = render(&mesh, &camera, &options)?;
-        let mut tile = images.color_rgba8();
-        for p in tile.pixels_mut() {
-            p.0[3] = 255;
-        }
+        let mut tile =
+            renderer.render(&mesh, &camera, &options)?.color_rgba8().expect("colour was requested");
         if let Some(skeleton) = &normalized.skeleton {
             let scale = (size as f32 / 512.0).max(0.5);
             let heads: Vec<Option<Vec2>> =

@@ -467,6 +467,62 @@ mod rendering {
     }
 
     #[test]
+    fn image_sets_fill_only_the_requested_images() {
+        let (positions, triangles) = uv_sphere(Vec3::ZERO, 0.45, 24, 48);
+        let m = mesh(&positions, &triangles);
+        let camera = hammersley_cameras(2, Vec2::new(0.3, 0.7), 64).unwrap()[1];
+        let full = render(&m, &camera, &RenderOptions::default()).unwrap();
+        let none = ImageSet::NONE;
+        let sets = [
+            ImageSet { color: true, ..none },
+            ImageSet { normal: true, ..none },
+            ImageSet { depth: true, mask: true, ..none },
+            ImageSet { triangle: true, barycentric: true, ..none },
+            none,
+            ImageSet::ALL,
+        ];
+        // One renderer for all sets: images dropped by one render come back whole in the next.
+        let mut renderer = Renderer::default();
+        for set in sets {
+            let options = RenderOptions { images: set, ..RenderOptions::default() };
+            let got = renderer.render(&m, &camera, &options).unwrap();
+            let expected = Images {
+                width: 64,
+                height: 64,
+                color: if set.color { full.color.clone() } else { Vec::new() },
+                normal: if set.normal { full.normal.clone() } else { Vec::new() },
+                depth: if set.depth { full.depth.clone() } else { Vec::new() },
+                mask: if set.mask { full.mask.clone() } else { Vec::new() },
+                triangle: if set.triangle { full.triangle.clone() } else { Vec::new() },
+                barycentric: if set.barycentric { full.barycentric.clone() } else { Vec::new() },
+            };
+            assert_eq!(*got, expected, "{set:?}");
+            assert_eq!(got.color_rgba8().is_some(), set.color);
+        }
+    }
+
+    #[test]
+    fn a_reused_renderer_matches_fresh_renders() {
+        let (sphere_positions, sphere_triangles) = uv_sphere(Vec3::ZERO, 0.45, 40, 80);
+        let (box_positions, box_triangles) = cuboid(Vec3::splat(-1.0), Vec3::splat(1.0));
+        let sphere = mesh(&sphere_positions, &sphere_triangles);
+        // From inside the box the side walls reach behind the camera, so they are clipped.
+        let inside =
+            Camera::look_at(Vec3::new(0.0, 0.0, 0.5), Vec3::new(0.3, 0.1, -1.0), Vec3::Y, 90.0, 40, 24)
+                .unwrap();
+        let views = [
+            (sphere, hammersley_cameras(3, Vec2::ZERO, 96).unwrap()[2]),
+            (mesh(&box_positions, &box_triangles), inside),
+            (sphere, hammersley_cameras(3, Vec2::ZERO, 50).unwrap()[0]),
+        ];
+        let mut renderer = Renderer::default();
+        for (m, camera) in &views {
+            let fresh = render(m, camera, &RenderOptions::default()).unwrap();
+            assert_eq!(*renderer.render(m, camera, &RenderOptions::default()).unwrap(), fresh);
+        }
+    }
+
+    #[test]
     fn hammersley_cameras_follow_the_trellis_scheme() {
         let cameras = hammersley_cameras(150, Vec2::new(0.25, 0.5), 512).unwrap();
         assert_eq!(cameras.len(), 150);
