@@ -3,9 +3,11 @@
 //!
 //! Each k step issues 28 independent FMAs against 2 vector loads and 14 scalar broadcasts, so both
 //! 512-bit FMA ports stay busy (28 chains >> 2 ports x 4 cycles latency) and the loads (16 per 14 cycles)
-//! fit the load ports. The column tail is a `__mmask16` store; the row tail simply skips rows.
+//! fit the load ports. The column tail is a `__mmask16` store; the row tail simply skips rows. A panels
+//! are packed with gathers.
 
 use super::kernel::{store_block, CTile, MicroKernel};
+use super::pack;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -25,6 +27,29 @@ impl MicroKernel for Avx512Kernel {
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         kernel_14x32(kc, a, b, tile)
+    }
+
+    unsafe fn pack_rows(rows: &[*const f32], kc: usize, out: &mut [f32]) {
+        pack_rows_14(rows, kc, out)
+    }
+}
+
+/// [`pack::pack_rows`] with one masked gather per depth column and one masked store of its MR floats,
+/// instead of MR scalar copies (the store port bounds those).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_rows_14(rows: &[*const f32], kc: usize, out: &mut [f32]) {
+    debug_assert!(!rows.is_empty() && rows.len() <= MR && out.len() == MR * kc);
+    let Some(offsets) = pack::gather_offsets::<16>(rows) else {
+        return pack::pack_rows(rows, kc, MR, out);
+    };
+    let offsets = _mm512_loadu_si512(offsets.as_ptr().cast());
+    // Missing rows read nothing and store zeros.
+    let rows_mask: __mmask16 = (1 << rows.len()) - 1;
+    let panel_mask: __mmask16 = (1 << MR) - 1;
+    for p in 0..kc {
+        let column = _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), rows_mask, offsets, rows[0].add(p));
+        _mm512_mask_storeu_ps(out.as_mut_ptr().add(p * MR), panel_mask, column);
     }
 }
 
@@ -83,6 +108,11 @@ unsafe fn kernel_14x32(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         }
         store_block(&block, NR, tile);
     }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn pack_rows_14(_: &[*const f32], _: usize, _: &mut [f32]) {
+    unreachable!("AVX-512 is never selected off x86-64")
 }
 
 #[cfg(not(target_arch = "x86_64"))]

@@ -13,7 +13,7 @@
 //! KC blocks in the same order whatever the number of threads: results are bit-identical for any pool.
 
 use super::kernel::{CTile, MicroKernel};
-use super::pack::{pack_a_panel, pack_b_panel, pack_gathered_a_panel};
+use super::pack::{pack_a_panel, pack_b_panel, MAX_MR};
 use crate::gemm::{Accum, MatMut, MatRef};
 use crate::par::Par;
 use rayon::prelude::*;
@@ -76,50 +76,65 @@ impl ASource<'_> {
         }
     }
 
-    /// The packed `mc x kc` block of A at rows `ic..`, depth `pc..`, as `ceil(mc / mr)` panels: packed
+    /// The packed `mc x kc` block of A at rows `ic..`, depth `pc..`, as `ceil(mc / MR)` panels: packed
     /// into `buf` now, or a slice of the pre-packed data.
-    fn block<'s>(
+    fn block<'s, K: MicroKernel>(
         &'s self,
         ic: usize,
         mc: usize,
         pc: usize,
         kc: usize,
-        mr: usize,
         buf: &'s mut Vec<f32>,
     ) -> &'s [f32] {
-        let len = mc.div_ceil(mr) * mr * kc;
-        let packed = match self {
-            ASource::Packed { data, rows, .. } => {
-                // Depth block pc starts after pc columns of every panel (see pack_a_all).
-                return &data[pc * rows.div_ceil(mr) * mr + ic * kc..][..len];
-            }
-            _ => aligned(buf, len),
-        };
-        for (q, out) in packed.chunks_mut(mr * kc).enumerate() {
-            let r0 = ic + q * mr;
+        let len = mc.div_ceil(K::MR) * K::MR * kc;
+        if let ASource::Packed { data, rows, .. } = self {
+            // Depth block pc starts after pc columns of every panel (see pack_a_all).
+            return &data[pc * rows.div_ceil(K::MR) * K::MR + ic * kc..][..len];
+        }
+        let packed = aligned(buf, len);
+        self.pack_panels::<K>(ic, pc, kc, packed);
+        packed
+    }
+
+    /// Packs the panels of rows `ic..`, depth `pc..pc + kc` into `out` (one `MR * kc` chunk each) from a
+    /// view or gathered rows.
+    fn pack_panels<K: MicroKernel>(&self, ic: usize, pc: usize, kc: usize, out: &mut [f32]) {
+        let null = std::ptr::null::<f32>();
+        for (q, panel) in out.chunks_mut(K::MR * kc).enumerate() {
+            let r0 = ic + q * K::MR;
             match self {
-                ASource::View(a) => pack_a_panel(a, r0, pc, kc, mr, out),
-                ASource::Gathered { x, cols, rows } => {
-                    pack_gathered_a_panel(x, *cols, rows, r0, pc, kc, mr, out)
+                ASource::View(a) if a.col_stride == 1 => {
+                    let valid = a.rows.saturating_sub(r0).min(K::MR);
+                    let first = a.data.as_ptr().wrapping_add(r0 * a.row_stride + pc);
+                    let starts: [_; MAX_MR] = std::array::from_fn(|i| first.wrapping_add(i * a.row_stride));
+                    // SAFETY: the `valid` rows, depth pc..pc + kc, lie inside the checked view; the
+                    // dispatcher checked the ISA.
+                    unsafe { K::pack_rows(&starts[..valid], kc, panel) }
                 }
-                ASource::Packed { .. } => unreachable!("returned above"),
+                ASource::View(a) => pack_a_panel(a, r0, pc, kc, K::MR, panel),
+                ASource::Gathered { x, cols, rows } => {
+                    let picked = &rows[r0.min(rows.len())..rows.len().min(r0 + K::MR)];
+                    let starts: [_; MAX_MR] = std::array::from_fn(|i| {
+                        picked.get(i).map_or(null, |&row| x.as_ptr().wrapping_add(row as usize * cols + pc))
+                    });
+                    // SAFETY: every picked row is a whole row of `x` (checked by the caller) and
+                    // pc + kc <= cols; the dispatcher checked the ISA.
+                    unsafe { K::pack_rows(&starts[..picked.len()], kc, panel) }
+                }
+                ASource::Packed { .. } => unreachable!("pre-packed A is never packed again"),
             }
         }
-        packed
     }
 }
 
 /// Packs all of `a` in the order [`gemm`] consumes it: KC-deep blocks (pc), each all its MR panels.
 pub(crate) fn pack_a_all<K: MicroKernel>(a: MatRef) -> Vec<f32> {
-    let panels = a.rows.div_ceil(K::MR);
-    let mut packed = vec![0.0; panels * K::MR * a.cols];
-    let mut offset = 0;
+    let panels_len = a.rows.div_ceil(K::MR) * K::MR;
+    let mut packed = vec![0.0; panels_len * a.cols];
+    let source = ASource::View(a);
     for pc in (0..a.cols).step_by(K::KC) {
         let kc = K::KC.min(a.cols - pc);
-        for q in 0..panels {
-            pack_a_panel(&a, q * K::MR, pc, kc, K::MR, &mut packed[offset..][..K::MR * kc]);
-            offset += K::MR * kc;
-        }
+        source.pack_panels::<K>(0, pc, kc, &mut packed[pc * panels_len..][..panels_len * kc]);
     }
     packed
 }
@@ -205,15 +220,15 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
                     &all[prepacked_offset - b_len..prepacked_offset]
                 }
             };
-            // Tasks: MC-row blocks (loop 3, ic) x column chunks of whole NR panels. Enough tasks to keep
-            // every thread busy; their shape never changes a result.
-            // MC rows per block at most, balanced so the last block is not a sliver.
-            let mc_balanced = m.div_ceil(m.div_ceil(K::MC)).next_multiple_of(K::MR);
+            // Tasks: MC-row blocks (loop 3, ic), their count a multiple of the thread count so every
+            // thread gets as many equal blocks and packs each of its A blocks once. Only when A has fewer
+            // MR panels than threads are the blocks also split into column chunks of whole NR panels.
+            // The task shape never changes a result.
+            let m_panels = m.div_ceil(K::MR);
+            let row_blocks = m.div_ceil(K::MC).next_multiple_of(threads).min(m_panels);
+            let mc_balanced = m_panels.div_ceil(row_blocks) * K::MR;
             let row_blocks = m.div_ceil(mc_balanced);
-            // One thread: one task per row block, so each A block is packed once. Several: about four
-            // tasks per thread for balance, at the price of packing an A block once per column chunk.
-            let wanted_tasks = if threads == 1 { 1 } else { 4 * threads };
-            let col_chunks = wanted_tasks.div_ceil(row_blocks).min(b_panels).max(1);
+            let col_chunks = threads.div_ceil(row_blocks).min(b_panels);
             let panels_per_chunk = b_panels.div_ceil(col_chunks);
             let col_chunks = b_panels.div_ceil(panels_per_chunk);
             let task = |t: usize| {
@@ -223,7 +238,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
                 // Loop 3 body: pack this MC x KC block of A just before use, so it is still in L2 for
                 // every jr step (packing all of A first would evict the early blocks).
                 let mut buf_a = A_BLOCK_BUFFER.take();
-                let packed_a = a.block(ic, mc, pc, kc, K::MR, &mut buf_a);
+                let packed_a = a.block::<K>(ic, mc, pc, kc, &mut buf_a);
                 // Loop 2 (jr): NR-wide micro-panels of packed B (one stays in L1 during loop 1).
                 for q in chunk * panels_per_chunk..q_end {
                     let j0 = q * K::NR;

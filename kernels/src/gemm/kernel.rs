@@ -6,6 +6,8 @@
 //! edges; only the final store is masked. The k-reduction of every C element runs in k order inside one
 //! register, so its rounding depends only on the KC blocking, never on how C is split among threads.
 
+use super::pack::pack_rows;
+
 /// Where and how a micro-kernel writes its `MR x NR` block.
 #[derive(Clone, Copy)]
 pub(crate) struct CTile {
@@ -39,6 +41,15 @@ pub(crate) trait MicroKernel {
     /// `a` holds `kc * MR` and `b` holds `kc * NR` floats; `tile` addresses `rows x cols` writable floats;
     /// the CPU supports the kernel's instruction set.
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile);
+
+    /// Packs `kc` floats from each start in `rows` (at most `MR`) into one A panel, as the plain
+    /// [`pack_rows`] does (instruction sets with a gather override it).
+    ///
+    /// # Safety
+    /// As for [`pack_rows`]; the CPU supports the kernel's instruction set.
+    unsafe fn pack_rows(rows: &[*const f32], kc: usize, out: &mut [f32]) {
+        pack_rows(rows, kc, Self::MR, out)
+    }
 }
 
 /// Writes an `MR x NR` accumulator block held in a row-major array to C, used by the paths whose C is not

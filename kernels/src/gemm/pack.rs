@@ -4,11 +4,14 @@
 //! the panel, rows in order). A block of `kc x cols` becomes `ceil(cols / NR)` panels, each `kc` groups of
 //! `NR` floats (row `p`). Missing rows/columns of the last panel are zero, so the kernel needs no edge code.
 //! Any strides work; the loop order follows the unit-stride direction of the source when there is one.
+//! Rows that are contiguous (row-major or gathered A) go through [`pack_rows`] or its SIMD twin in each
+//! micro-kernel, which fetches one depth column of a panel with a single gather.
 
 use crate::gemm::MatRef;
 
-/// Packs rows `r0..r0 + panels * mr` (those past `a.rows` as zeros), depth `p0..p0 + kc`, into `out`
-/// (`panels * mr * kc` floats), one `mr`-panel per `out` chunk.
+/// Packs rows `r0..r0 + mr` (those past `a.rows` as zeros), depth `p0..p0 + kc`, of an A with any
+/// strides into the `mr`-panel `out` (`mr * kc` floats). The driver sends unit-column-stride A to the
+/// micro-kernel's row packer instead (see [`pack_rows`]).
 pub(crate) fn pack_a_panel(a: &MatRef, r0: usize, p0: usize, kc: usize, mr: usize, out: &mut [f32]) {
     debug_assert_eq!(out.len(), mr * kc);
     let valid = a.rows.saturating_sub(r0).min(mr);
@@ -30,30 +33,36 @@ pub(crate) fn pack_a_panel(a: &MatRef, r0: usize, p0: usize, kc: usize, mr: usiz
     }
 }
 
-/// [`pack_a_panel`] for an A whose row `r` is row `rows[r]` of the row-major `x` (`cols` wide): the
-/// gather of a sparse convolution happens inside the packing, with no gathered copy.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn pack_gathered_a_panel(
-    x: &[f32],
-    cols: usize,
-    rows: &[u32],
-    r0: usize,
-    p0: usize,
-    kc: usize,
-    mr: usize,
-    out: &mut [f32],
-) {
-    debug_assert_eq!(out.len(), mr * kc);
-    let picked = &rows[r0.min(rows.len())..rows.len().min(r0 + mr)];
-    if picked.len() < mr {
+/// Most rows a micro-kernel panel holds (sizes the row-start arrays of [`pack_rows`]).
+pub(crate) const MAX_MR: usize = 16;
+
+/// Packs `kc` consecutive floats from each start in `rows` (at most `mr` rows, those missing as zeros) into
+/// one `mr`-panel `out` (`mr * kc` floats): row-major A and the gathered rows of a sparse convolution,
+/// whose gather thus needs no copy of its own. The plain twin of the micro-kernels' SIMD packers.
+///
+/// # Safety
+/// Each `rows[i]` addresses `kc` readable floats.
+pub(crate) unsafe fn pack_rows(rows: &[*const f32], kc: usize, mr: usize, out: &mut [f32]) {
+    debug_assert!(rows.len() <= mr && out.len() == mr * kc);
+    if rows.len() < mr {
         out.fill(0.0);
     }
-    for (i, &row) in picked.iter().enumerate() {
-        let src = &x[row as usize * cols + p0..][..kc];
-        for (p, &v) in src.iter().enumerate() {
-            out[p * mr + i] = v;
+    for p in 0..kc {
+        for (i, &row) in rows.iter().enumerate() {
+            out[p * mr + i] = *row.add(p);
         }
     }
+}
+
+/// The element offsets of `rows` from `rows[0]` as 32-bit gather indices (unused lanes 0), or `None`
+/// when one does not fit (the SIMD packers then fall back to [`pack_rows`]).
+pub(crate) fn gather_offsets<const LANES: usize>(rows: &[*const f32]) -> Option<[i32; LANES]> {
+    let mut offsets = [0i32; LANES];
+    for (offset, &row) in offsets.iter_mut().zip(rows) {
+        let bytes = (row.addr() as isize).wrapping_sub(rows[0].addr() as isize);
+        *offset = i32::try_from(bytes / size_of::<f32>() as isize).ok()?;
+    }
+    Some(offsets)
 }
 
 /// Packs depth `p0..p0 + kc`, columns `c0..c0 + nr` (those past `b.cols` as zeros) into `out`
