@@ -2,7 +2,6 @@
 //! Twelve independent FMA chains cover the 2 ports x 4-cycle latency of FMA.
 
 use super::kernel::{store_block, CTile, MicroKernel};
-use super::pack;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -20,29 +19,6 @@ impl MicroKernel for Avx2Kernel {
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         kernel_6x16(kc, a, b, tile)
-    }
-
-    unsafe fn pack_rows(rows: &[*const f32], kc: usize, out: &mut [f32]) {
-        pack_rows_6(rows, kc, out)
-    }
-}
-
-/// [`pack::pack_rows`] with one masked gather per depth column and one masked store of its MR floats.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn pack_rows_6(rows: &[*const f32], kc: usize, out: &mut [f32]) {
-    debug_assert!(!rows.is_empty() && rows.len() <= MR && out.len() == MR * kc);
-    let Some(offsets) = pack::gather_offsets::<8>(rows) else {
-        return pack::pack_rows(rows, kc, MR, out);
-    };
-    let offsets = _mm256_loadu_si256(offsets.as_ptr().cast());
-    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    // Missing rows read nothing and store zeros.
-    let rows_mask = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(rows.len() as i32), lane));
-    let panel_mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(MR as i32), lane);
-    for p in 0..kc {
-        let column = _mm256_mask_i32gather_ps::<4>(_mm256_setzero_ps(), rows[0].add(p), offsets, rows_mask);
-        _mm256_maskstore_ps(out.as_mut_ptr().add(p * MR), panel_mask, column);
     }
 }
 
@@ -82,11 +58,6 @@ unsafe fn kernel_6x16(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         }
         store_block(&block, NR, tile);
     }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-unsafe fn pack_rows_6(_: &[*const f32], _: usize, _: &mut [f32]) {
-    unreachable!("AVX2 is never selected off x86-64")
 }
 
 #[cfg(not(target_arch = "x86_64"))]

@@ -4,10 +4,9 @@
 //! Each k step issues 28 independent FMAs against 2 vector loads and 14 scalar broadcasts, so both
 //! 512-bit FMA ports stay busy (28 chains >> 2 ports x 4 cycles latency) and the loads (16 per 14 cycles)
 //! fit the load ports. The column tail is a `__mmask16` store; the row tail simply skips rows. A panels
-//! are packed with gathers.
+//! of contiguous rows are packed by in-register 16 x 16 transposes.
 
 use super::kernel::{store_block, CTile, MicroKernel};
-use super::pack;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -34,23 +33,68 @@ impl MicroKernel for Avx512Kernel {
     }
 }
 
-/// [`pack::pack_rows`] with one masked gather per depth column and one masked store of its MR floats,
-/// instead of MR scalar copies (the store port bounds those).
+/// [`super::pack::pack_rows`] by 16 x 16 blocks: 16 depth floats of each row in one load, a register
+/// transpose, one masked store of MR floats per depth column. The scalar copy is bound by one store per
+/// float, and gathers are slow on this generation (microcode mitigations).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn pack_rows_14(rows: &[*const f32], kc: usize, out: &mut [f32]) {
-    debug_assert!(!rows.is_empty() && rows.len() <= MR && out.len() == MR * kc);
-    let Some(offsets) = pack::gather_offsets::<16>(rows) else {
-        return pack::pack_rows(rows, kc, MR, out);
-    };
-    let offsets = _mm512_loadu_si512(offsets.as_ptr().cast());
-    // Missing rows read nothing and store zeros.
-    let rows_mask: __mmask16 = (1 << rows.len()) - 1;
+    debug_assert!(rows.len() <= MR && out.len() == MR * kc);
     let panel_mask: __mmask16 = (1 << MR) - 1;
-    for p in 0..kc {
-        let column = _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), rows_mask, offsets, rows[0].add(p));
-        _mm512_mask_storeu_ps(out.as_mut_ptr().add(p * MR), panel_mask, column);
+    for p0 in (0..kc).step_by(16) {
+        let width = (kc - p0).min(16);
+        let depth_mask: __mmask16 = if width == 16 { 0xffff } else { (1 << width) - 1 };
+        // Missing rows are zero.
+        let block = std::array::from_fn(|i| match rows.get(i) {
+            Some(row) => _mm512_maskz_loadu_ps(depth_mask, row.add(p0)),
+            None => _mm512_setzero_ps(),
+        });
+        let columns = transpose_16x16(block);
+        for (p, column) in columns.iter().enumerate().take(width) {
+            _mm512_mask_storeu_ps(out.as_mut_ptr().add((p0 + p) * MR), panel_mask, *column);
+        }
     }
+}
+
+/// `out[j]` lane `i` = `rows[i]` lane `j`: interleaves floats, then pairs, then 128-bit lanes twice.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn transpose_16x16(rows: [__m512; 16]) -> [__m512; 16] {
+    // Per 128-bit lane L: pairs[2r] = (a0 b0 a1 b1), pairs[2r + 1] = (a2 b2 a3 b3) of rows a = 2r, b = 2r + 1.
+    let pairs: [__m512; 16] = std::array::from_fn(|i| {
+        let (a, b) = (rows[i & !1], rows[i | 1]);
+        if i % 2 == 0 {
+            _mm512_unpacklo_ps(a, b)
+        } else {
+            _mm512_unpackhi_ps(a, b)
+        }
+    });
+    // quads[4g + c], lane L: rows 4g..4g + 4 at column 4L + c.
+    let quads: [__m512; 16] = std::array::from_fn(|i| {
+        let (g, c) = (i / 4, i % 4);
+        let (a, b) = (_mm512_castps_pd(pairs[4 * g + c / 2]), _mm512_castps_pd(pairs[4 * g + c / 2 + 2]));
+        _mm512_castpd_ps(if c % 2 == 0 { _mm512_unpacklo_pd(a, b) } else { _mm512_unpackhi_pd(a, b) })
+    });
+    // halves[8h + 2c + odd]: lanes (L, L + 2) of groups 2h and 2h + 1 at column c, L = odd.
+    let halves: [__m512; 16] = std::array::from_fn(|i| {
+        let (h, c, odd) = (i / 8, i % 8 / 2, i % 2);
+        let (a, b) = (quads[8 * h + c], quads[8 * h + 4 + c]);
+        if odd == 0 {
+            _mm512_shuffle_f32x4::<0x88>(a, b)
+        } else {
+            _mm512_shuffle_f32x4::<0xdd>(a, b)
+        }
+    });
+    // Column j = 4L + c: lane L of groups 0, 1, 2, 3.
+    std::array::from_fn(|j| {
+        let (lane, c) = (j / 4, j % 4);
+        let (a, b) = (halves[2 * c + lane % 2], halves[8 + 2 * c + lane % 2]);
+        if lane < 2 {
+            _mm512_shuffle_f32x4::<0x88>(a, b)
+        } else {
+            _mm512_shuffle_f32x4::<0xdd>(a, b)
+        }
+    })
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -3,14 +3,15 @@
 //! ```text
 //! jc: columns of C in steps of NC          B panel (KC x NC) packed once per (jc, pc): lives in L3
 //!  pc: depth in steps of KC
-//!   ic: rows of C in steps of MC  ─┐        A block (MC x KC) packed by its task just before use: in L2
-//!    jr: columns in steps of NR    ├ tasks  one KC x NR micro-panel of B stays in L1
+//!   ic: rows of C in steps of MC  ─┐ tasks  A block (MC x KC) packed by its task just before use: in L2
+//!    jr: columns in steps of NR    │        one KC x NR micro-panel of B stays in L1
 //!     ir: rows in steps of MR     ─┘        micro-kernel: MR x NR of C in registers
 //! ```
 //!
-//! Parallelism splits the (ic, jr) iteration space of each (jc, pc) step into tasks over disjoint tiles
-//! of C. The depth loop pc stays sequential and outermost of the reduction, so every C element sums its
-//! KC blocks in the same order whatever the number of threads: results are bit-identical for any pool.
+//! Parallelism splits the ic loop of each (jc, pc) step into tasks over disjoint row blocks of C (and
+//! into column chunks too only when A is too short), after a parallel pack of that step's B panel. The
+//! depth loop pc stays sequential and outermost of the reduction, so every C element sums its KC blocks
+//! in the same order whatever the number of threads: results are bit-identical for any pool.
 
 use super::kernel::{CTile, MicroKernel};
 use super::pack::{pack_a_panel, pack_b_panel, MAX_MR};
@@ -220,20 +221,22 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
                     &all[prepacked_offset - b_len..prepacked_offset]
                 }
             };
-            // Tasks: MC-row blocks (loop 3, ic), their count a multiple of the thread count so every
-            // thread gets as many equal blocks and packs each of its A blocks once. Only when A has fewer
-            // MR panels than threads are the blocks also split into column chunks of whole NR panels.
-            // The task shape never changes a result.
+            // Tasks: row blocks of at most MC rows (loop 3, ic), each packing its A block once. With
+            // several threads, about four blocks per thread (a multiple of the thread count, sizes within
+            // one MR panel of each other) so that work stealing evens out a preempted thread; a shorter
+            // block only streams the B panel from L3 once more. Only when A has too few MR panels are the
+            // blocks also split into column chunks of whole NR panels. The task shape never changes a
+            // result.
+            let wanted_tasks = if threads == 1 { 1 } else { 4 * threads };
             let m_panels = m.div_ceil(K::MR);
-            let row_blocks = m.div_ceil(K::MC).next_multiple_of(threads).min(m_panels);
-            let mc_balanced = m_panels.div_ceil(row_blocks) * K::MR;
-            let row_blocks = m.div_ceil(mc_balanced);
-            let col_chunks = threads.div_ceil(row_blocks).min(b_panels);
+            let row_blocks = m.div_ceil(K::MC).max(wanted_tasks).next_multiple_of(threads).min(m_panels);
+            let col_chunks = wanted_tasks.div_ceil(row_blocks).min(b_panels);
             let panels_per_chunk = b_panels.div_ceil(col_chunks);
             let col_chunks = b_panels.div_ceil(panels_per_chunk);
             let task = |t: usize| {
-                let (ic, chunk) = (t / col_chunks * mc_balanced, t % col_chunks);
-                let mc = mc_balanced.min(m - ic);
+                let (block, chunk) = (t / col_chunks, t % col_chunks);
+                let ic = block * m_panels / row_blocks * K::MR;
+                let mc = ((block + 1) * m_panels / row_blocks * K::MR).min(m) - ic;
                 let q_end = ((chunk + 1) * panels_per_chunk).min(b_panels);
                 // Loop 3 body: pack this MC x KC block of A just before use, so it is still in L2 for
                 // every jr step (packing all of A first would evict the early blocks).

@@ -4,8 +4,8 @@
 //! the panel, rows in order). A block of `kc x cols` becomes `ceil(cols / NR)` panels, each `kc` groups of
 //! `NR` floats (row `p`). Missing rows/columns of the last panel are zero, so the kernel needs no edge code.
 //! Any strides work; the loop order follows the unit-stride direction of the source when there is one.
-//! Rows that are contiguous (row-major or gathered A) go through [`pack_rows`] or its SIMD twin in each
-//! micro-kernel, which fetches one depth column of a panel with a single gather.
+//! Rows that are contiguous (row-major or gathered A) go through [`pack_rows`], or the SIMD twin a
+//! micro-kernel may provide (AVX-512 transposes 16 x 16 blocks in registers).
 
 use crate::gemm::MatRef;
 
@@ -52,17 +52,6 @@ pub(crate) unsafe fn pack_rows(rows: &[*const f32], kc: usize, mr: usize, out: &
             out[p * mr + i] = *row.add(p);
         }
     }
-}
-
-/// The element offsets of `rows` from `rows[0]` as 32-bit gather indices (unused lanes 0), or `None`
-/// when one does not fit (the SIMD packers then fall back to [`pack_rows`]).
-pub(crate) fn gather_offsets<const LANES: usize>(rows: &[*const f32]) -> Option<[i32; LANES]> {
-    let mut offsets = [0i32; LANES];
-    for (offset, &row) in offsets.iter_mut().zip(rows) {
-        let bytes = (row.addr() as isize).wrapping_sub(rows[0].addr() as isize);
-        *offset = i32::try_from(bytes / size_of::<f32>() as isize).ok()?;
-    }
-    Some(offsets)
 }
 
 /// Packs depth `p0..p0 + kc`, columns `c0..c0 + nr` (those past `b.cols` as zeros) into `out`
