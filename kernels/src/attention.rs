@@ -31,15 +31,13 @@
 //! Every output element is owned by one task and summed in a fixed order: any thread count gives the
 //! same bits.
 
-use crate::gemm::{sgemm_packed, sgemm_packed_ab, sgemm_with, Accum, MatMut, MatRef, PackedA, PackedB};
+use crate::gemm::{sgemm_packed, sgemm_with, Accum, MatMut, MatRef, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
 use crate::simd::{dispatch, Simd, SimdOp};
-use crate::vecmath::exp_v;
+use crate::vecmath::{exp2_v, exp_v};
 use rayon::prelude::*;
 
-/// Queries per forward sub-tile: one AVX-512 register tile wide (a multiple of every micro-kernel's NR).
-const FORWARD_BR: usize = 32;
 /// Queries per forward task: its `FORWARD_BLOCK / FORWARD_BR` sub-tiles share each key tile from L2.
 const FORWARD_BLOCK: usize = 256;
 /// Keys per streamed forward tile (a multiple of every micro-kernel's MR: 14, 6, 4).
@@ -152,12 +150,11 @@ pub fn attention_forward_with(
     shape.check(q.len(), k.len(), v.len(), out.len(), lse.len());
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
     let (out_ptr, lse_ptr) = (Shared(out.as_mut_ptr()), Shared(lse.as_mut_ptr()));
-    let packed = PackedTiles::new(shape, FORWARD_BC, par, |j, bc, head| ForwardKeys {
-        keys: PackedA::new(isa, head_rows(k, j, bc, h, head, d)),
-        values_t: PackedA::new(isa, head_rows(v, j, bc, h, head, dv).t()),
+    let packed = PackedTiles::new(shape, FORWARD_BC, par, |j, bc, head| {
+        ForwardKeys::new(isa, head_rows(k, j, bc, h, head, d), head_rows(v, j, bc, h, head, dv))
     });
     let task = |&(s, head, b0, block): &(usize, usize, usize, usize)| {
-        forward_block(isa, shape, q, &packed, (s, head, b0, block), |r0, rows, o_t, lse| {
+        forward_block(isa, shape, q, &packed, (s, head, b0, block), |r0, rows, width, o_t, lse| {
             let i0 = shape.q_offsets[s] + r0;
             for r in 0..rows {
                 let row = (i0 + r) * h + head;
@@ -165,7 +162,7 @@ pub fn attention_forward_with(
                 // check().
                 unsafe {
                     for c in 0..dv {
-                        *out_ptr.at(row * dv + c) = o_t[c * rows + r];
+                        *out_ptr.at(row * dv + c) = o_t[c * width + r];
                     }
                     *lse_ptr.at(row) = lse[r];
                 }
@@ -241,23 +238,80 @@ impl<T: Send> PackedTiles<T> {
     }
 }
 
-/// One key tile of the forward: `K` (`bc x D`) and `V^T` (`Dv x bc`), the A operands of `S^T = K Q^T`
-/// and `O^T += V^T P^T`.
+/// One key tile of the forward, packed for [`ForwardStep`]'s register tiles: `keys` in panels of
+/// `key_panel` keys (`[panel][dim][key]`), `values` in panels of `value_panel` value dims
+/// (`[panel][key][dim]`), both zero-padded to whole panels.
 struct ForwardKeys {
-    keys: PackedA,
-    values_t: PackedA,
+    keys: Vec<f32>,
+    values: Vec<f32>,
+    /// Keys of the tile, and that count padded to whole key panels (the stride of a value panel).
+    len: usize,
+    padded: usize,
 }
 
-/// The running state of one sub-tile of at most `FORWARD_BR` queries.
+impl ForwardKeys {
+    fn new(isa: Isa, keys: MatRef, values: MatRef) -> Self {
+        let lanes = vector_lanes(isa);
+        let (key_step, value_step) = (key_panel(lanes), value_panel(lanes));
+        let (len, d, dv) = (keys.rows, keys.cols, values.cols);
+        let padded = len.next_multiple_of(key_step);
+        let mut packed_keys = vec![0.0; padded * d];
+        let mut packed_values = vec![0.0; dv.next_multiple_of(value_step) * padded];
+        for j in 0..len {
+            for x in 0..d {
+                packed_keys[(j / key_step * d + x) * key_step + j % key_step] = keys.at(j, x);
+            }
+            for c in 0..dv {
+                packed_values[(c / value_step * padded + j) * value_step + c % value_step] = values.at(j, c);
+            }
+        }
+        ForwardKeys { keys: packed_keys, values: packed_values, len, padded }
+    }
+}
+
+/// Vectors of queries across a forward sub-tile, whose `width` is `QUERY_VECTORS` times the vector lanes.
+const QUERY_VECTORS: usize = 2;
+/// Keys per score panel (`key_panel x QUERY_VECTORS` accumulators) for a vector width: AVX-512 14 (28 of
+/// 32 zmm, with 2 query vectors and a broadcast), AVX2 6 (12 of 16 ymm), scalar 4.
+const fn key_panel(lanes: usize) -> usize {
+    match lanes {
+        16 => 14,
+        8 => 6,
+        _ => 4,
+    }
+}
+/// Value dims per output panel for a vector width: AVX-512 8 (16 accumulators; divides the head dims 32,
+/// 64 and 128, where 14 would pad 64 to 70), narrower vectors 4.
+const fn value_panel(lanes: usize) -> usize {
+    match lanes {
+        16 => 8,
+        _ => 4,
+    }
+}
+/// The largest `key_panel` and `value_panel`: register-tile arrays are this long, the kernel uses a prefix.
+const MAX_KEY_PANEL: usize = 14;
+const MAX_VALUE_PANEL: usize = 8;
+
+fn vector_lanes(isa: Isa) -> usize {
+    match isa {
+        Isa::Scalar => 1,
+        Isa::Avx2 => 8,
+        Isa::Avx512 => 16,
+    }
+}
+
+/// The running state of one sub-tile of at most `width` queries.
 struct QueryTile {
     /// Local index of the first query and number of queries.
     r0: usize,
     rows: usize,
-    q_t: PackedB,
+    /// `Q^T` (`D x width`, zero past `rows`) times `scale * log2 e`: the scores come out in base 2.
+    q_t: Vec<f32>,
     /// Visible keys per query, and their maximum.
     visible: Vec<usize>,
     keys: usize,
-    /// `O^T` (`Dv x rows`, unnormalised), running max and running sum per query.
+    /// `O^T` (`Dv` padded to whole value panels `x width`, unnormalised), running max (base 2) and running
+    /// sum per query lane.
     o_t: Vec<f32>,
     m: Vec<f32>,
     l: Vec<f32>,
@@ -265,7 +319,7 @@ struct QueryTile {
 
 /// One block of at most `FORWARD_BLOCK` queries of the forward, in the transposed layout (see the module
 /// header): key tiles outermost, so each packed key tile is read from memory once per block and reused
-/// from L2 by its sub-tiles. Calls `emit(r0, rows, O^T normalised, lse)` per sub-tile.
+/// from L2 by its sub-tiles. Calls `emit(r0, rows, width, O^T normalised, lse)` per sub-tile.
 #[allow(clippy::too_many_arguments)]
 fn forward_block(
     isa: Isa,
@@ -273,174 +327,222 @@ fn forward_block(
     q: &[f32],
     packed: &PackedTiles<ForwardKeys>,
     (s, head, b0, block): (usize, usize, usize, usize),
-    mut emit: impl FnMut(usize, usize, &[f32], &[f32]),
+    mut emit: impl FnMut(usize, usize, usize, &[f32], &[f32]),
 ) {
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+    let lanes = vector_lanes(isa);
+    let (key_step, width) = (key_panel(lanes), QUERY_VECTORS * lanes);
+    let dv_padded = dv.next_multiple_of(value_panel(lanes));
+    let factor = shape.scale * std::f32::consts::LOG2_E;
     let mut tiles: Vec<QueryTile> = (b0..b0 + block)
-        .step_by(FORWARD_BR)
+        .step_by(width)
         .map(|r0| {
-            let rows = FORWARD_BR.min(b0 + block - r0);
+            let rows = width.min(b0 + block - r0);
             let i0 = shape.q_offsets[s] + r0;
+            let mut q_t = vec![0.0; d * width];
+            for r in 0..rows {
+                let query = &q[((i0 + r) * h + head) * d..][..d];
+                for (x, &value) in query.iter().enumerate() {
+                    q_t[x * width + r] = value * factor;
+                }
+            }
             let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
             QueryTile {
                 r0,
                 rows,
-                // Q^T is packed once for all key tiles.
-                q_t: PackedB::new(isa, head_rows(q, i0, rows, h, head, d).t()),
+                q_t,
                 keys: visible.iter().copied().max().unwrap_or(0),
                 visible,
-                o_t: vec![0.0; dv * rows],
-                m: vec![f32::NEG_INFINITY; rows],
-                l: vec![0.0; rows],
+                o_t: vec![0.0; dv_padded * width],
+                m: vec![f32::NEG_INFINITY; width],
+                l: vec![0.0; width],
             }
         })
         .collect();
     let keys = tiles.iter().map(|t| t.keys).max().unwrap_or(0);
-    let mut scores_t = vec![0.0f32; FORWARD_BC * FORWARD_BR];
-    let mut limits = [0.0f32; FORWARD_BR];
-    let mut p_t = PackedB::new(isa, MatRef::row_major(&[], 0, 0));
+    let mut scores = vec![0.0f32; FORWARD_BC.next_multiple_of(key_step) * width];
+    let mut limits = vec![0.0f32; width];
     for j0 in (0..keys).step_by(FORWARD_BC) {
         let keys_tile = packed.get(shape, s, head, j0);
-        // The packed tile holds all its keys; a causal tile may need only the first few of them.
-        let bc = keys_tile.keys.rows();
         for t in tiles.iter_mut().filter(|t| t.keys > j0) {
-            let rows = t.rows;
-            let scores_t = &mut scores_t[..bc * rows];
-            let s_view = MatMut::row_major(scores_t, bc, rows);
-            sgemm_packed_ab(Accum::Replace, &keys_tile.keys, &t.q_t, s_view, Par::Seq);
-            for (limit, &n) in limits.iter_mut().zip(&t.visible) {
-                *limit = n.saturating_sub(j0).min(bc) as f32;
+            // The packed tile holds all its keys; a causal tile may need only the first panels of them.
+            let used = t.keys.saturating_sub(j0).min(keys_tile.len);
+            // Lanes past `rows` hold zero queries: let them see what the others see (finite, never emitted).
+            for (r, limit) in limits.iter_mut().enumerate() {
+                *limit = t.visible.get(r).map_or(used, |&n| n.saturating_sub(j0).min(used)) as f32;
             }
-            let masked = t.visible.iter().any(|&n| n < j0 + bc);
-            let (nr, probs_t) = p_t.packed_in_place(isa, bc, rows);
+            let used_panels = used.next_multiple_of(key_step);
+            let mask_from = limits.iter().map(|&n| n as usize).min().unwrap_or(0);
             dispatch(
                 isa,
-                OnlineSoftmax {
-                    scores_t,
-                    probs_t,
-                    nr,
-                    rows,
-                    limits: masked.then_some(&limits[..rows]),
-                    scale: shape.scale,
+                ForwardStep {
+                    keys: &keys_tile.keys,
+                    values: &keys_tile.values,
+                    tile_keys: keys_tile.padded,
+                    used_keys: used_panels,
+                    head_dim: d,
+                    q_t: &t.q_t,
+                    limits: &limits,
+                    mask_from,
+                    scores: &mut scores[..used_panels * width],
+                    o_t: &mut t.o_t,
                     m: &mut t.m,
                     l: &mut t.l,
-                    o_t: &mut t.o_t,
                 },
             );
-            let o_view = MatMut::row_major(&mut t.o_t, dv, rows);
-            sgemm_packed_ab(Accum::Add, &keys_tile.values_t, &p_t, o_view, Par::Seq);
         }
     }
     for t in &mut tiles {
         let norms: Vec<f32> = t.l.iter().map(|&l| if l > 0.0 { 1.0 / l } else { 0.0 }).collect();
-        for row in t.o_t.chunks_exact_mut(t.rows) {
+        for row in t.o_t.chunks_exact_mut(width) {
             row.iter_mut().zip(&norms).for_each(|(x, n)| *x *= n);
         }
-        let lse: Vec<f32> =
-            t.m.iter()
-                .zip(&t.l)
-                .map(|(&m, &l)| if l > 0.0 { m + l.ln() } else { f32::NEG_INFINITY })
-                .collect();
-        emit(t.r0, t.rows, &t.o_t, &lse);
+        let lse: Vec<f32> = t
+            .m
+            .iter()
+            .zip(&t.l)
+            .map(|(&m, &l)| if l > 0.0 { m * std::f32::consts::LN_2 + l.ln() } else { f32::NEG_INFINITY })
+            .collect();
+        emit(t.r0, t.rows, width, &t.o_t, &lse);
     }
 }
 
-/// Online-softmax update of one `bc x rows` transposed score tile (row `j` holds key `j`'s scores against
-/// every query), vectorised across queries: writes `P^T = exp(scale s - m_new)` (0 for keys at or past
-/// each query's limit) straight into the packed B layout of `O^T += V^T P^T` (panels `nr` wide), and
-/// rescales `l` and the columns of `O^T` to the new max.
-struct OnlineSoftmax<'a> {
-    scores_t: &'a [f32],
-    probs_t: &'a mut [f32],
-    /// Panel width of `probs_t` (a multiple of the vector width).
-    nr: usize,
-    rows: usize,
-    /// Visible keys of this tile per query (as floats, for a vector compare); `None`: all are visible.
-    limits: Option<&'a [f32]>,
-    scale: f32,
+/// One (sub-tile, key tile) step of the forward, fused so the scores never leave L1:
+/// 1. `S^T = K Q^T` (base-2 scores, `used_keys x width`) panel by panel in registers, keys at or past each
+///    lane's limit set to -inf, the tile's max per query taken from the registers, `S^T` stored once;
+/// 2. the online-softmax update: `m_new = max(m, tile max)`, `c = 2^(m - m_new)`;
+/// 3. `P^T = 2^(S^T - m_new)` in place and `l = c l + rowsum P`;
+/// 4. `O^T = c O^T + V^T P^T`, value panel by value panel, the rescale folded into loading `O^T`.
+struct ForwardStep<'a> {
+    keys: &'a [f32],
+    values: &'a [f32],
+    /// Padded keys of the packed tile (the stride of its value panels), and keys used here (whole panels).
+    tile_keys: usize,
+    used_keys: usize,
+    head_dim: usize,
+    q_t: &'a [f32],
+    /// Visible keys of this tile per query lane (as floats, for a vector compare); panels from key
+    /// `mask_from` on (the smallest limit) need the mask.
+    limits: &'a [f32],
+    mask_from: usize,
+    scores: &'a mut [f32],
+    o_t: &'a mut [f32],
     m: &'a mut [f32],
     l: &'a mut [f32],
-    o_t: &'a mut [f32],
 }
 
-impl SimdOp for OnlineSoftmax<'_> {
+impl SimdOp for ForwardStep<'_> {
     type Output = ();
 
     #[inline(always)]
     unsafe fn run<S: Simd>(self) {
-        let (rows, scale) = (self.rows, S::splat(self.scale));
-        let keys = self.scores_t.len() / rows.max(1);
-        let neg_inf = S::splat(f32::NEG_INFINITY);
-        let (tile, nr) = (self.scores_t.as_ptr(), self.nr);
-        debug_assert!(nr.is_multiple_of(S::LANES) && self.probs_t.len() >= keys * rows.next_multiple_of(nr));
-        for c in (0..rows).step_by(S::LANES) {
-            // This vector's lanes within its panel of P^T.
-            let probs = self.probs_t.as_mut_ptr().add(c / nr * nr * keys + c % nr);
-            let lanes = S::LANES.min(rows - c);
-            let limit = self.limits.map(|limits| S::load_n(limits.as_ptr().add(c), lanes, 0.0));
-            // Two accumulators (even and odd keys) halve the dependency chains of the max and the sum.
-            let (mut max_even, mut max_odd) = (neg_inf, neg_inf);
-            for j in (0..keys.saturating_sub(1)).step_by(2) {
-                max_even =
-                    S::max(max_even, scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit));
-                let j = j + 1;
-                max_odd = S::max(max_odd, scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit));
+        let lanes = S::LANES;
+        let (key_step, value_step, width) = (key_panel(lanes), value_panel(lanes), QUERY_VECTORS * lanes);
+        let (d, used) = (self.head_dim, self.used_keys);
+        debug_assert!(used.is_multiple_of(key_step) && used <= self.tile_keys);
+        debug_assert!(self.keys.len() == self.tile_keys * d && self.q_t.len() == d * width);
+        debug_assert!(self.scores.len() == used * width && self.o_t.len().is_multiple_of(value_step * width));
+        debug_assert!(self.values.len() * width == self.o_t.len() * self.tile_keys);
+        let (zero, neg_inf) = (S::splat(0.0), S::splat(f32::NEG_INFINITY));
+        let (q_t, scores) = (self.q_t.as_ptr(), self.scores.as_mut_ptr());
+        let mut limit = [zero; QUERY_VECTORS];
+        for (v, limit) in limit.iter_mut().enumerate() {
+            *limit = S::load(self.limits.as_ptr().add(v * lanes));
+        }
+
+        // 1. Scores and their max.
+        let mut tile_max = [neg_inf; QUERY_VECTORS];
+        for first in (0..used).step_by(key_step) {
+            let panel = self.keys.as_ptr().add(first * d);
+            let mut acc = [[zero; QUERY_VECTORS]; MAX_KEY_PANEL];
+            for x in 0..d {
+                let mut b = [zero; QUERY_VECTORS];
+                for (v, b) in b.iter_mut().enumerate() {
+                    *b = S::load(q_t.add(x * width + v * lanes));
+                }
+                for (i, row) in acc.iter_mut().enumerate().take(key_step) {
+                    let a = S::splat(*panel.add(x * key_step + i));
+                    for (acc, &b) in row.iter_mut().zip(&b) {
+                        *acc = S::fma(a, b, *acc);
+                    }
+                }
             }
-            if keys % 2 == 1 {
-                let j = keys - 1;
-                max_even =
-                    S::max(max_even, scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit));
+            if first + key_step > self.mask_from {
+                for (i, row) in acc.iter_mut().enumerate().take(key_step) {
+                    let key = S::splat((first + i) as f32);
+                    for (acc, &limit) in row.iter_mut().zip(&limit) {
+                        *acc = S::select(S::lt(key, limit), *acc, neg_inf);
+                    }
+                }
             }
-            let m_old = S::load_n(self.m.as_ptr().add(c), lanes, f32::NEG_INFINITY);
-            let m_new = S::max(m_old, S::max(max_even, max_odd));
-            // A query with nothing visible yet keeps m = -inf; subtract 0 then so exp gives 0, not NaN.
-            let base = S::select(S::lt(m_new, S::splat(f32::MIN)), S::splat(0.0), m_new);
-            // exp(score - base) of key j, stored into P^T and returned for the sum.
-            macro_rules! prob {
-                ($j:expr) => {{
-                    let j = $j;
-                    let x = scaled_score::<S>(tile.add(j * rows + c), lanes, j, scale, limit);
-                    let p = exp_v::<S>(S::sub(x, base));
-                    S::store_n(probs.add(j * nr), lanes, p);
-                    p
-                }};
+            // Pairs first: a max chain half as long.
+            for i in (0..key_step).step_by(2) {
+                for v in 0..QUERY_VECTORS {
+                    let pair = if i + 1 < key_step { S::max(acc[i][v], acc[i + 1][v]) } else { acc[i][v] };
+                    tile_max[v] = S::max(tile_max[v], pair);
+                }
             }
-            let (mut sum_even, mut sum_odd) = (S::splat(0.0), S::splat(0.0));
-            for j in (0..keys.saturating_sub(1)).step_by(2) {
-                sum_even = S::add(sum_even, prob!(j));
-                sum_odd = S::add(sum_odd, prob!(j + 1));
-            }
-            if keys % 2 == 1 {
-                sum_even = S::add(sum_even, prob!(keys - 1));
-            }
-            let sum = S::add(sum_even, sum_odd);
-            let correction = exp_v::<S>(S::sub(m_old, base));
-            let l = S::load_n(self.l.as_ptr().add(c), lanes, 0.0);
-            S::store_n(self.l.as_mut_ptr().add(c), lanes, S::fma(l, correction, sum));
-            S::store_n(self.m.as_mut_ptr().add(c), lanes, m_new);
-            for o in self.o_t.chunks_exact_mut(rows) {
-                let o = o.as_mut_ptr().add(c);
-                S::store_n(o, lanes, S::mul(S::load_n(o, lanes, 0.0), correction));
+            for (i, row) in acc.iter().enumerate().take(key_step) {
+                for (v, &acc) in row.iter().enumerate() {
+                    S::store(scores.add((first + i) * width + v * lanes), acc);
+                }
             }
         }
-    }
-}
 
-/// `scale` times the scores at `ptr` (key `j`, `lanes` queries), -inf where `j` is not below `limit`.
-/// A function rather than a closure: closures do not inherit the caller's target features, and one that
-/// is not inlined would run its vector code without them.
-#[inline(always)]
-unsafe fn scaled_score<S: Simd>(
-    ptr: *const f32,
-    lanes: usize,
-    j: usize,
-    scale: S::V,
-    limit: Option<S::V>,
-) -> S::V {
-    let x = S::mul(S::load_n(ptr, lanes, 0.0), scale);
-    match limit {
-        Some(limit) => S::select(S::lt(S::splat(j as f32), limit), x, S::splat(f32::NEG_INFINITY)),
-        None => x,
+        // 2. New max and the rescale of the old state.
+        let (mut base, mut correction) = ([zero; QUERY_VECTORS], [zero; QUERY_VECTORS]);
+        for v in 0..QUERY_VECTORS {
+            let m = self.m.as_mut_ptr().add(v * lanes);
+            let (m_old, m_new) = (S::load(m), S::max(S::load(m), tile_max[v]));
+            // A query with nothing visible yet keeps m = -inf; subtract 0 then so exp2 gives 0, not NaN.
+            base[v] = S::select(S::lt(m_new, S::splat(f32::MIN)), zero, m_new);
+            correction[v] = exp2_v::<S>(S::sub(m_old, base[v]));
+            S::store(m, m_new);
+        }
+
+        // 3. Probabilities in place, and the running sum.
+        let mut sum = [zero; QUERY_VECTORS];
+        for j in 0..used {
+            for v in 0..QUERY_VECTORS {
+                let score = scores.add(j * width + v * lanes);
+                let p = exp2_v::<S>(S::sub(S::load(score), base[v]));
+                S::store(score, p);
+                sum[v] = S::add(sum[v], p);
+            }
+        }
+        for v in 0..QUERY_VECTORS {
+            let l = self.l.as_mut_ptr().add(v * lanes);
+            S::store(l, S::fma(S::load(l), correction[v], sum[v]));
+        }
+
+        // 4. O^T = c O^T + V^T P^T.
+        for (p, out) in self.o_t.chunks_exact_mut(value_step * width).enumerate() {
+            let out = out.as_mut_ptr();
+            let panel = self.values.as_ptr().add(p * self.tile_keys * value_step);
+            let mut acc = [[zero; QUERY_VECTORS]; MAX_VALUE_PANEL];
+            for (i, row) in acc.iter_mut().enumerate().take(value_step) {
+                for (v, acc) in row.iter_mut().enumerate() {
+                    *acc = S::mul(S::load(out.add(i * width + v * lanes)), correction[v]);
+                }
+            }
+            for j in 0..used {
+                let mut b = [zero; QUERY_VECTORS];
+                for (v, b) in b.iter_mut().enumerate() {
+                    *b = S::load(scores.add(j * width + v * lanes));
+                }
+                for (i, row) in acc.iter_mut().enumerate().take(value_step) {
+                    let a = S::splat(*panel.add(j * value_step + i));
+                    for (acc, &b) in row.iter_mut().zip(&b) {
+                        *acc = S::fma(a, b, *acc);
+                    }
+                }
+            }
+            for (i, row) in acc.iter().enumerate().take(value_step) {
+                for (v, &acc) in row.iter().enumerate() {
+                    S::store(out.add(i * width + v * lanes), acc);
+                }
+            }
+        }
     }
 }
 

@@ -7,6 +7,10 @@
 //!   factors elsewhere, same bits) so results from 2^-149 to f32::MAX come out right.
 //!   Relative error <= 2 ulp (2.4e-7) where the result is normal; results underflow to 0 below about
 //!   -103.97 and overflow to inf above 88.72, like the exact values.
+//! - `exp2` (attention's softmax, which works in base 2 so the scale folds into the scores): `x = n + f`,
+//!   `|f| <= 1/2`, `n` rounded with the 1.5 * 2^23 shift (two adds instead of a rounding instruction),
+//!   degree-5 near-minimax polynomial (truncation 9.2e-8 relative), `2^n` applied as for `exp`.
+//!   Relative error <= 3 ulp where the result is normal; exactly 0 at and below -150, inf above 128.
 //! - `erf`: Taylor series to `x^15` for `|x| < 0.8` (relative error <= 3 ulp there), Abramowitz-Stegun
 //!   7.1.26 beyond (1.5e-7 in exact arithmetic). Absolute error <= 3e-7 everywhere (measured 2.2e-7).
 //! - `gelu(x) = x/2 (1 + erf(x / sqrt 2))`; `silu(x) = x / (1 + exp(-x))`. Derivative kernels take the
@@ -41,6 +45,28 @@ pub(crate) unsafe fn exp_v<S: Simd>(x: S::V) -> S::V {
     let y = S::add(S::fma(p, S::mul(r, r), r), S::splat(1.0));
     // n in [-150, 128], y in [0.7, 1.42].
     S::mul_pow2(y, n)
+}
+
+/// Adding then subtracting it rounds an `|x| < 2^22` to an integer (round to nearest even).
+const ROUND_SHIFT: f32 = 12_582_912.0;
+/// `2^f` on `[-1/2, 1/2]`: near-minimax (relative) degree-5 coefficients of `f^1..f^5`, highest first
+/// (`f^0` is exactly 1, so `2^-150 * 1` rounds to 0 at the lower clamp).
+const EXP2_POLY: [f32; 5] = [0.001_326_473_2, 0.009_671_504_6, 0.055_507_336, 0.240_222_42, 0.693_147];
+/// Clamp of the `exp2` argument: the `n` range of `Simd::mul_pow2`.
+const EXP2_MIN: f32 = -150.0;
+const EXP2_MAX: f32 = 128.0;
+
+/// `2^x` per lane, cheaper than `exp_v` (see the module header).
+#[inline(always)]
+pub(crate) unsafe fn exp2_v<S: Simd>(x: S::V) -> S::V {
+    let x = S::min(S::splat(EXP2_MAX), S::max(S::splat(EXP2_MIN), x));
+    let n = S::sub(S::add(x, S::splat(ROUND_SHIFT)), S::splat(ROUND_SHIFT));
+    let f = S::sub(x, n);
+    let mut p = S::splat(EXP2_POLY[0]);
+    for &c in &EXP2_POLY[1..] {
+        p = S::fma(p, f, S::splat(c));
+    }
+    S::mul_pow2(S::fma(p, f, S::splat(1.0)), n)
 }
 
 /// `2/sqrt(pi) * (-1)^k / (k! (2k+1))`, k = 0..=7: the Taylor series of erf in `x^2`.
@@ -119,6 +145,7 @@ unsafe fn silu_grad_v<S: Simd>(x: S::V) -> S::V {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Func {
     Exp,
+    Exp2,
     Erf,
     Gelu,
     GeluGrad,
@@ -131,6 +158,7 @@ impl Func {
     unsafe fn apply<S: Simd>(self, x: S::V) -> S::V {
         match self {
             Func::Exp => exp_v::<S>(x),
+            Func::Exp2 => exp2_v::<S>(x),
             Func::Erf => erf_v::<S>(x),
             Func::Gelu => gelu_v::<S>(x),
             Func::GeluGrad => gelu_grad_v::<S>(x),
@@ -184,6 +212,16 @@ pub fn exp(x: &[f32], out: &mut [f32]) {
 /// [`exp`] on an explicit instruction set.
 pub fn exp_with(isa: Isa, x: &[f32], out: &mut [f32]) {
     map(isa, Func::Exp, x, None, out)
+}
+
+/// `out = 2^x` elementwise.
+pub fn exp2(x: &[f32], out: &mut [f32]) {
+    exp2_with(isa::active(), x, out)
+}
+
+/// [`exp2`] on an explicit instruction set.
+pub fn exp2_with(isa: Isa, x: &[f32], out: &mut [f32]) {
+    map(isa, Func::Exp2, x, None, out)
 }
 
 /// `out = erf(x)` elementwise.
@@ -257,6 +295,11 @@ pub fn erf_f64(x: f64) -> f64 {
 /// Plain twin of [`exp`].
 pub fn exp_reference(x: &[f32], out: &mut [f32]) {
     out.iter_mut().zip(x).for_each(|(o, &v)| *o = (v as f64).exp() as f32);
+}
+
+/// Plain twin of [`exp2`].
+pub fn exp2_reference(x: &[f32], out: &mut [f32]) {
+    out.iter_mut().zip(x).for_each(|(o, &v)| *o = (v as f64).exp2() as f32);
 }
 
 /// Plain twin of [`erf`].

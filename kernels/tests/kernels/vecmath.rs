@@ -23,6 +23,36 @@ fn exp_is_within_two_ulp_where_normal() {
 }
 
 #[test]
+fn exp2_is_within_three_ulp_where_normal() {
+    let x = sweep(-126.0, 127.9, 400_001);
+    let fractions = sweep(-8.0, 0.0, 400_001);
+    for x in [x, fractions] {
+        let exact: Vec<f64> = x.iter().map(|&v| (v as f64).exp2()).collect();
+        for isa in isa::supported() {
+            let mut out = vec![0.0; x.len()];
+            exp2_with(isa, &x, &mut out);
+            ErrorBound { abs: 0.0, rel: 3.0 * EPS }.check(&format!("exp2 {isa:?}"), &x, &exact, &out);
+        }
+    }
+}
+
+#[test]
+fn exp2_underflows_to_zero_overflows_and_propagates_nan() {
+    let x = [f32::NEG_INFINITY, -1000.0, -150.0, -149.5, -140.0, 128.5, f32::INFINITY, f32::NAN, 0.0, -1.0];
+    for isa in isa::supported() {
+        let mut out = [1.0; 10];
+        exp2_with(isa, &x, &mut out);
+        assert_eq!(out[..3], [0.0, 0.0, 0.0], "{isa:?}");
+        // Subnormal results: within one subnormal step (2^-149) of exact.
+        for i in 3..5 {
+            assert!(((out[i] as f64) - (x[i] as f64).exp2()).abs() <= 1.5e-45, "{isa:?} exp2({})", x[i]);
+        }
+        assert!(out[5..7].iter().all(|v| *v == f32::INFINITY), "{isa:?} {out:?}");
+        assert!(out[7].is_nan() && out[8] == 1.0 && out[9] == 0.5, "{isa:?}");
+    }
+}
+
+#[test]
 fn exp_underflows_overflows_and_propagates_nan() {
     let x =
         [-1000.0, -104.0, -103.0, -95.0, f32::NEG_INFINITY, 88.8, 89.0, 1000.0, f32::INFINITY, f32::NAN, 0.0];
