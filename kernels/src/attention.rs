@@ -9,20 +9,25 @@
 //!
 //! # Fast path (flash-style)
 //! The forward works transposed, so the softmax runs down columns with whole vectors: tasks are blocks of
-//! `FORWARD_BLOCK = 256` queries of one (segment, head), split into sub-tiles of `FORWARD_BR = 32` queries.
-//! Every key tile (`FORWARD_BC = 168` keys) is packed once up front as two GEMM A operands, `K` and `V^T`,
-//! shared by all tasks. A task walks the key tiles outermost and, for each sub-tile, computes
-//! `S^T = K Q^T` (`168 x 32`, Q^T packed once per sub-tile), the online-softmax update with the queries
-//! across vector lanes (running max `m` and sum `l` are vectors too, so no horizontal reductions; the
-//! rescale of `O^T` multiplies its rows by one vector), then `O^T += V^T P^T`. The forward saves
-//! `lse = m + ln l`; `O^T` is transposed into `out` once at the end.
-//! Tile sizes, for D = 64 on a core with 32-48 KiB L1d and 1-2 MiB L2: a sub-tile's `S^T` (21 KiB) and its
-//! B micro-panel (Q^T: 8 KiB, P^T: 21 KiB) stay in L1 while the A panels stream from L2; one key tile's
-//! `K` and `V^T` (43 KiB each) plus the block's 8 sub-tiles' `Q^T` and `O^T` (8 KiB each) stay in L2,
-//! so each key tile comes from memory once per 256 queries instead of once per 32 (a head's K and V,
-//! 2 MiB at L = 4096, do not fit L2). 168 is a multiple of every micro-kernel's MR (14, 6, 4) and 32 of
-//! every NR (32, 16, 8), so full tiles carry no padding; D = 128 doubles the Q/K/V/O tiles and still fits
-//! L2. Any head dim runs through the same micro-kernels.
+//! `FORWARD_BLOCK = 288` queries of one (segment, head), split into sub-tiles of `width` queries (a few
+//! vectors: 48 on AVX-512, 16 on AVX2, 2 scalar). Every key tile (`FORWARD_BC = 108` keys) is packed once
+//! up front, `K` in panels of `key_panel` keys and `V` in panels of `value_panel` value dims, shared by all
+//! tasks. A task walks the key tiles outermost and, for each sub-tile, runs one fused [`ForwardStep`]:
+//! `S^T = K Q^T` in `key_panel x width` register tiles (`Q^T` packed once per sub-tile, pre-scaled by
+//! `scale * log2 e` so the softmax works in base 2 with the cheap `exp2`), the tile max taken from the
+//! registers, the online-softmax update with the queries across vector lanes (running max `m` and sum `l`
+//! are vectors too, so no horizontal reductions), `P^T` written over `S^T`, then `O^T = c O^T + V^T P^T`
+//! in `value_panel x width` register tiles with the rescale `c` folded into loading `O^T`. The forward
+//! saves `lse = m ln 2 + ln l`; `O^T` is transposed into `out` once at the end.
+//! Tile sizes, for D = 64 on a core with 32 KiB L1d and 1 MiB L2: the AVX-512 register tiles are 9 keys x
+//! 3 query vectors (27 accumulators; 12 loads per 27 FMAs) and 8 value dims x 3 query vectors (24; 11 per
+//! 24), lighter on the load ports and the front end than 2-vector tiles (measured 5 % faster); 8 divides
+//! the head dims 32, 64, 128, so those carry no padding. A sub-tile's `S^T`/`P^T` (108 x 48: 20 KiB) and
+//! `Q^T` (12 KiB) fit L1 while the K panels stream from L2 (84-180 keys measured within noise); one key
+//! tile's packed `K` and `V` (27 KiB each) plus the block's 6 sub-tiles' `Q^T` and `O^T` (12 KiB each) stay
+//! in L2, so each key tile comes from memory once per 288 queries (a head's K and V, 2 MiB at L = 4096, do
+//! not fit L2). 108 is a multiple of every key panel (9, 6, 4) and 288 of every width (48, 16, 2). Any
+//! head dim runs through the same kernels (padded to whole panels).
 //!
 //! The backward starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile.
 //! It runs two deterministic passes instead of atomics: tasks over (segment, head, key tile) accumulate
@@ -38,10 +43,10 @@ use crate::simd::{dispatch, Simd, SimdOp};
 use crate::vecmath::{exp2_v, exp_v};
 use rayon::prelude::*;
 
-/// Queries per forward task: its `FORWARD_BLOCK / FORWARD_BR` sub-tiles share each key tile from L2.
-const FORWARD_BLOCK: usize = 256;
-/// Keys per streamed forward tile (a multiple of every micro-kernel's MR: 14, 6, 4).
-const FORWARD_BC: usize = 168;
+/// Queries per forward task: its `FORWARD_BLOCK / width` sub-tiles share each key tile from L2.
+const FORWARD_BLOCK: usize = 288;
+/// Keys per streamed forward tile (a multiple of every `key_panel`: 9, 6, 4).
+const FORWARD_BC: usize = 108;
 /// Queries per backward tile (a multiple of every micro-kernel's MR). The backward's tiles hold
 /// `P`, `dS` (`84 x 128`, 42 KiB each) and the packed K/V tiles (32 KiB each) in L2.
 const BR: usize = 84;
@@ -161,8 +166,8 @@ pub fn attention_forward_with(
                 // SAFETY: each (query, head) row belongs to exactly one task; indices are in bounds by
                 // check().
                 unsafe {
-                    for c in 0..dv {
-                        *out_ptr.at(row * dv + c) = o_t[c * width + r];
+                    for (c, &x) in o_t[r..].iter().step_by(width).take(dv).enumerate() {
+                        *out_ptr.at(row * dv + c) = x;
                     }
                     *lse_ptr.at(row) = lse[r];
                 }
@@ -258,38 +263,49 @@ impl ForwardKeys {
         let mut packed_keys = vec![0.0; padded * d];
         let mut packed_values = vec![0.0; dv.next_multiple_of(value_step) * padded];
         for j in 0..len {
-            for x in 0..d {
-                packed_keys[(j / key_step * d + x) * key_step + j % key_step] = keys.at(j, x);
+            let key = &keys.data[j * keys.row_stride..][..d];
+            let panel = &mut packed_keys[j / key_step * key_step * d + j % key_step..];
+            for (x, &value) in key.iter().enumerate() {
+                panel[x * key_step] = value;
             }
-            for c in 0..dv {
-                packed_values[(c / value_step * padded + j) * value_step + c % value_step] = values.at(j, c);
+            let value_row = &values.data[j * values.row_stride..][..dv];
+            for (c, chunk) in value_row.chunks(value_step).enumerate() {
+                packed_values[(c * padded + j) * value_step..][..chunk.len()].copy_from_slice(chunk);
             }
         }
         ForwardKeys { keys: packed_keys, values: packed_values, len, padded }
     }
 }
 
-/// Vectors of queries across a forward sub-tile, whose `width` is `QUERY_VECTORS` times the vector lanes.
-const QUERY_VECTORS: usize = 2;
-/// Keys per score panel (`key_panel x QUERY_VECTORS` accumulators) for a vector width: AVX-512 14 (28 of
-/// 32 zmm, with 2 query vectors and a broadcast), AVX2 6 (12 of 16 ymm), scalar 4.
+/// Query vectors across a forward sub-tile (its `width` is this times the vector lanes): AVX-512 3, so
+/// each loaded `Q^T` / `P^T` row feeds three FMAs per broadcast; narrower vectors 2.
+const fn query_vectors(lanes: usize) -> usize {
+    match lanes {
+        16 => 3,
+        _ => 2,
+    }
+}
+/// Keys per score panel (`key_panel x query_vectors` accumulators) for a vector width: AVX-512 9 (27 of
+/// 32 zmm, with 3 query vectors and a broadcast), AVX2 6 (12 of 16 ymm), scalar 4.
 const fn key_panel(lanes: usize) -> usize {
     match lanes {
-        16 => 14,
+        16 => 9,
         8 => 6,
         _ => 4,
     }
 }
-/// Value dims per output panel for a vector width: AVX-512 8 (16 accumulators; divides the head dims 32,
-/// 64 and 128, where 14 would pad 64 to 70), narrower vectors 4.
+/// Value dims per output panel for a vector width: AVX-512 8 (24 accumulators; divides the head dims 32,
+/// 64 and 128), narrower vectors 4.
 const fn value_panel(lanes: usize) -> usize {
     match lanes {
         16 => 8,
         _ => 4,
     }
 }
-/// The largest `key_panel` and `value_panel`: register-tile arrays are this long, the kernel uses a prefix.
-const MAX_KEY_PANEL: usize = 14;
+/// The largest `query_vectors`, `key_panel` and `value_panel`: register-tile arrays are this long, the
+/// kernel uses a prefix.
+const MAX_QUERY_VECTORS: usize = 3;
+const MAX_KEY_PANEL: usize = 9;
 const MAX_VALUE_PANEL: usize = 8;
 
 fn vector_lanes(isa: Isa) -> usize {
@@ -331,7 +347,7 @@ fn forward_block(
 ) {
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
     let lanes = vector_lanes(isa);
-    let (key_step, width) = (key_panel(lanes), QUERY_VECTORS * lanes);
+    let (key_step, width) = (key_panel(lanes), query_vectors(lanes) * lanes);
     let dv_padded = dv.next_multiple_of(value_panel(lanes));
     let factor = shape.scale * std::f32::consts::LOG2_E;
     let mut tiles: Vec<QueryTile> = (b0..b0 + block)
@@ -397,12 +413,11 @@ fn forward_block(
         for row in t.o_t.chunks_exact_mut(width) {
             row.iter_mut().zip(&norms).for_each(|(x, n)| *x *= n);
         }
-        let lse: Vec<f32> = t
-            .m
-            .iter()
-            .zip(&t.l)
-            .map(|(&m, &l)| if l > 0.0 { m * std::f32::consts::LN_2 + l.ln() } else { f32::NEG_INFINITY })
-            .collect();
+        let lse: Vec<f32> =
+            t.m.iter()
+                .zip(&t.l)
+                .map(|(&m, &l)| if l > 0.0 { m * std::f32::consts::LN_2 + l.ln() } else { f32::NEG_INFINITY })
+                .collect();
         emit(t.r0, t.rows, width, &t.o_t, &lse);
     }
 }
@@ -437,7 +452,8 @@ impl SimdOp for ForwardStep<'_> {
     #[inline(always)]
     unsafe fn run<S: Simd>(self) {
         let lanes = S::LANES;
-        let (key_step, value_step, width) = (key_panel(lanes), value_panel(lanes), QUERY_VECTORS * lanes);
+        let (key_step, value_step, vectors) = (key_panel(lanes), value_panel(lanes), query_vectors(lanes));
+        let width = vectors * lanes;
         let (d, used) = (self.head_dim, self.used_keys);
         debug_assert!(used.is_multiple_of(key_step) && used <= self.tile_keys);
         debug_assert!(self.keys.len() == self.tile_keys * d && self.q_t.len() == d * width);
@@ -445,24 +461,24 @@ impl SimdOp for ForwardStep<'_> {
         debug_assert!(self.values.len() * width == self.o_t.len() * self.tile_keys);
         let (zero, neg_inf) = (S::splat(0.0), S::splat(f32::NEG_INFINITY));
         let (q_t, scores) = (self.q_t.as_ptr(), self.scores.as_mut_ptr());
-        let mut limit = [zero; QUERY_VECTORS];
-        for (v, limit) in limit.iter_mut().enumerate() {
+        let mut limit = [zero; MAX_QUERY_VECTORS];
+        for (v, limit) in limit.iter_mut().enumerate().take(vectors) {
             *limit = S::load(self.limits.as_ptr().add(v * lanes));
         }
 
         // 1. Scores and their max.
-        let mut tile_max = [neg_inf; QUERY_VECTORS];
+        let mut tile_max = [neg_inf; MAX_QUERY_VECTORS];
         for first in (0..used).step_by(key_step) {
             let panel = self.keys.as_ptr().add(first * d);
-            let mut acc = [[zero; QUERY_VECTORS]; MAX_KEY_PANEL];
+            let mut acc = [[zero; MAX_QUERY_VECTORS]; MAX_KEY_PANEL];
             for x in 0..d {
-                let mut b = [zero; QUERY_VECTORS];
-                for (v, b) in b.iter_mut().enumerate() {
+                let mut b = [zero; MAX_QUERY_VECTORS];
+                for (v, b) in b.iter_mut().enumerate().take(vectors) {
                     *b = S::load(q_t.add(x * width + v * lanes));
                 }
                 for (i, row) in acc.iter_mut().enumerate().take(key_step) {
                     let a = S::splat(*panel.add(x * key_step + i));
-                    for (acc, &b) in row.iter_mut().zip(&b) {
+                    for (acc, &b) in row.iter_mut().zip(&b).take(vectors) {
                         *acc = S::fma(a, b, *acc);
                     }
                 }
@@ -470,28 +486,28 @@ impl SimdOp for ForwardStep<'_> {
             if first + key_step > self.mask_from {
                 for (i, row) in acc.iter_mut().enumerate().take(key_step) {
                     let key = S::splat((first + i) as f32);
-                    for (acc, &limit) in row.iter_mut().zip(&limit) {
+                    for (acc, &limit) in row.iter_mut().zip(&limit).take(vectors) {
                         *acc = S::select(S::lt(key, limit), *acc, neg_inf);
                     }
                 }
             }
             // Pairs first: a max chain half as long.
             for i in (0..key_step).step_by(2) {
-                for v in 0..QUERY_VECTORS {
+                for v in 0..vectors {
                     let pair = if i + 1 < key_step { S::max(acc[i][v], acc[i + 1][v]) } else { acc[i][v] };
                     tile_max[v] = S::max(tile_max[v], pair);
                 }
             }
             for (i, row) in acc.iter().enumerate().take(key_step) {
-                for (v, &acc) in row.iter().enumerate() {
+                for (v, &acc) in row.iter().enumerate().take(vectors) {
                     S::store(scores.add((first + i) * width + v * lanes), acc);
                 }
             }
         }
 
         // 2. New max and the rescale of the old state.
-        let (mut base, mut correction) = ([zero; QUERY_VECTORS], [zero; QUERY_VECTORS]);
-        for v in 0..QUERY_VECTORS {
+        let (mut base, mut correction) = ([zero; MAX_QUERY_VECTORS], [zero; MAX_QUERY_VECTORS]);
+        for v in 0..vectors {
             let m = self.m.as_mut_ptr().add(v * lanes);
             let (m_old, m_new) = (S::load(m), S::max(S::load(m), tile_max[v]));
             // A query with nothing visible yet keeps m = -inf; subtract 0 then so exp2 gives 0, not NaN.
@@ -501,16 +517,16 @@ impl SimdOp for ForwardStep<'_> {
         }
 
         // 3. Probabilities in place, and the running sum.
-        let mut sum = [zero; QUERY_VECTORS];
+        let mut sum = [zero; MAX_QUERY_VECTORS];
         for j in 0..used {
-            for v in 0..QUERY_VECTORS {
+            for v in 0..vectors {
                 let score = scores.add(j * width + v * lanes);
                 let p = exp2_v::<S>(S::sub(S::load(score), base[v]));
                 S::store(score, p);
                 sum[v] = S::add(sum[v], p);
             }
         }
-        for v in 0..QUERY_VECTORS {
+        for v in 0..vectors {
             let l = self.l.as_mut_ptr().add(v * lanes);
             S::store(l, S::fma(S::load(l), correction[v], sum[v]));
         }
@@ -519,26 +535,26 @@ impl SimdOp for ForwardStep<'_> {
         for (p, out) in self.o_t.chunks_exact_mut(value_step * width).enumerate() {
             let out = out.as_mut_ptr();
             let panel = self.values.as_ptr().add(p * self.tile_keys * value_step);
-            let mut acc = [[zero; QUERY_VECTORS]; MAX_VALUE_PANEL];
+            let mut acc = [[zero; MAX_QUERY_VECTORS]; MAX_VALUE_PANEL];
             for (i, row) in acc.iter_mut().enumerate().take(value_step) {
-                for (v, acc) in row.iter_mut().enumerate() {
+                for (v, acc) in row.iter_mut().enumerate().take(vectors) {
                     *acc = S::mul(S::load(out.add(i * width + v * lanes)), correction[v]);
                 }
             }
             for j in 0..used {
-                let mut b = [zero; QUERY_VECTORS];
-                for (v, b) in b.iter_mut().enumerate() {
+                let mut b = [zero; MAX_QUERY_VECTORS];
+                for (v, b) in b.iter_mut().enumerate().take(vectors) {
                     *b = S::load(scores.add(j * width + v * lanes));
                 }
                 for (i, row) in acc.iter_mut().enumerate().take(value_step) {
                     let a = S::splat(*panel.add(j * value_step + i));
-                    for (acc, &b) in row.iter_mut().zip(&b) {
+                    for (acc, &b) in row.iter_mut().zip(&b).take(vectors) {
                         *acc = S::fma(a, b, *acc);
                     }
                 }
             }
             for (i, row) in acc.iter().enumerate().take(value_step) {
-                for (v, &acc) in row.iter().enumerate() {
+                for (v, &acc) in row.iter().enumerate().take(vectors) {
                     S::store(out.add(i * width + v * lanes), acc);
                 }
             }
