@@ -51,7 +51,9 @@ pub(crate) unsafe fn exp_v<S: Simd>(x: S::V) -> S::V {
 const ROUND_SHIFT: f32 = 12_582_912.0;
 /// `2^f` on `[-1/2, 1/2]`: near-minimax (relative) degree-5 coefficients of `f^1..f^5`, highest first
 /// (`f^0` is exactly 1, so `2^-150 * 1` rounds to 0 at the lower clamp).
-const EXP2_POLY: [f32; 5] = [0.001_326_473_2, 0.009_671_504_6, 0.055_507_336, 0.240_222_42, 0.693_147];
+/// The last is near, not equal to, ln 2: the fit trades it against the other terms.
+#[allow(clippy::approx_constant)]
+const EXP2_POLY: [f32; 5] = [0.001_326_473_2, 0.009_671_505, 0.055_507_336, 0.240_222_42, 0.693_147];
 /// Clamp of the `exp2` argument: the `n` range of `Simd::mul_pow2`.
 const EXP2_MIN: f32 = -150.0;
 const EXP2_MAX: f32 = 128.0;

@@ -1,7 +1,7 @@
 //! Elementwise maths: stated error bounds of exp/erf/GELU/SiLU on every ISA, edge values, references.
 
 use crate::support::{values, ErrorBound};
-use rigel_kernels::isa;
+use rigel_kernels::isa::{self, Isa};
 use rigel_kernels::vecmath::*;
 
 const EPS: f64 = f32::EPSILON as f64;
@@ -11,29 +11,32 @@ fn sweep(lo: f32, hi: f32, count: usize) -> Vec<f32> {
     (0..count).map(|i| lo + (hi - lo) * (i as f32 / (count - 1) as f32)).collect()
 }
 
-#[test]
-fn exp_is_within_two_ulp_where_normal() {
-    let x = sweep(-87.3, 88.7, 400_001);
-    let exact: Vec<f64> = x.iter().map(|&v| (v as f64).exp()).collect();
+/// `fast` on every ISA within `ulps` (relative) of `exact` over `x`.
+fn check_relative(
+    name: &str,
+    fast: fn(Isa, &[f32], &mut [f32]),
+    exact: fn(f64) -> f64,
+    x: &[f32],
+    ulps: f64,
+) {
+    let exact: Vec<f64> = x.iter().map(|&v| exact(v as f64)).collect();
     for isa in isa::supported() {
         let mut out = vec![0.0; x.len()];
-        exp_with(isa, &x, &mut out);
-        ErrorBound { abs: 0.0, rel: 2.0 * EPS }.check(&format!("exp {isa:?}"), &x, &exact, &out);
+        fast(isa, x, &mut out);
+        ErrorBound { abs: 0.0, rel: ulps * EPS }.check(&format!("{name} {isa:?}"), x, &exact, &out);
     }
 }
 
 #[test]
+fn exp_is_within_two_ulp_where_normal() {
+    check_relative("exp", exp_with, f64::exp, &sweep(-87.3, 88.7, 400_001), 2.0);
+}
+
+#[test]
 fn exp2_is_within_three_ulp_where_normal() {
-    let x = sweep(-126.0, 127.9, 400_001);
-    let fractions = sweep(-8.0, 0.0, 400_001);
-    for x in [x, fractions] {
-        let exact: Vec<f64> = x.iter().map(|&v| (v as f64).exp2()).collect();
-        for isa in isa::supported() {
-            let mut out = vec![0.0; x.len()];
-            exp2_with(isa, &x, &mut out);
-            ErrorBound { abs: 0.0, rel: 3.0 * EPS }.check(&format!("exp2 {isa:?}"), &x, &exact, &out);
-        }
-    }
+    check_relative("exp2", exp2_with, f64::exp2, &sweep(-126.0, 127.9, 400_001), 3.0);
+    // Attention's arguments: scores minus their running max.
+    check_relative("exp2", exp2_with, f64::exp2, &sweep(-8.0, 0.0, 400_001), 3.0);
 }
 
 #[test]
