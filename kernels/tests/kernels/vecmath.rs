@@ -1,7 +1,7 @@
 //! Elementwise maths: stated error bounds of exp/erf/GELU/SiLU on every ISA, edge values, references.
 
 use crate::support::{values, ErrorBound};
-use rigel_kernels::isa;
+use rigel_kernels::isa::{self, Isa};
 use rigel_kernels::vecmath::*;
 
 const EPS: f64 = f32::EPSILON as f64;
@@ -11,14 +11,47 @@ fn sweep(lo: f32, hi: f32, count: usize) -> Vec<f32> {
     (0..count).map(|i| lo + (hi - lo) * (i as f32 / (count - 1) as f32)).collect()
 }
 
-#[test]
-fn exp_is_within_two_ulp_where_normal() {
-    let x = sweep(-87.3, 88.7, 400_001);
-    let exact: Vec<f64> = x.iter().map(|&v| (v as f64).exp()).collect();
+/// `fast` on every ISA within `ulps` (relative) of `exact` over `x`.
+fn check_relative(
+    name: &str,
+    fast: fn(Isa, &[f32], &mut [f32]),
+    exact: fn(f64) -> f64,
+    x: &[f32],
+    ulps: f64,
+) {
+    let exact: Vec<f64> = x.iter().map(|&v| exact(v as f64)).collect();
     for isa in isa::supported() {
         let mut out = vec![0.0; x.len()];
-        exp_with(isa, &x, &mut out);
-        ErrorBound { abs: 0.0, rel: 2.0 * EPS }.check(&format!("exp {isa:?}"), &x, &exact, &out);
+        fast(isa, x, &mut out);
+        ErrorBound { abs: 0.0, rel: ulps * EPS }.check(&format!("{name} {isa:?}"), x, &exact, &out);
+    }
+}
+
+#[test]
+fn exp_is_within_two_ulp_where_normal() {
+    check_relative("exp", exp_with, f64::exp, &sweep(-87.3, 88.7, 400_001), 2.0);
+}
+
+#[test]
+fn exp2_is_within_three_ulp_where_normal() {
+    check_relative("exp2", exp2_with, f64::exp2, &sweep(-126.0, 127.9, 400_001), 3.0);
+    // Attention's arguments: scores minus their running max.
+    check_relative("exp2", exp2_with, f64::exp2, &sweep(-8.0, 0.0, 400_001), 3.0);
+}
+
+#[test]
+fn exp2_underflows_to_zero_overflows_and_propagates_nan() {
+    let x = [f32::NEG_INFINITY, -1000.0, -150.0, -149.5, -140.0, 128.5, f32::INFINITY, f32::NAN, 0.0, -1.0];
+    for isa in isa::supported() {
+        let mut out = [1.0; 10];
+        exp2_with(isa, &x, &mut out);
+        assert_eq!(out[..3], [0.0, 0.0, 0.0], "{isa:?}");
+        // Subnormal results: within one subnormal step (2^-149) of exact.
+        for i in 3..5 {
+            assert!(((out[i] as f64) - (x[i] as f64).exp2()).abs() <= 1.5e-45, "{isa:?} exp2({})", x[i]);
+        }
+        assert!(out[5..7].iter().all(|v| *v == f32::INFINITY), "{isa:?} {out:?}");
+        assert!(out[7].is_nan() && out[8] == 1.0 && out[9] == 0.5, "{isa:?}");
     }
 }
 
