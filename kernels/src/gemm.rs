@@ -6,8 +6,8 @@
 //!
 //! The fast path is BLIS-structured: `gemm/driver.rs` holds the five cache-blocking loops, `gemm/pack.rs`
 //! the panel packing, and `gemm/{avx512,avx2,scalar}.rs` one register micro-kernel per instruction set
-//! (AVX-512 14 x 32, AVX2+FMA 6 x 16, portable 4 x 8), each with its `MR, NR, KC, MC, NC` and, for the
-//! SIMD sets, a gather-based packer of A panels whose rows are contiguous.
+//! (AVX-512 14 x 32, AVX2+FMA 6 x 16, portable 4 x 8), each with its `MR, NR, KC, MC, NC` and its packer of
+//! A panels whose rows are contiguous (AVX-512: in-register 16 x 16 transposes; the others: the plain copy).
 //! [`PackedB`] packs a right operand once for repeated products ([`sgemm_packed`], same bits); [`PackedA`]
 //! does the same for a left operand ([`sgemm_packed_ab`]: both pre-packed, same bits again).
 //!
@@ -146,23 +146,6 @@ impl PackedB {
             Isa::Avx512 => driver::pack_b_all::<avx512::Avx512Kernel>(b),
         };
         PackedB { isa, rows: b.rows, cols: b.cols, data }
-    }
-
-    /// Shapes this buffer as a `rows x cols` operand for `isa` without packing anything and returns its
-    /// panel width `nr` and data: the caller writes element `(i, j)` at
-    /// `(j / nr) * nr * rows + i * nr + j % nr` (one depth block, hence `rows <= KC`, `cols <= NC`).
-    /// Producers such as attention's softmax write their result straight into packed form with it. New
-    /// floats are zero; the others keep their values (any finite padding only feeds unstored lanes).
-    pub(crate) fn packed_in_place(&mut self, isa: Isa, rows: usize, cols: usize) -> (usize, &mut [f32]) {
-        let (nr, kc, nc) = match isa {
-            Isa::Scalar => driver::blocking::<scalar::ScalarKernel>(),
-            Isa::Avx2 => driver::blocking::<avx2::Avx2Kernel>(),
-            Isa::Avx512 => driver::blocking::<avx512::Avx512Kernel>(),
-        };
-        assert!(rows <= kc && cols <= nc, "gemm: in-place packing spans one block only");
-        (self.isa, self.rows, self.cols) = (isa, rows, cols);
-        self.data.resize(cols.next_multiple_of(nr) * rows, 0.0);
-        (nr, &mut self.data)
     }
 
     pub fn rows(&self) -> usize {

@@ -140,11 +140,6 @@ pub(crate) fn pack_a_all<K: MicroKernel>(a: MatRef) -> Vec<f32> {
     packed
 }
 
-/// `K`'s `(NR, KC, NC)`: the layout of one packed B block (see [`pack_b_all`]).
-pub(crate) fn blocking<K: MicroKernel>() -> (usize, usize, usize) {
-    (K::NR, K::KC, K::NC)
-}
-
 /// The B operand: a view packed on the fly, or panels packed beforehand by [`pack_b_all`].
 pub(crate) enum BSource<'a> {
     View(MatRef<'a>),

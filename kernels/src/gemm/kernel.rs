@@ -43,7 +43,7 @@ pub(crate) trait MicroKernel {
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile);
 
     /// Packs `kc` floats from each start in `rows` (at most `MR`) into one A panel, as the plain
-    /// [`pack_rows`] does (instruction sets with a gather override it).
+    /// [`pack_rows`] does (AVX-512 overrides it with register transposes).
     ///
     /// # Safety
     /// As for [`pack_rows`]; the CPU supports the kernel's instruction set.
