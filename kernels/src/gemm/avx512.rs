@@ -100,14 +100,16 @@ unsafe fn transpose_16x16(rows: [__m512; 16]) -> [__m512; 16] {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn kernel_14x32(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
-    // Start fetching the C block now so its lines arrive while the k loop runs (C is touched only at
-    // the end, and with large leading dimensions each row is a likely L1/L2 miss).
+    // Start fetching the C block into L2 now so its lines arrive while the k loop runs (C is touched only
+    // at the end, and with large leading dimensions each row is a likely cache miss). Not into L1: with a
+    // power-of-two row stride (n = 1024, 2048) the 14 rows share a few L1 sets and would evict the B
+    // micro-panel, which fills L1.
     if tile.col_stride == 1 {
         for i in 0..tile.rows {
             let row = tile.ptr.add(i * tile.row_stride) as *const i8;
-            _mm_prefetch::<_MM_HINT_T0>(row);
-            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(64));
-            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(127));
+            _mm_prefetch::<_MM_HINT_T1>(row);
+            _mm_prefetch::<_MM_HINT_T1>(row.wrapping_add(64));
+            _mm_prefetch::<_MM_HINT_T1>(row.wrapping_add(127));
         }
     }
     let mut acc = [[_mm512_setzero_ps(); 2]; MR];
