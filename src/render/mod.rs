@@ -15,7 +15,8 @@
 //! background, and only the requested images written, while the band is in cache. Both faces are
 //! drawn. Ties keep the lower triangle index (a band sees its triangles in index order and replaces
 //! only on strictly nearer depth), so images are identical for any thread count. A `Renderer` keeps
-//! the images and every scratch buffer across views, so a run of views allocates nothing after the first.
+//! the images, projected vertices, screen triangles and bins across views; only the small per-worker band
+//! z-buffers and the list of band slices are allocated per view.
 
 pub mod camera;
 pub mod preview;
