@@ -20,8 +20,14 @@ const A_PREFETCH_STEPS: usize = 12;
 impl MicroKernel for Avx512Kernel {
     const MR: usize = MR;
     const NR: usize = NR;
-    const KC: usize = 256;
-    const MC: usize = 504;
+    /// Deep panels: the 32-wide B micro-panel does not stay in the 32 KiB L1 even at KC = 256 (it alone
+    /// fills L1, and the A panel streaming past evicts it), so A and B both stream from L2, about 0.2 byte
+    /// per flop, far below L2 bandwidth. What depth buys is fewer round trips of each C tile (load, add,
+    /// store, with power-of-two row strides thrashing a few L1 sets) and fewer (jc, pc) pack-and-barrier
+    /// steps: 512 measured 3-5 % faster than 256 at n = 1024, 128 and 192 slower.
+    const KC: usize = 512;
+    /// The packed A block, 252 x 512 floats = 504 KiB, takes half the 1 MiB L2.
+    const MC: usize = 252;
     const NC: usize = 4096;
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {

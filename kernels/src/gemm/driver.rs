@@ -4,7 +4,7 @@
 //! jc: columns of C in steps of NC          B panel (KC x NC) packed once per (jc, pc): lives in L3
 //!  pc: depth in steps of KC
 //!   ic: rows of C in steps of MC  ─┐ tasks  A block (MC x KC) packed by its task just before use: in L2
-//!    jr: columns in steps of NR    │        one KC x NR micro-panel of B stays in L1
+//!    jr: columns in steps of NR    │        one KC x NR micro-panel of B: in L1 or streamed from L2
 //!     ir: rows in steps of MR     ─┘        micro-kernel: MR x NR of C in registers
 //! ```
 //!

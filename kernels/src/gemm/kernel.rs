@@ -28,7 +28,8 @@ pub(crate) trait MicroKernel {
     const MR: usize;
     /// Columns of C held in registers.
     const NR: usize;
-    /// Depth of one packed panel: a `KC x NR` B micro-panel stays in L1 while A panels stream past it.
+    /// Depth of one packed panel: ideally a `KC x NR` B micro-panel stays in L1 while A panels stream
+    /// past it (each kernel says where its panels really live).
     const KC: usize;
     /// Rows of a packed A block: `MC x KC` floats stay in L2 while the jr loop sweeps B micro-panels.
     const MC: usize;

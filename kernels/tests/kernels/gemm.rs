@@ -236,7 +236,8 @@ fn packed_b_gives_the_same_bits_as_on_the_fly_packing() {
 
 #[test]
 fn packed_a_and_b_give_the_same_bits_as_on_the_fly_packing() {
-    // Several KC depth blocks (k > 256), several MC row blocks (m > 504), row tails, strided layouts.
+    // Several KC depth blocks (k = 520 > every KC, 256 or 512), several MC row blocks (m = 521 > 504),
+    // row tails, strided layouts.
     for isa in isa::supported() {
         for (m, n, k, layouts) in [
             (5, 7, 3, LAYOUTS[0]),
