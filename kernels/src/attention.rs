@@ -18,7 +18,8 @@
 //! registers, the online-softmax update with the queries across vector lanes (running max `m` and sum `l`
 //! are vectors too, so no horizontal reductions), `P^T` written over `S^T`, then `O^T = c O^T + V^T P^T`
 //! in `value_panel x width` register tiles with the rescale `c` folded into loading `O^T`. The forward
-//! saves `lse = m ln 2 + ln l`; `O^T` is transposed into `out` once at the end.
+//! saves `lse = m ln 2 + ln l`; `O^T` is normalised by `1 / l` while it is transposed into `out`, once at
+//! the end.
 //! Tile sizes, for D = 64 on a core with 32 KiB L1d and 1 MiB L2: the AVX-512 register tiles are 9 keys x
 //! 3 query vectors (27 accumulators; 12 loads per 27 FMAs) and 8 value dims x 3 query vectors (24; 11 per
 //! 24), lighter on the load ports and the front end than 2-vector tiles (measured 5 % faster); 8 divides
@@ -159,17 +160,23 @@ pub fn attention_forward_with(
         ForwardKeys::new(isa, head_rows(k, j, bc, h, head, d), head_rows(v, j, bc, h, head, dv))
     });
     let task = |&(s, head, b0, block): &(usize, usize, usize, usize)| {
-        forward_block(isa, shape, q, &packed, (s, head, b0, block), |r0, rows, width, o_t, lse| {
+        forward_block(isa, shape, q, &packed, (s, head, b0, block), |r0, rows, width, o_t, m, l| {
             let i0 = shape.q_offsets[s] + r0;
             for r in 0..rows {
                 let row = (i0 + r) * h + head;
+                let (norm, lse) = if l[r] > 0.0 {
+                    (1.0 / l[r], m[r] * std::f32::consts::LN_2 + l[r].ln())
+                } else {
+                    (0.0, f32::NEG_INFINITY)
+                };
                 // SAFETY: each (query, head) row belongs to exactly one task; indices are in bounds by
                 // check().
                 unsafe {
-                    for (c, &x) in o_t[r..].iter().step_by(width).take(dv).enumerate() {
-                        *out_ptr.at(row * dv + c) = x;
+                    let out_row = std::slice::from_raw_parts_mut(out_ptr.at(row * dv), dv);
+                    for (x, &o) in out_row.iter_mut().zip(o_t[r..].iter().step_by(width)) {
+                        *x = o * norm;
                     }
-                    *lse_ptr.at(row) = lse[r];
+                    *lse_ptr.at(row) = lse;
                 }
             }
         })
@@ -265,8 +272,8 @@ impl ForwardKeys {
         for j in 0..len {
             let key = &keys.data[j * keys.row_stride..][..d];
             let panel = &mut packed_keys[j / key_step * key_step * d + j % key_step..];
-            for (x, &value) in key.iter().enumerate() {
-                panel[x * key_step] = value;
+            for (x, &value) in panel.iter_mut().step_by(key_step).zip(key) {
+                *x = value;
             }
             let value_row = &values.data[j * values.row_stride..][..dv];
             for (c, chunk) in value_row.chunks(value_step).enumerate() {
@@ -323,8 +330,10 @@ struct QueryTile {
     rows: usize,
     /// `Q^T` (`D x width`, zero past `rows`) times `scale * log2 e`: the scores come out in base 2.
     q_t: Vec<f32>,
-    /// Visible keys per query, and their maximum.
-    visible: Vec<usize>,
+    /// Visible keys per query lane (as floats, for a vector compare; lanes past `rows` see `keys`), and
+    /// their minimum and maximum.
+    visible: Vec<f32>,
+    fewest: usize,
     keys: usize,
     /// `O^T` (`Dv` padded to whole value panels `x width`, unnormalised), running max (base 2) and running
     /// sum per query lane.
@@ -335,7 +344,8 @@ struct QueryTile {
 
 /// One block of at most `FORWARD_BLOCK` queries of the forward, in the transposed layout (see the module
 /// header): key tiles outermost, so each packed key tile is read from memory once per block and reused
-/// from L2 by its sub-tiles. Calls `emit(r0, rows, width, O^T normalised, lse)` per sub-tile.
+/// from L2 by its sub-tiles. Calls `emit(r0, rows, width, O^T, m, l)` per sub-tile (`O^T` unnormalised,
+/// `m` the base-2 running max, `l` the running sum per query lane).
 #[allow(clippy::too_many_arguments)]
 fn forward_block(
     isa: Isa,
@@ -343,7 +353,7 @@ fn forward_block(
     q: &[f32],
     packed: &PackedTiles<ForwardKeys>,
     (s, head, b0, block): (usize, usize, usize, usize),
-    mut emit: impl FnMut(usize, usize, usize, &[f32], &[f32]),
+    mut emit: impl FnMut(usize, usize, usize, &[f32], &[f32], &[f32]),
 ) {
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
     let lanes = vector_lanes(isa);
@@ -358,17 +368,21 @@ fn forward_block(
             let mut q_t = vec![0.0; d * width];
             for r in 0..rows {
                 let query = &q[((i0 + r) * h + head) * d..][..d];
-                for (x, &value) in query.iter().enumerate() {
-                    q_t[x * width + r] = value * factor;
+                for (x, &value) in q_t[r..].iter_mut().step_by(width).zip(query) {
+                    *x = value * factor;
                 }
             }
             let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
+            let keys = visible.iter().copied().max().unwrap_or(0);
+            let mut lanes = vec![keys as f32; width];
+            lanes.iter_mut().zip(&visible).for_each(|(lane, &n)| *lane = n as f32);
             QueryTile {
                 r0,
                 rows,
                 q_t,
-                keys: visible.iter().copied().max().unwrap_or(0),
-                visible,
+                keys,
+                fewest: visible.iter().copied().min().unwrap_or(0),
+                visible: lanes,
                 o_t: vec![0.0; dv_padded * width],
                 m: vec![f32::NEG_INFINITY; width],
                 l: vec![0.0; width],
@@ -377,18 +391,12 @@ fn forward_block(
         .collect();
     let keys = tiles.iter().map(|t| t.keys).max().unwrap_or(0);
     let mut scores = vec![0.0f32; FORWARD_BC.next_multiple_of(key_step) * width];
-    let mut limits = vec![0.0f32; width];
     for j0 in (0..keys).step_by(FORWARD_BC) {
         let keys_tile = packed.get(shape, s, head, j0);
         for t in tiles.iter_mut().filter(|t| t.keys > j0) {
             // The packed tile holds all its keys; a causal tile may need only the first panels of them.
             let used = t.keys.saturating_sub(j0).min(keys_tile.len);
-            // Lanes past `rows` hold zero queries: let them see what the others see (finite, never emitted).
-            for (r, limit) in limits.iter_mut().enumerate() {
-                *limit = t.visible.get(r).map_or(used, |&n| n.saturating_sub(j0).min(used)) as f32;
-            }
             let used_panels = used.next_multiple_of(key_step);
-            let mask_from = limits.iter().map(|&n| n as usize).min().unwrap_or(0);
             dispatch(
                 isa,
                 ForwardStep {
@@ -398,8 +406,10 @@ fn forward_block(
                     used_keys: used_panels,
                     head_dim: d,
                     q_t: &t.q_t,
-                    limits: &limits,
-                    mask_from,
+                    visible: &t.visible,
+                    first_key: j0,
+                    seen_keys: used,
+                    mask_from: t.fewest.saturating_sub(j0).min(used),
                     scores: &mut scores[..used_panels * width],
                     o_t: &mut t.o_t,
                     m: &mut t.m,
@@ -408,17 +418,8 @@ fn forward_block(
             );
         }
     }
-    for t in &mut tiles {
-        let norms: Vec<f32> = t.l.iter().map(|&l| if l > 0.0 { 1.0 / l } else { 0.0 }).collect();
-        for row in t.o_t.chunks_exact_mut(width) {
-            row.iter_mut().zip(&norms).for_each(|(x, n)| *x *= n);
-        }
-        let lse: Vec<f32> =
-            t.m.iter()
-                .zip(&t.l)
-                .map(|(&m, &l)| if l > 0.0 { m * std::f32::consts::LN_2 + l.ln() } else { f32::NEG_INFINITY })
-                .collect();
-        emit(t.r0, t.rows, width, &t.o_t, &lse);
+    for t in &tiles {
+        emit(t.r0, t.rows, width, &t.o_t, &t.m, &t.l);
     }
 }
 
@@ -436,9 +437,12 @@ struct ForwardStep<'a> {
     used_keys: usize,
     head_dim: usize,
     q_t: &'a [f32],
-    /// Visible keys of this tile per query lane (as floats, for a vector compare); panels from key
-    /// `mask_from` on (the smallest limit) need the mask.
-    limits: &'a [f32],
+    /// Visible keys of the segment per query lane, the tile's first key and how many of its keys some
+    /// lane sees: a lane's limit is `min(visible - first_key, seen_keys)`; panels from key `mask_from`
+    /// on (the smallest limit) need the mask.
+    visible: &'a [f32],
+    first_key: usize,
+    seen_keys: usize,
     mask_from: usize,
     scores: &'a mut [f32],
     o_t: &'a mut [f32],
@@ -463,7 +467,9 @@ impl SimdOp for ForwardStep<'_> {
         let (q_t, scores) = (self.q_t.as_ptr(), self.scores.as_mut_ptr());
         let mut limit = [zero; MAX_QUERY_VECTORS];
         for (v, limit) in limit.iter_mut().enumerate().take(vectors) {
-            *limit = S::load(self.limits.as_ptr().add(v * lanes));
+            let visible = S::load(self.visible.as_ptr().add(v * lanes));
+            *limit =
+                S::min(S::sub(visible, S::splat(self.first_key as f32)), S::splat(self.seen_keys as f32));
         }
 
         // 1. Scores and their max.
