@@ -106,8 +106,10 @@ impl Problem {
         o
     }
 
-    /// f64 forward and backward: `(out, lse, dq, dk, dv)`.
-    fn exact(&self) -> [Vec<f64>; 5] {
+    /// f64 forward and backward `(out, lse, dq, dk, dv)`, and for each of out, dq, dk, dv the largest sum
+    /// of term magnitudes over its elements: the size rounding errors scale with, which stays meaningful
+    /// where the terms cancel exactly (one key gives dq = dk = 0 exactly, yet sums of size |dO||V||K|).
+    fn exact(&self) -> ([Vec<f64>; 5], [f64; 4]) {
         let shape = self.shape();
         let (h, d, vd) = (self.heads, self.d, self.dv);
         let scale = shape.scale as f64;
@@ -116,6 +118,8 @@ impl Problem {
         let mut out = vec![0.0; shape.q_len() * h * vd];
         let mut lse = vec![f64::NEG_INFINITY; shape.q_len() * h];
         let (mut dq, mut dk, mut dv) = (vec![0.0; q.len()], vec![0.0; k.len()], vec![0.0; v.len()]);
+        let (mut out_terms, mut dq_terms, mut dk_terms, mut dv_terms) =
+            (vec![0.0; out.len()], vec![0.0; q.len()], vec![0.0; k.len()], vec![0.0; v.len()]);
         for s in 0..self.q_offsets.len() - 1 {
             let (q0, q1, k0, k1) =
                 (self.q_offsets[s], self.q_offsets[s + 1], self.kv_offsets[s], self.kv_offsets[s + 1]);
@@ -128,6 +132,8 @@ impl Problem {
                 for head in 0..h {
                     let row = i * h + head;
                     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+                    let abs_dot =
+                        |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x * y).abs()).sum::<f64>();
                     let scores: Vec<f64> = keys
                         .clone()
                         .map(|j| scale * dot(&q[row * d..][..d], &k[(j * h + head) * d..][..d]))
@@ -142,31 +148,40 @@ impl Problem {
                     for (pj, j) in p.iter().zip(keys.clone()) {
                         for c in 0..vd {
                             out[row * vd + c] += pj * v[(j * h + head) * vd + c];
+                            out_terms[row * vd + c] += pj * v[(j * h + head) * vd + c].abs();
                         }
                     }
                     let delta = dot(&dout[row * vd..][..vd], &out[row * vd..][..vd]);
+                    let delta_terms = abs_dot(&dout[row * vd..][..vd], &out[row * vd..][..vd]);
                     for (pj, j) in p.iter().zip(keys.clone()) {
                         let col = j * h + head;
                         let dp = dot(&dout[row * vd..][..vd], &v[col * vd..][..vd]);
                         let ds = pj * (dp - delta) * scale;
+                        let ds_terms = pj
+                            * (abs_dot(&dout[row * vd..][..vd], &v[col * vd..][..vd]) + delta_terms)
+                            * scale;
                         for c in 0..vd {
                             dv[col * vd + c] += pj * dout[row * vd + c];
+                            dv_terms[col * vd + c] += pj * dout[row * vd + c].abs();
                         }
                         for c in 0..d {
                             dq[row * d + c] += ds * k[col * d + c];
                             dk[col * d + c] += ds * q[row * d + c];
+                            dq_terms[row * d + c] += ds_terms * k[col * d + c].abs();
+                            dk_terms[col * d + c] += ds_terms * q[row * d + c].abs();
                         }
                     }
                 }
             }
         }
-        [out, lse, dq, dk, dv]
+        let largest = |terms: &[f64]| terms.iter().fold(1e-30f64, |m, &x| m.max(x));
+        ([out, lse, dq, dk, dv], [&out_terms, &dq_terms, &dk_terms, &dv_terms].map(|t| largest(t)))
     }
 
     fn check(&self, isa: Isa) {
         let fast = self.run(Some(isa), Par::Rayon);
         let reference = self.run(None, Par::Seq);
-        let exact = self.exact();
+        let (exact, term_scales) = self.exact();
         let what = format!(
             "{isa:?} h{} d{} dv{} q{:?} kv{:?} causal {}",
             self.heads, self.d, self.dv, self.q_offsets, self.kv_offsets, self.causal
@@ -178,17 +193,16 @@ impl Problem {
             (&fast.dk, &reference.dk),
             (&fast.dv, &reference.dv),
         ];
-        for (((name, (f, r)), e), magnitude_of_whole) in ["out", "lse", "dq", "dk", "dv"]
+        let [out_scale, dq_scale, dk_scale, dv_scale] = term_scales;
+        for (((name, (f, r)), e), whole_scale) in ["out", "lse", "dq", "dk", "dv"]
             .iter()
             .zip(parts)
             .zip(&exact)
-            .zip([true, false, true, true, true])
+            .zip([Some(out_scale), None, Some(dq_scale), Some(dk_scale), Some(dv_scale)])
         {
-            // Outputs and gradients mix many terms: scale by the tensor's largest exact magnitude;
+            // Outputs and gradients mix many terms: scale by the tensor's largest sum of term magnitudes;
             // lse by its own magnitude (at least 1).
-            let top = e.iter().filter(|x| x.is_finite()).fold(1e-30f64, |m, x| m.max(x.abs()));
-            let scale: Vec<f64> =
-                e.iter().map(|x| if magnitude_of_whole { top } else { x.abs().max(1.0) }).collect();
+            let scale: Vec<f64> = e.iter().map(|x| whole_scale.unwrap_or(x.abs().max(1.0))).collect();
             assert!(f.iter().all(|x| !x.is_nan()), "{what} {name}: NaN");
             Tolerance::APPROX_EXP.check(&format!("{what} {name}"), e, r, f, &scale);
         }
@@ -202,6 +216,17 @@ fn matches_reference_over_head_dims_and_masks() {
             for causal in [false, true] {
                 Problem::new(2, d, dv, &[23], &[23], causal, d as u64).check(isa);
             }
+        }
+    }
+}
+
+#[test]
+fn single_key_gradients_that_cancel_exactly() {
+    // One visible key: P = 1, so dq and dk are exactly 0 while their terms are not; the fast paths
+    // round those terms differently and leave tiny residues that must count as round-off.
+    for isa in isa::supported() {
+        for seed in 0..200 {
+            Problem::new(1, 1, 2, &[1], &[1], seed % 2 == 0, seed).check(isa);
         }
     }
 }
