@@ -11,6 +11,7 @@ pub mod gemm;
 pub mod isa;
 pub mod norm;
 pub mod par;
+pub mod raster;
 mod simd;
 pub mod softmax;
 pub mod vecmath;

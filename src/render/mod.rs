@@ -7,24 +7,29 @@
 //! `camera_angle_x` for its square renders). Pixel (x, y) has its centre at (x + 0.5, y + 0.5), row 0
 //! at the top; images are row-major, `width * height` entries.
 //!
-//! Pipeline: vertices to camera space and projected, once per vertex; triangles set up (clipped against
-//! the near plane only when they cross it) and binned into bands of `BAND_ROWS` rows, in parallel over
-//! fixed chunks of triangles, each chunk keeping its own bins; each band rasterised independently
-//! (rayon) into a band-sized z-buffer (view depth, triangle, perspective-correct barycentrics), visiting
-//! the chunks in order, then resolved: visible pixels shaded once (deferred), the rest set to
-//! background, and only the requested images written, while the band is in cache. Both faces are
+//! Pipeline: vertices to camera space and projected, once per vertex; triangles set up (a vector of
+//! triangles at a time, clipped against the near plane only when they cross it) and binned into bands
+//! of `BAND_ROWS` rows, in parallel over fixed chunks of triangles, each chunk keeping its own bins; each
+//! band rasterised independently (rayon) into a band-sized structure-of-arrays z-buffer (inverse view
+//! depth, triangle, depth-weighted screen weights), a vector of pixels at a time, visiting the chunks in
+//! order, then resolved: depth and perspective-correct barycentrics recovered with one division per
+//! pixel, visible pixels shaded once (deferred), the rest set to background, and only the requested
+//! images written, while the band is in cache. Setup and scan conversion are the SIMD kernels of
+//! `rigel_kernels::raster`. Both faces are
 //! drawn. Ties keep the lower triangle index (a band sees its triangles in index order and replaces
 //! only on strictly nearer depth), so images are identical for any thread count. A `Renderer` keeps
-//! the images, projected vertices, screen triangles and bins across views; only the small per-worker band
-//! z-buffers and the list of band slices are allocated per view.
+//! the images, projected vertices, screen triangles, bins and one band z-buffer per worker thread across
+//! views; only the list of band slices is allocated per view.
 
 pub mod camera;
 pub mod preview;
 
 pub use camera::{hammersley_cameras, Camera};
 
-use glam::{Vec2, Vec3};
+use glam::Vec3;
 use rayon::prelude::*;
+use rigel_kernels::raster::{self, BandBuffer, ClippedCorners, ProjectedVertex, ScreenTriangle, Setup};
+use std::sync::Mutex;
 
 /// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
 /// small enough that a band's z-buffer stays in cache, tall enough that few small triangles straddle two).
@@ -108,7 +113,7 @@ impl Default for RenderOptions {
 }
 
 /// Background marker in `Images::triangle`.
-pub const NO_TRIANGLE: u32 = u32::MAX;
+pub use rigel_kernels::raster::NO_TRIANGLE;
 
 /// One rendered view. Background pixels: colour = background, normal 0, depth +inf, mask false,
 /// triangle `NO_TRIANGLE`, barycentric 0. Images not requested in `RenderOptions::images` are empty.
@@ -128,56 +133,38 @@ pub struct Images {
     pub barycentric: Vec<Vec3>,
 }
 
-/// A vertex in screen space.
-#[derive(Clone, Copy, Debug, Default)]
-struct ProjectedVertex {
-    /// Pixel position; meaningful only in front of the near plane.
-    xy: Vec2,
-    inv_depth: f32,
-    /// View depth (-z in camera space).
-    depth: f32,
-}
-
-/// A projected (possibly clipped) triangle ready for scan conversion (64 bytes, one cache line).
-#[derive(Clone, Copy, Debug)]
-struct ScreenTriangle {
-    /// Edge functions scaled to barycentrics: corner i's screen weight at pixel centre p is
-    /// `edges[i].0 . p + edges[i].1`.
-    edges: [(Vec2, f32); 3],
-    /// 1 / view depth at each corner.
-    inv_depth: Vec3,
-    triangle: u32,
-    /// Index into its chunk's `clipped_corners` when clipped, `NOT_CLIPPED` otherwise.
-    clipped: u32,
-    /// Inclusive pixel bounds of the pixel centres it may cover, inside the image.
-    x_first: u16,
-    x_last: u16,
-    y_first: u16,
-    y_last: u16,
-}
-
-/// `ScreenTriangle::clipped` of a triangle drawn whole (its corners are the source triangle's).
-const NOT_CLIPPED: u32 = u32::MAX;
-
 /// The screen triangles set up from one chunk of `SETUP_CHUNK` source triangles.
 #[derive(Clone, Debug, Default)]
 struct SetupChunk {
     triangles: Vec<ScreenTriangle>,
     /// Each clipped screen triangle's corners as barycentrics of its source triangle.
-    clipped_corners: Vec<[Vec3; 3]>,
+    clipped_corners: Vec<ClippedCorners>,
     /// Per band, the indices into `triangles` of those touching it, in triangle order.
     bins: Vec<Vec<u32>>,
 }
 
 /// Renders views one after another into the same images, keeping every scratch buffer (projected
-/// vertices, screen triangles, bins) between views: the form to use for many views, since it spares
-/// the allocations and page faults of fresh buffers.
+/// vertices, screen triangles, bins, band z-buffers) between views: the form to use for many views, since
+/// it spares the allocations and page faults of fresh buffers.
 #[derive(Clone, Debug, Default)]
 pub struct Renderer {
     images: Images,
     camera_space: Vec<Vec3>,
     projected: Vec<ProjectedVertex>,
     chunks: Vec<SetupChunk>,
+    band_buffers: WorkerBandBuffers,
+}
+
+/// One band z-buffer per rayon worker, indexed by `rayon::current_thread_index` (each lock is only
+/// ever taken by its own worker, so it never waits).
+#[derive(Debug, Default)]
+struct WorkerBandBuffers(Vec<Mutex<BandBuffer>>);
+
+impl Clone for WorkerBandBuffers {
+    /// Fresh scratch: a z-buffer's contents never outlive one band.
+    fn clone(&self) -> Self {
+        WorkerBandBuffers::default()
+    }
 }
 
 /// Renders one view of `mesh`.
@@ -211,7 +198,8 @@ impl Renderer {
             .map(|&p| {
                 let c = camera.world_to_camera.transform_point3(p);
                 let depth = -c.z;
-                (c, ProjectedVertex { xy: camera.pixel_of(c), inv_depth: 1.0 / depth, depth })
+                let xy = camera.pixel_of(c);
+                (c, [xy.x, xy.y, 1.0 / depth, depth])
             })
             .unzip_into_vecs(&mut self.camera_space, &mut self.projected);
         self.chunks.resize_with(mesh.triangles.len().div_ceil(SETUP_CHUNK), SetupChunk::default);
@@ -222,17 +210,25 @@ impl Renderer {
                 chunk.clipped_corners.clear();
                 chunk.bins.resize_with(bands, Vec::new);
                 chunk.bins.iter_mut().for_each(Vec::clear);
-                for (k, tri) in triangles.iter().enumerate() {
-                    let id = (chunk_index * SETUP_CHUNK + k) as u32;
+                let first_id = (chunk_index * SETUP_CHUNK) as u32;
+                // Image sides are at most `MAX_IMAGE_SIDE` (16384), so they fit in u16.
+                let size = (camera.width as u16, camera.height as u16);
+                raster::setup_triangles(projected, triangles, first_id, size, camera.near, |k, setup| {
                     let first_new = chunk.triangles.len();
-                    setup_triangle(camera, camera_space, projected, *tri, id, chunk);
+                    match setup {
+                        Setup::Visible(t) => chunk.triangles.push(t),
+                        Setup::Hidden => {}
+                        Setup::Crossing => {
+                            clip_triangle(camera, camera_space, triangles[k], first_id + k as u32, chunk)
+                        }
+                    }
                     for (index, t) in chunk.triangles.iter().enumerate().skip(first_new) {
                         let (first, last) = (t.y_first as usize / BAND_ROWS, t.y_last as usize / BAND_ROWS);
                         for bin in &mut chunk.bins[first..=last] {
                             bin.push(index as u32);
                         }
                     }
-                }
+                });
             },
         );
         let images = &mut self.images;
@@ -256,57 +252,39 @@ impl Renderer {
             })
             .collect();
         let chunks = &self.chunks;
-        outputs.into_par_iter().enumerate().for_each_init(
-            || ZBuffer::new(band_pixels),
-            |zbuffer, (band, out)| {
-                let y0 = band * BAND_ROWS;
-                let rows = BAND_ROWS.min(height - y0);
-                let pixels = rows * width;
-                zbuffer.depth[..pixels].fill(f32::INFINITY);
-                zbuffer.triangle[..pixels].fill(NO_TRIANGLE);
-                for chunk in chunks {
-                    for &index in &chunk.bins[band] {
-                        let t = &chunk.triangles[index as usize];
-                        // `NOT_CLIPPED` is past the end of any list.
-                        let corners = chunk.clipped_corners.get(t.clipped as usize);
-                        rasterize(t, corners, zbuffer, rows, width, y0);
-                    }
-                }
-                zbuffer.resolve(out, pixels, mesh, camera, options);
-            },
-        );
+        let workers = &mut self.band_buffers.0;
+        workers.resize_with(rayon::current_num_threads(), Mutex::default);
+        let workers = &*workers;
+        outputs.into_par_iter().enumerate().for_each(|(band, out)| {
+            let worker = rayon::current_thread_index().unwrap_or(0) % workers.len();
+            let mut zbuffer = workers[worker].lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            let y0 = band * BAND_ROWS;
+            let rows = BAND_ROWS.min(height - y0);
+            zbuffer.clear(width, BAND_ROWS, rows);
+            for chunk in chunks {
+                raster::rasterize(
+                    &mut zbuffer,
+                    y0,
+                    rows,
+                    &chunk.triangles,
+                    &chunk.bins[band],
+                    &chunk.clipped_corners,
+                );
+            }
+            resolve(&zbuffer, out, rows * width, mesh, camera, options);
+        });
         Ok(&self.images)
     }
 }
 
-/// Clips a triangle to the near plane when it crosses it, projects it and appends the (0, 1 or 2)
-/// screen triangles to `chunk.triangles`.
-fn setup_triangle(
-    camera: &Camera,
-    camera_space: &[Vec3],
-    projected: &[ProjectedVertex],
-    tri: [u32; 3],
-    id: u32,
-    chunk: &mut SetupChunk,
-) {
+/// Clips a triangle that crosses the near plane against it, projects the (1 or 2) pieces and appends
+/// those covering pixel centres to `chunk.triangles`.
+fn clip_triangle(camera: &Camera, camera_space: &[Vec3], tri: [u32; 3], id: u32, chunk: &mut SetupChunk) {
     let near = camera.near;
-    let vertices = tri.map(|i| projected[i as usize]);
-    let in_front = vertices.map(|v| v.depth >= near);
-    if in_front == [true; 3] {
-        // The common case: the corners as projected once per vertex.
-        let xy = vertices.map(|v| v.xy);
-        let inv_depth = Vec3::from_array(vertices.map(|v| v.inv_depth));
-        if let Some(t) = screen_triangle(camera, xy, inv_depth, id, NOT_CLIPPED) {
-            chunk.triangles.push(t);
-        }
-        return;
-    }
-    if !in_front.iter().any(|&f| f) {
-        return;
-    }
+    let corners = tri.map(|i| camera_space[i as usize]);
+    let in_front = corners.map(|c| -c.z >= near);
     // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
     // At most 4 corners survive clipping a triangle against one plane.
-    let corners = tri.map(|i| camera_space[i as usize]);
     let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
     let mut corners_kept = 0;
     for k in 0..3 {
@@ -321,79 +299,18 @@ fn setup_triangle(
             corners_kept += 1;
         }
     }
+    let size = (camera.width as u16, camera.height as u16);
     for k in 1..corners_kept - 1 {
         let v = [polygon[0], polygon[k], polygon[k + 1]];
-        let xy = v.map(|(c, _)| camera.pixel_of(c));
-        let inv_depth = Vec3::from_array(v.map(|(c, _)| 1.0 / -c.z));
-        if let Some(t) = screen_triangle(camera, xy, inv_depth, id, chunk.clipped_corners.len() as u32) {
-            chunk.triangles.push(t);
-            chunk.clipped_corners.push(v.map(|(_, b)| b));
+        let projected = v.map(|(c, _)| {
+            let xy = camera.pixel_of(c);
+            [xy.x, xy.y, 1.0 / -c.z, -c.z]
+        });
+        if let Some(t) = raster::screen_triangle(projected, id, size) {
+            chunk.triangles.push(ScreenTriangle { clipped: chunk.clipped_corners.len() as u32, ..t });
+            chunk.clipped_corners.push(v.map(|(_, b)| b.to_array()));
         }
     }
-}
-
-/// Edge functions and pixel bounds of a projected triangle; `None` when it covers no pixel centre.
-fn screen_triangle(
-    camera: &Camera,
-    xy: [Vec2; 3],
-    inv_depth: Vec3,
-    triangle: u32,
-    clipped: u32,
-) -> Option<ScreenTriangle> {
-    if !xy.iter().all(|p| p.is_finite()) {
-        return None;
-    }
-    let (lo, hi) = (xy[0].min(xy[1]).min(xy[2]), xy[0].max(xy[1]).max(xy[2]));
-    let (width, height) = (camera.width as f32, camera.height as f32);
-    // Off-screen: nothing to draw.
-    if hi.x < 0.5 || hi.y < 0.5 || lo.x > width - 0.5 || lo.y > height - 0.5 {
-        return None;
-    }
-    let (x_first, x_last) = (first_pixel(lo.x), last_pixel(hi.x, camera.width));
-    let (y_first, y_last) = (first_pixel(lo.y), last_pixel(hi.y, camera.height));
-    // No pixel centre inside the bounding box.
-    if x_first > x_last || y_first > y_last {
-        return None;
-    }
-    let [a, b, c] = xy;
-    let area = (b - a).perp_dot(c - a);
-    if area == 0.0 || !area.is_finite() {
-        return None;
-    }
-    let inv_area = 1.0 / area;
-    // w_i(p) = ((p - q) x (r - q)) / area for the edge q -> r opposite corner i.
-    let edge = |q: Vec2, r: Vec2| {
-        let d = (r - q) * inv_area;
-        (Vec2::new(-d.y, d.x), d.y * q.x - d.x * q.y)
-    };
-    // Image sides are at most `MAX_IMAGE_SIDE` (16384), so pixel indices fit in u16.
-    Some(ScreenTriangle {
-        edges: [edge(b, c), edge(c, a), edge(a, b)],
-        inv_depth,
-        triangle,
-        clipped,
-        x_first: x_first as u16,
-        x_last: x_last as u16,
-        y_first: y_first as u16,
-        y_last: y_last as u16,
-    })
-}
-
-/// First pixel whose centre is at or after `v` (ceil(v - 0.5), at least 0), for `v <= side - 0.5`.
-/// Integer rounding: `f32::ceil` is a libm call on the baseline x86-64 target.
-fn first_pixel(v: f32) -> u32 {
-    let s = v - 0.5;
-    if s <= 0.0 {
-        return 0;
-    }
-    let below = s as u32;
-    below + u32::from((below as f32) < s)
-}
-
-/// Last pixel whose centre is at or before `v` (floor(v - 0.5), at most `side - 1`), for `v >= 0.5`.
-fn last_pixel(v: f32, side: u32) -> u32 {
-    // Truncation is the floor here (v - 0.5 >= 0) and saturates for huge `v`.
-    ((v - 0.5) as u32).min(side - 1)
 }
 
 /// One band's slices of the output images (empty for the images not requested).
@@ -406,120 +323,53 @@ struct BandImages<'a> {
     barycentric: &'a mut [Vec3],
 }
 
-/// A band's z-buffer: nearest depth, its triangle and barycentrics per pixel.
-struct ZBuffer {
-    depth: Vec<f32>,
-    triangle: Vec<u32>,
-    barycentric: Vec<Vec3>,
-}
-
-impl ZBuffer {
-    fn new(pixels: usize) -> ZBuffer {
-        ZBuffer {
-            depth: vec![f32::INFINITY; pixels],
-            triangle: vec![NO_TRIANGLE; pixels],
-            barycentric: vec![Vec3::ZERO; pixels],
-        }
-    }
-
-    /// Writes the band's first `pixels` pixels into the requested images: visible ones shaded once,
-    /// the rest background.
-    fn resolve(
-        &self,
-        out: BandImages,
-        pixels: usize,
-        mesh: &RenderMesh,
-        camera: &Camera,
-        options: &RenderOptions,
-    ) {
-        let triangle = &self.triangle[..pixels];
-        if !(out.color.is_empty() && out.normal.is_empty()) {
-            // Neighbouring pixels mostly show the same triangle: its corners are fetched once per run.
-            let mut surface: Option<Surface> = None;
-            for (k, &t) in triangle.iter().enumerate() {
-                let (color, normal) = if t == NO_TRIANGLE {
-                    (options.background, Vec3::ZERO)
-                } else {
-                    let s = match surface {
-                        Some(s) if s.triangle == t => s,
-                        _ => *surface.insert(Surface::new(mesh, t)),
-                    };
-                    s.shade(mesh, camera.eye, options, self.barycentric[k])
-                };
-                if let Some(c) = out.color.get_mut(k) {
-                    *c = color;
-                }
-                if let Some(n) = out.normal.get_mut(k) {
-                    *n = normal;
-                }
-            }
-        }
-        for (d, &z) in out.depth.iter_mut().zip(&self.depth) {
-            *d = z;
-        }
-        for (m, &t) in out.mask.iter_mut().zip(triangle) {
-            *m = t != NO_TRIANGLE;
-        }
-        for (id, &t) in out.triangle.iter_mut().zip(triangle) {
-            *id = t;
-        }
-        for (b, (&t, &weights)) in out.barycentric.iter_mut().zip(triangle.iter().zip(&self.barycentric)) {
-            // The z-buffer's barycentrics are stale where nothing was drawn.
-            *b = if t == NO_TRIANGLE { Vec3::ZERO } else { weights };
-        }
-    }
-}
-
-/// Scan-converts one triangle into a band of `band_rows` rows starting at image row `y0`; `corners`
-/// maps a clipped triangle's barycentrics to its source triangle's.
-fn rasterize(
-    t: &ScreenTriangle,
-    corners: Option<&[Vec3; 3]>,
-    zbuffer: &mut ZBuffer,
-    band_rows: usize,
-    width: usize,
-    y0: usize,
+/// Writes a band z-buffer's first `pixels` pixels into the requested images: visible ones shaded once,
+/// the rest background.
+fn resolve(
+    zbuffer: &BandBuffer,
+    out: BandImages,
+    pixels: usize,
+    mesh: &RenderMesh,
+    camera: &Camera,
+    options: &RenderOptions,
 ) {
-    let y_first = (t.y_first as usize).max(y0);
-    let y_last = (t.y_last as usize).min(y0 + band_rows - 1);
-    let (x_first, x_last) = (t.x_first as usize, t.x_last as usize);
-    let edges = &t.edges;
-    // Along a row each rounded edge function is monotone in x (a product by a fixed factor plus fixed
-    // terms), so the covered pixels form one run: once a pixel after the run fails, the row is done.
-    // Only without NaN, hence the finiteness guard.
-    let single_run = edges.iter().all(|(normal, offset)| normal.is_finite() && offset.is_finite());
-    for y in y_first..=y_last {
-        let py = y as f32 + 0.5;
-        let row = (y - y0) * width;
-        let mut in_run = false;
-        for x in x_first..=x_last {
-            let p = Vec2::new(x as f32 + 0.5, py);
-            let w = Vec3::new(
-                edges[0].0.dot(p) + edges[0].1,
-                edges[1].0.dot(p) + edges[1].1,
-                edges[2].0.dot(p) + edges[2].1,
-            );
-            if w.min_element() < 0.0 {
-                if in_run && single_run {
-                    break;
-                }
-                continue;
-            }
-            in_run = true;
-            let weighted = w * t.inv_depth;
-            let inv_depth = weighted.element_sum();
-            let depth = 1.0 / inv_depth;
-            let k = row + x;
-            if depth < zbuffer.depth[k] {
-                let persp = weighted * depth;
-                zbuffer.depth[k] = depth;
-                zbuffer.triangle[k] = t.triangle;
-                zbuffer.barycentric[k] = match corners {
-                    None => persp,
-                    Some(c) => persp.x * c[0] + persp.y * c[1] + persp.z * c[2],
+    let triangle = &zbuffer.triangle[..pixels];
+    let inv_depth = &zbuffer.inv_depth[..pixels];
+    let [w0, w1, w2] = &zbuffer.weights;
+    // Perspective-correct barycentrics of a visible pixel.
+    let barycentric = |k: usize| Vec3::new(w0[k], w1[k], w2[k]) * (1.0 / inv_depth[k]);
+    if !(out.color.is_empty() && out.normal.is_empty()) {
+        // Neighbouring pixels mostly show the same triangle: its corners are fetched once per run.
+        let mut surface: Option<Surface> = None;
+        for (k, &t) in triangle.iter().enumerate() {
+            let (color, normal) = if t == NO_TRIANGLE {
+                (options.background, Vec3::ZERO)
+            } else {
+                let s = match surface {
+                    Some(s) if s.triangle == t => s,
+                    _ => *surface.insert(Surface::new(mesh, t)),
                 };
+                s.shade(mesh, camera.eye, options, barycentric(k))
+            };
+            if let Some(c) = out.color.get_mut(k) {
+                *c = color;
+            }
+            if let Some(n) = out.normal.get_mut(k) {
+                *n = normal;
             }
         }
+    }
+    // Background pixels hold inverse depth 0: depth +inf.
+    for (d, &inv) in out.depth.iter_mut().zip(inv_depth) {
+        *d = 1.0 / inv;
+    }
+    for (m, &t) in out.mask.iter_mut().zip(triangle) {
+        *m = t != NO_TRIANGLE;
+    }
+    out.triangle.copy_from_slice(&triangle[..out.triangle.len()]);
+    for (k, (b, &t)) in out.barycentric.iter_mut().zip(triangle).enumerate() {
+        // The z-buffer's barycentrics are stale where nothing was drawn.
+        *b = if t == NO_TRIANGLE { Vec3::ZERO } else { barycentric(k) };
     }
 }
 

@@ -6,5 +6,6 @@ mod attention;
 mod gathered;
 mod gemm;
 mod norm;
+mod raster;
 mod softmax;
 mod vecmath;

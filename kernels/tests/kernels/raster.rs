@@ -1,0 +1,205 @@
+//! Band rasteriser: every ISA against the one-pixel-at-a-time reference, bit for bit, on overlapping,
+//! tied, clipped, sliver, wide and non-finite triangles.
+
+use crate::support::values;
+use rigel_kernels::isa;
+use rigel_kernels::raster::*;
+
+/// Edge functions of the screen triangle `corners` (pixel coordinates) as the renderer sets them up.
+fn screen_triangle(
+    corners: [[f32; 2]; 3],
+    inv_depth: [f32; 3],
+    id: u32,
+    clipped: u32,
+    width: usize,
+) -> ScreenTriangle {
+    let [a, b, c] = corners;
+    let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+    let edge = |q: [f32; 2], r: [f32; 2]| {
+        let (dx, dy) = ((r[0] - q[0]) / area, (r[1] - q[1]) / area);
+        [-dy, dx, dy * q[0] - dx * q[1]]
+    };
+    let bound = |axis: usize, side: usize| {
+        let lo = corners.iter().map(|p| p[axis]).fold(f32::INFINITY, f32::min);
+        let hi = corners.iter().map(|p| p[axis]).fold(f32::NEG_INFINITY, f32::max);
+        let first = (lo - 0.5).ceil().clamp(0.0, side as f32 - 1.0) as u16;
+        let last = (hi - 0.5).floor().clamp(first as f32, side as f32 - 1.0) as u16;
+        (first, last)
+    };
+    let (x_first, x_last) = bound(0, width);
+    let (y_first, y_last) = bound(1, 1000);
+    ScreenTriangle {
+        edges: [edge(b, c), edge(c, a), edge(a, b)],
+        inv_depth,
+        triangle: id,
+        clipped,
+        x_first,
+        x_last,
+        y_first,
+        y_last,
+    }
+}
+
+/// A mix of small and large overlapping triangles over image rows `[0, 40)` of a `width`-pixel image.
+fn scene(seed: u64, count: usize, width: usize) -> (Vec<ScreenTriangle>, Vec<ClippedCorners>) {
+    let v = values(seed, count * 16);
+    let mut triangles = Vec::new();
+    let mut clipped = Vec::new();
+    for (i, r) in v.chunks(16).enumerate() {
+        let size = [1.5, 3.0, 8.0, 40.0][i % 4];
+        let centre = [(r[0] * 0.5 + 0.5) * width as f32, (r[1] * 0.5 + 0.5) * 40.0];
+        let corners = [0, 1, 2].map(|k| [centre[0] + size * r[2 + 2 * k], centre[1] + size * r[3 + 2 * k]]);
+        let inv_depth = [0, 1, 2].map(|k| 0.2 + 0.1 * r[8 + k]);
+        let clip = if i % 7 == 3 {
+            let weights = [0, 1, 2].map(|k| {
+                let w = [0, 1, 2].map(|j| 0.5 + 0.5 * r[11 + (k + j) % 5]);
+                let total = w[0] + w[1] + w[2];
+                w.map(|x| x / total)
+            });
+            clipped.push(weights);
+            clipped.len() as u32 - 1
+        } else {
+            NOT_CLIPPED
+        };
+        let t = screen_triangle(corners, inv_depth, i as u32, clip, width);
+        triangles.push(t);
+        if i % 5 == 0 {
+            // An exact duplicate: the tie keeps the lower index.
+            triangles.push(ScreenTriangle { triangle: i as u32 + 100_000, ..t });
+        }
+    }
+    // Non-finite edges (a degenerate triangle's setup) must write nothing the reference does not.
+    let mut broken =
+        screen_triangle([[3.0, 3.0], [9.0, 9.0], [3.0, 12.0]], [0.5; 3], 9_999, NOT_CLIPPED, width);
+    broken.edges[1] = [f32::NAN, 1.0, f32::INFINITY];
+    triangles.push(broken);
+    (triangles, clipped)
+}
+
+fn snapshot(buffer: &BandBuffer) -> (Vec<u32>, Vec<u32>, Vec<Vec<u32>>) {
+    let bits = |plane: &[f32]| plane.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    (bits(&buffer.inv_depth), buffer.triangle.clone(), buffer.weights.iter().map(|p| bits(p)).collect())
+}
+
+#[test]
+fn every_isa_matches_reference_bit_for_bit() {
+    for width in [37, 64, 130] {
+        let (triangles, clipped) = scene(width as u64, 300, width);
+        let band_rows = 16;
+        for (y0, rows) in [(0, 16), (16, 16), (32, 8)] {
+            let bin: Vec<u32> = (0..triangles.len() as u32)
+                .filter(|&i| {
+                    let t = &triangles[i as usize];
+                    (t.y_last as usize) >= y0 && (t.y_first as usize) < y0 + rows
+                })
+                .collect();
+            let mut reference = BandBuffer::default();
+            reference.clear(width, band_rows, rows);
+            rasterize_reference(&mut reference, y0, rows, &triangles, &bin, &clipped);
+            let drawn = reference.triangle[..rows * width].iter().filter(|&&t| t != NO_TRIANGLE).count();
+            assert!(drawn > rows * width / 4, "the scene covers too little to test: {drawn}");
+            let originals_of_duplicates =
+                reference.triangle.iter().filter(|&&t| t % 5 == 0 && t < 300).count();
+            assert!(originals_of_duplicates > 0, "no duplicated triangle is visible");
+            assert!(
+                !reference.triangle.iter().any(|&t| (100_000..200_000).contains(&t)),
+                "a tie went to the later triangle"
+            );
+            assert!(reference.triangle.iter().all(|&t| t != 9_999));
+            for isa in isa::supported() {
+                let mut fast = BandBuffer::default();
+                // Stale contents from another band must not leak through.
+                fast.clear(width, band_rows, band_rows);
+                rasterize_with(isa, &mut fast, 16, band_rows, &triangles, &bin, &clipped);
+                fast.clear(width, band_rows, rows);
+                rasterize_with(isa, &mut fast, y0, rows, &triangles, &bin, &clipped);
+                let (inv_depth, triangle, weights) = snapshot(&fast);
+                let (want_inv_depth, want_triangle, want_weights) = snapshot(&reference);
+                let used = rows * width;
+                assert_eq!(
+                    inv_depth[..used],
+                    want_inv_depth[..used],
+                    "{isa:?} inverse depth, width {width}, band at {y0}"
+                );
+                assert_eq!(
+                    triangle[..used],
+                    want_triangle[..used],
+                    "{isa:?} triangle, width {width}, band at {y0}"
+                );
+                for k in 0..used {
+                    if want_triangle[k] != NO_TRIANGLE {
+                        for (plane, want) in weights.iter().zip(&want_weights) {
+                            assert_eq!(
+                                plane[k], want[k],
+                                "{isa:?} weight at {k}, width {width}, band at {y0}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A setup result as bits (edges may be non-finite for slivers), for exact comparison.
+fn setup_bits(setup: &Setup) -> Option<Option<(Vec<u32>, u32, [u16; 4])>> {
+    match setup {
+        Setup::Crossing => None,
+        Setup::Hidden => Some(None),
+        Setup::Visible(t) => {
+            let floats = t.edges.iter().flatten().chain(&t.inv_depth).map(|v| v.to_bits()).collect();
+            assert_eq!(t.clipped, NOT_CLIPPED);
+            Some(Some((floats, t.triangle, [t.x_first, t.x_last, t.y_first, t.y_last])))
+        }
+    }
+}
+
+#[test]
+fn setup_every_isa_matches_reference_bit_for_bit() {
+    let (width, height, near) = (200u16, 120u16, 0.1f32);
+    let r = values(7, 4 * 500);
+    let vertices: Vec<ProjectedVertex> = r
+        .chunks(4)
+        .enumerate()
+        .map(|(i, r)| {
+            // Mostly on screen, some far off it, some behind the near plane, a few non-finite.
+            let spread = if i % 9 == 0 { 2000.0 } else { 150.0 };
+            let depth = if i % 11 == 0 { 0.05 } else { 1.0 + r[2].abs() };
+            let x = if i % 97 == 5 { f32::NAN } else { 100.0 + spread * r[0] };
+            let y = if i % 89 == 7 { f32::INFINITY } else { 60.0 + spread * r[1] * 0.6 };
+            [x, y, 1.0 / depth, if i % 101 == 3 { f32::NAN } else { depth }]
+        })
+        .collect();
+    let picks = values(8, 3 * 700);
+    let mut triangles: Vec<[u32; 3]> = picks
+        .chunks(3)
+        .map(|p| {
+            let first = ((p[0] * 0.5 + 0.5) * 499.0) as u32;
+            // Neighbouring vertices make small triangles; a few share a vertex twice (zero area).
+            [
+                first,
+                (first + 1 + (p[1].abs() * 3.0) as u32) % 500,
+                (first + 2 + (p[2].abs() * 3.0) as u32) % 500,
+            ]
+        })
+        .collect();
+    triangles.push([4, 4, 9]);
+    let mut want = Vec::new();
+    setup_triangles_reference(&vertices, &triangles, 1000, (width, height), near, |k, s| {
+        want.push((k, setup_bits(&s)))
+    });
+    let count =
+        |f: fn(&Option<Option<(Vec<u32>, u32, [u16; 4])>>) -> bool| want.iter().filter(|(_, s)| f(s)).count();
+    assert!(count(|s| matches!(s, Some(Some(_)))) > 300, "too few visible triangles");
+    assert!(count(|s| s.is_none()) > 20, "too few crossing triangles");
+    assert!(count(|s| matches!(s, Some(None))) > 20, "too few hidden triangles");
+    for isa in isa::supported() {
+        for len in [triangles.len(), 17, 5] {
+            let mut got = Vec::new();
+            setup_triangles_with(isa, &vertices, &triangles[..len], 1000, (width, height), near, |k, s| {
+                got.push((k, setup_bits(&s)))
+            });
+            assert_eq!(got, want[..len], "{isa:?}, {len} triangles");
+        }
+    }
+}
