@@ -142,14 +142,22 @@ fn every_isa_matches_reference_bit_for_bit() {
 }
 
 /// A setup result as bits (edges may be non-finite for slivers), for exact comparison.
-fn setup_bits(setup: &Setup) -> Option<Option<(Vec<u32>, u32, [u16; 4])>> {
+#[derive(Debug, PartialEq)]
+enum SetupBits {
+    Crossing,
+    Hidden,
+    /// Edge and inverse-depth bits, triangle, pixel bounds.
+    Visible(Vec<u32>, u32, [u16; 4]),
+}
+
+fn setup_bits(setup: &Setup) -> SetupBits {
     match setup {
-        Setup::Crossing => None,
-        Setup::Hidden => Some(None),
+        Setup::Crossing => SetupBits::Crossing,
+        Setup::Hidden => SetupBits::Hidden,
         Setup::Visible(t) => {
             let floats = t.edges.iter().flatten().chain(&t.inv_depth).map(|v| v.to_bits()).collect();
             assert_eq!(t.clipped, NOT_CLIPPED);
-            Some(Some((floats, t.triangle, [t.x_first, t.x_last, t.y_first, t.y_last])))
+            SetupBits::Visible(floats, t.triangle, [t.x_first, t.x_last, t.y_first, t.y_last])
         }
     }
 }
@@ -188,11 +196,10 @@ fn setup_every_isa_matches_reference_bit_for_bit() {
     setup_triangles_reference(&vertices, &triangles, 1000, (width, height), near, |k, s| {
         want.push((k, setup_bits(&s)))
     });
-    let count =
-        |f: fn(&Option<Option<(Vec<u32>, u32, [u16; 4])>>) -> bool| want.iter().filter(|(_, s)| f(s)).count();
-    assert!(count(|s| matches!(s, Some(Some(_)))) > 300, "too few visible triangles");
-    assert!(count(|s| s.is_none()) > 20, "too few crossing triangles");
-    assert!(count(|s| matches!(s, Some(None))) > 20, "too few hidden triangles");
+    let count = |f: fn(&SetupBits) -> bool| want.iter().filter(|(_, s)| f(s)).count();
+    assert!(count(|s| matches!(s, SetupBits::Visible(..))) > 300, "too few visible triangles");
+    assert!(count(|s| *s == SetupBits::Crossing) > 20, "too few crossing triangles");
+    assert!(count(|s| *s == SetupBits::Hidden) > 20, "too few hidden triangles");
     for isa in isa::supported() {
         for len in [triangles.len(), 17, 5] {
             let mut got = Vec::new();
