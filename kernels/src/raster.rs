@@ -81,47 +81,33 @@ impl BandBuffer {
     }
 }
 
-/// Draws `triangles[i]` for each `i` in `bin` (in that order) into the band of `band_rows` rows starting at
-/// image row `y0`; `clipped_corners` holds the corners that `ScreenTriangle::clipped` indexes.
-pub fn rasterize(
-    buffer: &mut BandBuffer,
-    y0: usize,
-    band_rows: usize,
-    triangles: &[ScreenTriangle],
-    bin: &[u32],
-    clipped_corners: &[ClippedCorners],
-) {
-    rasterize_with(isa::active(), buffer, y0, band_rows, triangles, bin, clipped_corners)
+/// The triangles a band draws: `triangles[i]` for each `i` of `indices`, in that order, with the
+/// corners that `ScreenTriangle::clipped` indexes.
+#[derive(Clone, Copy, Debug)]
+pub struct Bin<'a> {
+    pub triangles: &'a [ScreenTriangle],
+    pub indices: &'a [u32],
+    pub clipped_corners: &'a [ClippedCorners],
+}
+
+/// Draws `bin` into the band of `band_rows` rows starting at image row `y0`.
+pub fn rasterize(buffer: &mut BandBuffer, y0: usize, band_rows: usize, bin: Bin) {
+    rasterize_with(isa::active(), buffer, y0, band_rows, bin)
 }
 
 /// [`rasterize`] on an explicit instruction set.
-pub fn rasterize_with(
-    isa: Isa,
-    buffer: &mut BandBuffer,
-    y0: usize,
-    band_rows: usize,
-    triangles: &[ScreenTriangle],
-    bin: &[u32],
-    clipped_corners: &[ClippedCorners],
-) {
-    assert!(band_rows >= 1 && band_rows <= buffer.rows, "band has {band_rows} rows of {}", buffer.rows);
-    dispatch(isa, Rasterize { buffer, y0, band_rows, triangles, bin, clipped_corners })
+pub fn rasterize_with(isa: Isa, buffer: &mut BandBuffer, y0: usize, band_rows: usize, bin: Bin) {
+    check_band(buffer, band_rows);
+    dispatch(isa, Rasterize { buffer, y0, band_rows, bin })
 }
 
 /// The plain twin of [`rasterize`]: one pixel at a time.
-pub fn rasterize_reference(
-    buffer: &mut BandBuffer,
-    y0: usize,
-    band_rows: usize,
-    triangles: &[ScreenTriangle],
-    bin: &[u32],
-    clipped_corners: &[ClippedCorners],
-) {
-    assert!(band_rows >= 1 && band_rows <= buffer.rows, "band has {band_rows} rows of {}", buffer.rows);
+pub fn rasterize_reference(buffer: &mut BandBuffer, y0: usize, band_rows: usize, bin: Bin) {
+    check_band(buffer, band_rows);
     let width = buffer.width;
-    for &index in bin {
-        let t = &triangles[index as usize];
-        let corners = clipped_corners.get(t.clipped as usize);
+    for &index in bin.indices {
+        let t = &bin.triangles[index as usize];
+        let corners = bin.clipped_corners.get(t.clipped as usize);
         let (y_first, y_last) = band_rows_of(t, y0, band_rows);
         for y in y_first..=y_last {
             let py = y as f32 + 0.5;
@@ -151,6 +137,10 @@ pub fn rasterize_reference(
     }
 }
 
+fn check_band(buffer: &BandBuffer, band_rows: usize) {
+    assert!(band_rows >= 1 && band_rows <= buffer.rows, "band has {band_rows} rows of {}", buffer.rows);
+}
+
 /// The inclusive rows of `t` inside the band.
 fn band_rows_of(t: &ScreenTriangle, y0: usize, band_rows: usize) -> (usize, usize) {
     ((t.y_first as usize).max(y0), (t.y_last as usize).min(y0 + band_rows - 1))
@@ -160,9 +150,7 @@ struct Rasterize<'a> {
     buffer: &'a mut BandBuffer,
     y0: usize,
     band_rows: usize,
-    triangles: &'a [ScreenTriangle],
-    bin: &'a [u32],
-    clipped_corners: &'a [ClippedCorners],
+    bin: Bin<'a>,
 }
 
 /// Pixel-centre offsets of the lanes.
@@ -184,11 +172,11 @@ impl SimdOp for Rasterize<'_> {
         let weight_planes = [w0.as_mut_ptr(), w1.as_mut_ptr(), w2.as_mut_ptr()];
         let centres = S::load(LANE_CENTRES.as_ptr());
         let zero = S::splat(0.0);
-        for &index in self.bin {
-            let t = &self.triangles[index as usize];
+        for &index in self.bin.indices {
+            let t = &self.bin.triangles[index as usize];
             // The unchecked accesses below rely on it (a cheap, always-taken branch).
             assert!((t.x_last as usize) < width, "triangle {} is wider than the band", t.triangle);
-            let corners = self.clipped_corners.get(t.clipped as usize);
+            let corners = self.bin.clipped_corners.get(t.clipped as usize);
             let (y_first, y_last) = band_rows_of(t, self.y0, self.band_rows);
             let [e0, e1, e2] = t.edges;
             let (nx0, nx1, nx2) = (S::splat(e0[0]), S::splat(e1[0]), S::splat(e2[0]));

@@ -262,14 +262,12 @@ impl Renderer {
             let rows = BAND_ROWS.min(height - y0);
             zbuffer.clear(width, BAND_ROWS, rows);
             for chunk in chunks {
-                raster::rasterize(
-                    &mut zbuffer,
-                    y0,
-                    rows,
-                    &chunk.triangles,
-                    &chunk.bins[band],
-                    &chunk.clipped_corners,
-                );
+                let bin = raster::Bin {
+                    triangles: &chunk.triangles,
+                    indices: &chunk.bins[band],
+                    clipped_corners: &chunk.clipped_corners,
+                };
+                raster::rasterize(&mut zbuffer, y0, rows, bin);
             }
             resolve(&zbuffer, out, rows * width, mesh, camera, options);
         });

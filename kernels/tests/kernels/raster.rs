@@ -87,15 +87,16 @@ fn every_isa_matches_reference_bit_for_bit() {
         let (triangles, clipped) = scene(width as u64, 300, width);
         let band_rows = 16;
         for (y0, rows) in [(0, 16), (16, 16), (32, 8)] {
-            let bin: Vec<u32> = (0..triangles.len() as u32)
+            let indices: Vec<u32> = (0..triangles.len() as u32)
                 .filter(|&i| {
                     let t = &triangles[i as usize];
                     (t.y_last as usize) >= y0 && (t.y_first as usize) < y0 + rows
                 })
                 .collect();
+            let bin = Bin { triangles: &triangles, indices: &indices, clipped_corners: &clipped };
             let mut reference = BandBuffer::default();
             reference.clear(width, band_rows, rows);
-            rasterize_reference(&mut reference, y0, rows, &triangles, &bin, &clipped);
+            rasterize_reference(&mut reference, y0, rows, bin);
             let drawn = reference.triangle[..rows * width].iter().filter(|&&t| t != NO_TRIANGLE).count();
             assert!(drawn > rows * width / 4, "the scene covers too little to test: {drawn}");
             let originals_of_duplicates =
@@ -110,9 +111,9 @@ fn every_isa_matches_reference_bit_for_bit() {
                 let mut fast = BandBuffer::default();
                 // Stale contents from another band must not leak through.
                 fast.clear(width, band_rows, band_rows);
-                rasterize_with(isa, &mut fast, 16, band_rows, &triangles, &bin, &clipped);
+                rasterize_with(isa, &mut fast, 16, band_rows, bin);
                 fast.clear(width, band_rows, rows);
-                rasterize_with(isa, &mut fast, y0, rows, &triangles, &bin, &clipped);
+                rasterize_with(isa, &mut fast, y0, rows, bin);
                 let (inv_depth, triangle, weights) = snapshot(&fast);
                 let (want_inv_depth, want_triangle, want_weights) = snapshot(&reference);
                 let used = rows * width;
