@@ -261,29 +261,30 @@ pub enum Setup {
     Crossing,
 }
 
-/// Sets up `triangles` (vertex indices into `vertices`, source indices from `first_id` on) for a
-/// `width` x `height` image with near plane `near` (finite), calling `emit(k, setup)` for each in order.
-pub fn setup_triangles(
-    vertices: &[ProjectedVertex],
-    triangles: &[[u32; 3]],
-    first_id: u32,
-    (width, height): (u16, u16),
-    near: f32,
-    emit: impl FnMut(usize, Setup),
-) {
-    setup_triangles_with(isa::active(), vertices, triangles, first_id, (width, height), near, emit)
+/// Source triangles for setup: vertex indices into `vertices`, their source indices from `first_id` on.
+#[derive(Clone, Copy, Debug)]
+pub struct SetupBatch<'a> {
+    pub vertices: &'a [ProjectedVertex],
+    pub triangles: &'a [[u32; 3]],
+    pub first_id: u32,
+}
+
+/// The image setup targets: its size in pixels and the camera's near-plane distance (finite).
+#[derive(Clone, Copy, Debug)]
+pub struct Viewport {
+    pub width: u16,
+    pub height: u16,
+    pub near: f32,
+}
+
+/// Sets up `batch` for `viewport`, calling `emit(k, setup)` for each of its triangles in order.
+pub fn setup_triangles(batch: SetupBatch, viewport: Viewport, emit: impl FnMut(usize, Setup)) {
+    setup_triangles_with(isa::active(), batch, viewport, emit)
 }
 
 /// [`setup_triangles`] on an explicit instruction set.
-pub fn setup_triangles_with(
-    isa: Isa,
-    vertices: &[ProjectedVertex],
-    triangles: &[[u32; 3]],
-    first_id: u32,
-    (width, height): (u16, u16),
-    near: f32,
-    emit: impl FnMut(usize, Setup),
-) {
+pub fn setup_triangles_with(isa: Isa, batch: SetupBatch, viewport: Viewport, emit: impl FnMut(usize, Setup)) {
+    let (SetupBatch { vertices, triangles, first_id }, Viewport { width, height, near }) = (batch, viewport);
     assert!(width >= 1 && height >= 1, "image is {width}x{height}");
     assert!(near.is_finite(), "near plane at {near}");
     // Indexing below is checked; this keeps the unchecked gathers of the fast path in bounds.
@@ -292,14 +293,8 @@ pub fn setup_triangles_with(
 }
 
 /// The plain twin of [`setup_triangles`]: one triangle at a time.
-pub fn setup_triangles_reference(
-    vertices: &[ProjectedVertex],
-    triangles: &[[u32; 3]],
-    first_id: u32,
-    (width, height): (u16, u16),
-    near: f32,
-    mut emit: impl FnMut(usize, Setup),
-) {
+pub fn setup_triangles_reference(batch: SetupBatch, viewport: Viewport, mut emit: impl FnMut(usize, Setup)) {
+    let (SetupBatch { vertices, triangles, first_id }, Viewport { width, height, near }) = (batch, viewport);
     for (k, tri) in triangles.iter().enumerate() {
         let v = tri.map(|i| vertices[i as usize]);
         let in_front = v.map(|v| v[3] >= near);

@@ -28,7 +28,9 @@ pub use camera::{hammersley_cameras, Camera};
 
 use glam::Vec3;
 use rayon::prelude::*;
-use rigel_kernels::raster::{self, BandBuffer, ClippedCorners, ProjectedVertex, ScreenTriangle, Setup};
+use rigel_kernels::raster::{
+    self, BandBuffer, ClippedCorners, ProjectedVertex, ScreenTriangle, Setup, SetupBatch, Viewport,
+};
 use std::sync::Mutex;
 
 /// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
@@ -212,8 +214,10 @@ impl Renderer {
                 chunk.bins.iter_mut().for_each(Vec::clear);
                 let first_id = (chunk_index * SETUP_CHUNK) as u32;
                 // Image sides are at most `MAX_IMAGE_SIDE` (16384), so they fit in u16.
-                let size = (camera.width as u16, camera.height as u16);
-                raster::setup_triangles(projected, triangles, first_id, size, camera.near, |k, setup| {
+                let viewport =
+                    Viewport { width: camera.width as u16, height: camera.height as u16, near: camera.near };
+                let batch = SetupBatch { vertices: projected, triangles, first_id };
+                raster::setup_triangles(batch, viewport, |k, setup| {
                     let first_new = chunk.triangles.len();
                     match setup {
                         Setup::Visible(t) => chunk.triangles.push(t),

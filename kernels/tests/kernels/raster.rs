@@ -194,9 +194,9 @@ fn setup_every_isa_matches_reference_bit_for_bit() {
         .collect();
     triangles.push([4, 4, 9]);
     let mut want = Vec::new();
-    setup_triangles_reference(&vertices, &triangles, 1000, (width, height), near, |k, s| {
-        want.push((k, setup_bits(&s)))
-    });
+    let viewport = Viewport { width, height, near };
+    let batch = SetupBatch { vertices: &vertices, triangles: &triangles, first_id: 1000 };
+    setup_triangles_reference(batch, viewport, |k, s| want.push((k, setup_bits(&s))));
     let count = |f: fn(&SetupBits) -> bool| want.iter().filter(|(_, s)| f(s)).count();
     assert!(count(|s| matches!(s, SetupBits::Visible(..))) > 300, "too few visible triangles");
     assert!(count(|s| *s == SetupBits::Crossing) > 20, "too few crossing triangles");
@@ -204,9 +204,8 @@ fn setup_every_isa_matches_reference_bit_for_bit() {
     for isa in isa::supported() {
         for len in [triangles.len(), 17, 5] {
             let mut got = Vec::new();
-            setup_triangles_with(isa, &vertices, &triangles[..len], 1000, (width, height), near, |k, s| {
-                got.push((k, setup_bits(&s)))
-            });
+            let batch = SetupBatch { triangles: &triangles[..len], ..batch };
+            setup_triangles_with(isa, batch, viewport, |k, s| got.push((k, setup_bits(&s))));
             assert_eq!(got, want[..len], "{isa:?}, {len} triangles");
         }
     }
