@@ -12,6 +12,7 @@ pub mod isa;
 pub mod norm;
 pub mod par;
 pub mod raster;
+pub mod shade;
 mod simd;
 pub mod softmax;
 pub mod vecmath;

@@ -64,7 +64,7 @@ pub struct BandBuffer {
 }
 
 /// Pixels past a band's end that a row's last vector may touch (the widest vector).
-const SLACK: usize = 16;
+pub(crate) const SLACK: usize = 16;
 
 impl BandBuffer {
     /// Sizes the planes for bands of `width` x `rows` pixels and clears the first `rows_used` rows.

@@ -29,6 +29,7 @@ pub use camera::{hammersley_cameras, Camera};
 use glam::Vec3;
 use rayon::prelude::*;
 use rigel_kernels::raster::{self, BandBuffer, ClippedCorners, ProjectedVertex, ScreenTriangle, Setup};
+use rigel_kernels::shade::{self, Corners, Lighting};
 use std::sync::Mutex;
 
 /// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
@@ -337,25 +338,30 @@ fn resolve(
     // Perspective-correct barycentrics of a visible pixel.
     let barycentric = |k: usize| Vec3::new(w0[k], w1[k], w2[k]) * (1.0 / inv_depth[k]);
     if !(out.color.is_empty() && out.normal.is_empty()) {
-        // Neighbouring pixels mostly show the same triangle: its corners are fetched once per run.
-        let mut surface: Option<Surface> = None;
-        for (k, &t) in triangle.iter().enumerate() {
-            let (color, normal) = if t == NO_TRIANGLE {
-                (options.background, Vec3::ZERO)
-            } else {
-                let s = match surface {
-                    Some(s) if s.triangle == t => s,
-                    _ => *surface.insert(Surface::new(mesh, t)),
-                };
-                s.shade(mesh, camera.eye, options, barycentric(k))
-            };
-            if let Some(c) = out.color.get_mut(k) {
-                *c = color;
-            }
-            if let Some(n) = out.normal.get_mut(k) {
-                *n = normal;
-            }
-        }
+        let lighting = Lighting {
+            eye: camera.eye.to_array(),
+            light_direction: options.light_direction.map(|d| d.to_array()),
+            ambient: options.ambient,
+            shaded: options.shaded,
+            base_color: options.base_color.to_array(),
+            background: options.background.to_array(),
+            vertex_normals: mesh.normals.is_some(),
+            vertex_colors: mesh.colors.is_some(),
+        };
+        shade::shade(
+            zbuffer,
+            pixels,
+            &lighting,
+            |t| corners_of(mesh, t),
+            |k, color, normal| {
+                if let Some(c) = out.color.get_mut(k) {
+                    *c = Vec3::from_array(color);
+                }
+                if let Some(n) = out.normal.get_mut(k) {
+                    *n = Vec3::from_array(normal);
+                }
+            },
+        );
     }
     // Background pixels hold inverse depth 0: depth +inf.
     for (d, &inv) in out.depth.iter_mut().zip(inv_depth) {
@@ -371,39 +377,15 @@ fn resolve(
     }
 }
 
-/// A visible triangle's corners and face normal, as shading needs them.
-#[derive(Clone, Copy)]
-struct Surface {
-    triangle: u32,
-    corners: [usize; 3],
-    positions: [Vec3; 3],
-    face_normal: Vec3,
-}
-
-impl Surface {
-    fn new(mesh: &RenderMesh, triangle: u32) -> Surface {
-        let corners = mesh.triangles[triangle as usize].map(|i| i as usize);
-        let positions = corners.map(|i| mesh.positions[i]);
-        let [p0, p1, p2] = positions;
-        Surface { triangle, corners, positions, face_normal: (p1 - p0).cross(p2 - p0).normalize_or_zero() }
-    }
-
-    /// Colour and world normal of the fragment at barycentrics `bary`.
-    fn shade(&self, mesh: &RenderMesh, eye: Vec3, options: &RenderOptions, bary: Vec3) -> (Vec3, Vec3) {
-        let [c0, c1, c2] = self.corners;
-        let blend = |values: &[Vec3]| bary.x * values[c0] + bary.y * values[c1] + bary.z * values[c2];
-        let normal = mesh.normals.map(blend).and_then(Vec3::try_normalize).unwrap_or(self.face_normal);
-        let base = mesh.colors.map_or(options.base_color, blend);
-        let color = if options.shaded {
-            let [p0, p1, p2] = self.positions;
-            let point = bary.x * p0 + bary.y * p1 + bary.z * p2;
-            let light = options.light_direction.unwrap_or(eye - point).normalize_or_zero();
-            base * (options.ambient + (1.0 - options.ambient) * normal.dot(light).abs())
-        } else {
-            base
-        };
-        // `max`/`min` also turn a NaN from user colours into 0.
-        (color.max(Vec3::ZERO).min(Vec3::ONE), normal)
+/// The shading attributes of triangle `t`'s corners (zero where the mesh has none).
+fn corners_of(mesh: &RenderMesh, t: u32) -> Corners {
+    let corners = mesh.triangles[t as usize].map(|i| i as usize);
+    let attribute =
+        |values: Option<&[Vec3]>| values.map_or([[0.0; 3]; 3], |v| corners.map(|i| v[i].to_array()));
+    Corners {
+        positions: attribute(Some(mesh.positions)),
+        normals: attribute(mesh.normals),
+        colors: attribute(mesh.colors),
     }
 }
 

@@ -7,5 +7,6 @@ mod gathered;
 mod gemm;
 mod norm;
 mod raster;
+mod shade;
 mod softmax;
 mod vecmath;
