@@ -15,11 +15,11 @@
 //! order, then resolved: depth and perspective-correct barycentrics recovered with one division per
 //! pixel, visible pixels shaded once (deferred), the rest set to background, and only the requested
 //! images written, while the band is in cache. Setup and scan conversion are the SIMD kernels of
-//! `rigel_kernels::raster`. Both faces are
-//! drawn. Ties keep the lower triangle index (a band sees its triangles in index order and replaces
-//! only on strictly nearer depth), so images are identical for any thread count. A `Renderer` keeps
-//! the images, projected vertices, screen triangles, bins and one band z-buffer per worker thread across
-//! views; only the list of band slices is allocated per view.
+//! `rigel_kernels::raster`, shading that of `rigel_kernels::shade`. Both faces are drawn. Ties keep the
+//! lower triangle index (a band sees its triangles in index order and replaces only on strictly nearer
+//! depth), so images are identical for any thread count. A `Renderer` keeps the images, projected
+//! vertices, screen triangles, bins and one band z-buffer per worker thread across views; only the list
+//! of band slices is allocated per view.
 
 pub mod camera;
 pub mod preview;
@@ -224,7 +224,8 @@ impl Renderer {
                         Setup::Visible(t) => chunk.triangles.push(t),
                         Setup::Hidden => {}
                         Setup::Crossing => {
-                            clip_triangle(camera, camera_space, triangles[k], first_id + k as u32, chunk)
+                            let id = first_id + k as u32;
+                            clip_triangle(camera, viewport, camera_space, triangles[k], id, chunk)
                         }
                     }
                     for (index, t) in chunk.triangles.iter().enumerate().skip(first_new) {
@@ -282,8 +283,15 @@ impl Renderer {
 
 /// Clips a triangle that crosses the near plane against it, projects the (1 or 2) pieces and appends
 /// those covering pixel centres to `chunk.triangles`.
-fn clip_triangle(camera: &Camera, camera_space: &[Vec3], tri: [u32; 3], id: u32, chunk: &mut SetupChunk) {
-    let near = camera.near;
+fn clip_triangle(
+    camera: &Camera,
+    viewport: Viewport,
+    camera_space: &[Vec3],
+    tri: [u32; 3],
+    id: u32,
+    chunk: &mut SetupChunk,
+) {
+    let near = viewport.near;
     let corners = tri.map(|i| camera_space[i as usize]);
     let in_front = corners.map(|c| -c.z >= near);
     // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
@@ -302,14 +310,13 @@ fn clip_triangle(camera: &Camera, camera_space: &[Vec3], tri: [u32; 3], id: u32,
             corners_kept += 1;
         }
     }
-    let size = (camera.width as u16, camera.height as u16);
     for k in 1..corners_kept - 1 {
         let v = [polygon[0], polygon[k], polygon[k + 1]];
         let projected = v.map(|(c, _)| {
             let xy = camera.pixel_of(c);
             [xy.x, xy.y, 1.0 / -c.z, -c.z]
         });
-        if let Some(t) = raster::screen_triangle(projected, id, size) {
+        if let Some(t) = raster::screen_triangle(projected, id, (viewport.width, viewport.height)) {
             chunk.triangles.push(ScreenTriangle { clipped: chunk.clipped_corners.len() as u32, ..t });
             chunk.clipped_corners.push(v.map(|(_, b)| b.to_array()));
         }

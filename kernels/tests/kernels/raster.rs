@@ -5,39 +5,16 @@ use crate::support::values;
 use rigel_kernels::isa;
 use rigel_kernels::raster::*;
 
-/// Edge functions of the screen triangle `corners` (pixel coordinates) as the renderer sets them up.
+/// The screen triangle of `corners` (pixel coordinates) as setup makes it, in a `width` x 1000 image;
+/// `None` when it covers no pixel centre.
 fn screen_triangle(
     corners: [[f32; 2]; 3],
     inv_depth: [f32; 3],
     id: u32,
-    clipped: u32,
     width: usize,
-) -> ScreenTriangle {
-    let [a, b, c] = corners;
-    let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    let edge = |q: [f32; 2], r: [f32; 2]| {
-        let (dx, dy) = ((r[0] - q[0]) / area, (r[1] - q[1]) / area);
-        [-dy, dx, dy * q[0] - dx * q[1]]
-    };
-    let bound = |axis: usize, side: usize| {
-        let lo = corners.iter().map(|p| p[axis]).fold(f32::INFINITY, f32::min);
-        let hi = corners.iter().map(|p| p[axis]).fold(f32::NEG_INFINITY, f32::max);
-        let first = (lo - 0.5).ceil().clamp(0.0, side as f32 - 1.0) as u16;
-        let last = (hi - 0.5).floor().clamp(first as f32, side as f32 - 1.0) as u16;
-        (first, last)
-    };
-    let (x_first, x_last) = bound(0, width);
-    let (y_first, y_last) = bound(1, 1000);
-    ScreenTriangle {
-        edges: [edge(b, c), edge(c, a), edge(a, b)],
-        inv_depth,
-        triangle: id,
-        clipped,
-        x_first,
-        x_last,
-        y_first,
-        y_last,
-    }
+) -> Option<ScreenTriangle> {
+    let vertices = [0, 1, 2].map(|k| [corners[k][0], corners[k][1], inv_depth[k], 1.0 / inv_depth[k]]);
+    rigel_kernels::raster::screen_triangle(vertices, id, (width as u16, 1000))
 }
 
 /// A mix of small and large overlapping triangles over image rows `[0, 40)` of a `width`-pixel image.
@@ -50,6 +27,7 @@ fn scene(seed: u64, count: usize, width: usize) -> (Vec<ScreenTriangle>, Vec<Cli
         let centre = [(r[0] * 0.5 + 0.5) * width as f32, (r[1] * 0.5 + 0.5) * 40.0];
         let corners = [0, 1, 2].map(|k| [centre[0] + size * r[2 + 2 * k], centre[1] + size * r[3 + 2 * k]]);
         let inv_depth = [0, 1, 2].map(|k| 0.2 + 0.1 * r[8 + k]);
+        let Some(t) = screen_triangle(corners, inv_depth, i as u32, width) else { continue };
         let clip = if i % 7 == 3 {
             let weights = [0, 1, 2].map(|k| {
                 let w = [0, 1, 2].map(|j| 0.5 + 0.5 * r[11 + (k + j) % 5]);
@@ -61,7 +39,7 @@ fn scene(seed: u64, count: usize, width: usize) -> (Vec<ScreenTriangle>, Vec<Cli
         } else {
             NOT_CLIPPED
         };
-        let t = screen_triangle(corners, inv_depth, i as u32, clip, width);
+        let t = ScreenTriangle { clipped: clip, ..t };
         triangles.push(t);
         if i % 5 == 0 {
             // An exact duplicate: the tie keeps the lower index.
@@ -69,8 +47,8 @@ fn scene(seed: u64, count: usize, width: usize) -> (Vec<ScreenTriangle>, Vec<Cli
         }
     }
     // Non-finite edges (a degenerate triangle's setup) must write nothing the reference does not.
-    let mut broken =
-        screen_triangle([[3.0, 3.0], [9.0, 9.0], [3.0, 12.0]], [0.5; 3], 9_999, NOT_CLIPPED, width);
+    let mut broken = screen_triangle([[3.0, 3.0], [9.0, 9.0], [3.0, 12.0]], [0.5; 3], 9_999, width)
+        .expect("a triangle covering pixel centres");
     broken.edges[1] = [f32::NAN, 1.0, f32::INFINITY];
     triangles.push(broken);
     (triangles, clipped)
