@@ -17,6 +17,11 @@ const MR: usize = 14;
 const NR: usize = 32;
 /// How many k steps (of MR floats each) ahead the packed A is prefetched: a few hundred cycles of lead.
 const A_PREFETCH_STEPS: usize = 12;
+/// How many k steps ahead B is prefetched when its micro-panel does not stay in L1: about 450 cycles of
+/// lead, enough for the first pass over a panel, which comes from L3 (8 and 16 measured the same or lower).
+const B_PREFETCH_STEPS: usize = 32;
+/// The deepest panels whose A and B micro-panels fit the 32 KiB L1d together.
+const L1_RESIDENT_DEPTH: usize = (32 << 10) / ((MR + NR) * 4);
 
 impl MicroKernel for Avx512Kernel {
     const MR: usize = MR;
@@ -120,7 +125,9 @@ unsafe fn kernel_14x32(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         }
     }
     let mut acc = [[_mm512_setzero_ps(); 2]; MR];
-    if kc > 0 {
+    if kc > L1_RESIDENT_DEPTH {
+        k_loop_prefetching_b(kc, a, b, &mut acc);
+    } else if kc > 0 {
         k_loop(kc, a, b, &mut acc);
     }
     if tile.col_stride == 1 {
@@ -160,85 +167,114 @@ unsafe fn kernel_14x32(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
 /// broadcast instead); rows 4-13 broadcast A once into zmm30. That mix keeps the front end (about 41 uops
 /// per step) and the load ports (24 loads per step) below the 14 cycles the 28 FMAs take on two ports.
 /// Packed A streams from L2, so it is prefetched A_PREFETCH_STEPS k steps ahead, on into the next
-/// micro-panel (a prefetch past the buffer's end never faults).
+/// micro-panel (a prefetch past the buffer's end never faults). The B lines to prefetch, if any, come
+/// as extra instruction strings with the `b_ahead` operand they use.
+macro_rules! k_loop_asm {
+    ($kc:ident, $a:ident, $b:ident, $acc:ident, [$($prefetch_b:literal),*], [$($b_ahead:tt)*]) => {
+        std::arch::asm!(
+            "2:",
+            "prefetcht0 [{a} + {a_ahead}]",
+            $($prefetch_b,)*
+            "vmovups zmm28, [{b}]",
+            "vmovups zmm29, [{b} + 64]",
+            "vfmadd231ps {c0}, zmm28, dword ptr [{a} + 0]{{1to16}}",
+            "vfmadd231ps {c1}, zmm29, dword ptr [{a} + 0]{{1to16}}",
+            "vfmadd231ps {c2}, zmm28, dword ptr [{a} + 4]{{1to16}}",
+            "vfmadd231ps {c3}, zmm29, dword ptr [{a} + 4]{{1to16}}",
+            "vfmadd231ps {c4}, zmm28, dword ptr [{a} + 8]{{1to16}}",
+            "vfmadd231ps {c5}, zmm29, dword ptr [{a} + 8]{{1to16}}",
+            "vfmadd231ps {c6}, zmm28, dword ptr [{a} + 12]{{1to16}}",
+            "vfmadd231ps {c7}, zmm29, dword ptr [{a} + 12]{{1to16}}",
+            "vbroadcastss zmm30, dword ptr [{a} + 16]",
+            "vfmadd231ps {c8}, zmm28, zmm30",
+            "vfmadd231ps {c9}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 20]",
+            "vfmadd231ps {c10}, zmm28, zmm30",
+            "vfmadd231ps {c11}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 24]",
+            "vfmadd231ps {c12}, zmm28, zmm30",
+            "vfmadd231ps {c13}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 28]",
+            "vfmadd231ps {c14}, zmm28, zmm30",
+            "vfmadd231ps {c15}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 32]",
+            "vfmadd231ps {c16}, zmm28, zmm30",
+            "vfmadd231ps {c17}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 36]",
+            "vfmadd231ps {c18}, zmm28, zmm30",
+            "vfmadd231ps {c19}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 40]",
+            "vfmadd231ps {c20}, zmm28, zmm30",
+            "vfmadd231ps {c21}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 44]",
+            "vfmadd231ps {c22}, zmm28, zmm30",
+            "vfmadd231ps {c23}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 48]",
+            "vfmadd231ps {c24}, zmm28, zmm30",
+            "vfmadd231ps {c25}, zmm29, zmm30",
+            "vbroadcastss zmm30, dword ptr [{a} + 52]",
+            "vfmadd231ps {c26}, zmm28, zmm30",
+            "vfmadd231ps {c27}, zmm29, zmm30",
+            "add {a}, {a_step}",
+            "add {b}, {b_step}",
+            "dec {k}",
+            "jnz 2b",
+            a = inout(reg) $a => _,
+            b = inout(reg) $b => _,
+            k = inout(reg) $kc => _,
+            a_ahead = const A_PREFETCH_STEPS * MR * 4,
+            a_step = const MR * 4,
+            b_step = const NR * 4,
+            c0 = inout(zmm_reg) $acc[0][0], c1 = inout(zmm_reg) $acc[0][1],
+            c2 = inout(zmm_reg) $acc[1][0], c3 = inout(zmm_reg) $acc[1][1],
+            c4 = inout(zmm_reg) $acc[2][0], c5 = inout(zmm_reg) $acc[2][1],
+            c6 = inout(zmm_reg) $acc[3][0], c7 = inout(zmm_reg) $acc[3][1],
+            c8 = inout(zmm_reg) $acc[4][0], c9 = inout(zmm_reg) $acc[4][1],
+            c10 = inout(zmm_reg) $acc[5][0], c11 = inout(zmm_reg) $acc[5][1],
+            c12 = inout(zmm_reg) $acc[6][0], c13 = inout(zmm_reg) $acc[6][1],
+            c14 = inout(zmm_reg) $acc[7][0], c15 = inout(zmm_reg) $acc[7][1],
+            c16 = inout(zmm_reg) $acc[8][0], c17 = inout(zmm_reg) $acc[8][1],
+            c18 = inout(zmm_reg) $acc[9][0], c19 = inout(zmm_reg) $acc[9][1],
+            c20 = inout(zmm_reg) $acc[10][0], c21 = inout(zmm_reg) $acc[10][1],
+            c22 = inout(zmm_reg) $acc[11][0], c23 = inout(zmm_reg) $acc[11][1],
+            c24 = inout(zmm_reg) $acc[12][0], c25 = inout(zmm_reg) $acc[12][1],
+            c26 = inout(zmm_reg) $acc[13][0], c27 = inout(zmm_reg) $acc[13][1],
+            out("zmm28") _,
+            out("zmm29") _,
+            out("zmm30") _,
+            $($b_ahead)*
+            options(nostack, readonly),
+        )
+    };
+}
+
+/// [`k_loop_asm`] without B prefetches: the B micro-panel stays in L1 next to the A panel.
 ///
 /// # Safety
 /// As for [`MicroKernel::run`], with `kc >= 1`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn k_loop(kc: usize, a: *const f32, b: *const f32, acc: &mut [[__m512; 2]; MR]) {
-    std::arch::asm!(
-        "2:",
-        "prefetcht0 [{a} + {a_ahead}]",
-        "vmovups zmm28, [{b}]",
-        "vmovups zmm29, [{b} + 64]",
-        "vfmadd231ps {c0}, zmm28, dword ptr [{a} + 0]{{1to16}}",
-        "vfmadd231ps {c1}, zmm29, dword ptr [{a} + 0]{{1to16}}",
-        "vfmadd231ps {c2}, zmm28, dword ptr [{a} + 4]{{1to16}}",
-        "vfmadd231ps {c3}, zmm29, dword ptr [{a} + 4]{{1to16}}",
-        "vfmadd231ps {c4}, zmm28, dword ptr [{a} + 8]{{1to16}}",
-        "vfmadd231ps {c5}, zmm29, dword ptr [{a} + 8]{{1to16}}",
-        "vfmadd231ps {c6}, zmm28, dword ptr [{a} + 12]{{1to16}}",
-        "vfmadd231ps {c7}, zmm29, dword ptr [{a} + 12]{{1to16}}",
-        "vbroadcastss zmm30, dword ptr [{a} + 16]",
-        "vfmadd231ps {c8}, zmm28, zmm30",
-        "vfmadd231ps {c9}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 20]",
-        "vfmadd231ps {c10}, zmm28, zmm30",
-        "vfmadd231ps {c11}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 24]",
-        "vfmadd231ps {c12}, zmm28, zmm30",
-        "vfmadd231ps {c13}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 28]",
-        "vfmadd231ps {c14}, zmm28, zmm30",
-        "vfmadd231ps {c15}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 32]",
-        "vfmadd231ps {c16}, zmm28, zmm30",
-        "vfmadd231ps {c17}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 36]",
-        "vfmadd231ps {c18}, zmm28, zmm30",
-        "vfmadd231ps {c19}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 40]",
-        "vfmadd231ps {c20}, zmm28, zmm30",
-        "vfmadd231ps {c21}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 44]",
-        "vfmadd231ps {c22}, zmm28, zmm30",
-        "vfmadd231ps {c23}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 48]",
-        "vfmadd231ps {c24}, zmm28, zmm30",
-        "vfmadd231ps {c25}, zmm29, zmm30",
-        "vbroadcastss zmm30, dword ptr [{a} + 52]",
-        "vfmadd231ps {c26}, zmm28, zmm30",
-        "vfmadd231ps {c27}, zmm29, zmm30",
-        "add {a}, {a_step}",
-        "add {b}, {b_step}",
-        "dec {k}",
-        "jnz 2b",
-        a = inout(reg) a => _,
-        b = inout(reg) b => _,
-        k = inout(reg) kc => _,
-        a_ahead = const A_PREFETCH_STEPS * MR * 4,
-        a_step = const MR * 4,
-        b_step = const NR * 4,
-        c0 = inout(zmm_reg) acc[0][0], c1 = inout(zmm_reg) acc[0][1],
-        c2 = inout(zmm_reg) acc[1][0], c3 = inout(zmm_reg) acc[1][1],
-        c4 = inout(zmm_reg) acc[2][0], c5 = inout(zmm_reg) acc[2][1],
-        c6 = inout(zmm_reg) acc[3][0], c7 = inout(zmm_reg) acc[3][1],
-        c8 = inout(zmm_reg) acc[4][0], c9 = inout(zmm_reg) acc[4][1],
-        c10 = inout(zmm_reg) acc[5][0], c11 = inout(zmm_reg) acc[5][1],
-        c12 = inout(zmm_reg) acc[6][0], c13 = inout(zmm_reg) acc[6][1],
-        c14 = inout(zmm_reg) acc[7][0], c15 = inout(zmm_reg) acc[7][1],
-        c16 = inout(zmm_reg) acc[8][0], c17 = inout(zmm_reg) acc[8][1],
-        c18 = inout(zmm_reg) acc[9][0], c19 = inout(zmm_reg) acc[9][1],
-        c20 = inout(zmm_reg) acc[10][0], c21 = inout(zmm_reg) acc[10][1],
-        c22 = inout(zmm_reg) acc[11][0], c23 = inout(zmm_reg) acc[11][1],
-        c24 = inout(zmm_reg) acc[12][0], c25 = inout(zmm_reg) acc[12][1],
-        c26 = inout(zmm_reg) acc[13][0], c27 = inout(zmm_reg) acc[13][1],
-        out("zmm28") _,
-        out("zmm29") _,
-        out("zmm30") _,
-        options(nostack, readonly),
-    );
+    k_loop_asm!(kc, a, b, acc, [], [])
+}
+
+/// [`k_loop_asm`] that also prefetches both lines of B B_PREFETCH_STEPS k steps ahead, for panels too deep
+/// to stay in L1: B then streams from L2 on every A panel and from L3 on the first (measured 3-6 % faster
+/// at n = 1024 and 2048; at kc = 64 the two extra load uops per step cost 5-9 %).
+///
+/// # Safety
+/// As for [`MicroKernel::run`], with `kc >= 1`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn k_loop_prefetching_b(kc: usize, a: *const f32, b: *const f32, acc: &mut [[__m512; 2]; MR]) {
+    k_loop_asm!(
+        kc,
+        a,
+        b,
+        acc,
+        ["prefetcht0 [{b} + {b_ahead}]", "prefetcht0 [{b} + {b_ahead} + 64]"],
+        [b_ahead = const B_PREFETCH_STEPS * NR * 4,]
+    )
 }
 
 #[cfg(not(target_arch = "x86_64"))]
