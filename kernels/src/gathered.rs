@@ -10,25 +10,29 @@
 //! tap in order for its rows (the "implicit GEMM" of a convolution over `K = taps * c_in`, without the
 //! zero rows of absent neighbours). Per tap, the block's pairs (a contiguous range: pairs are sorted by
 //! output row) go through the SGEMM micro-kernels in sub-chunks of at most [`CHUNK_PAIRS`], the gather
-//! happening inside the A packing; the product rows are then added into `Y` in pair order. An identity
-//! tap is one plain GEMM of the block's rows that accumulates straight into `Y`. All weights are packed
-//! once per call. The block's output rows (a few hundred KiB) stay in L2 across its taps.
+//! happening inside the A packing; the product rows are then added into `Y` in pair order. A sub-chunk
+//! whose outputs are consecutive distinct rows (dense regions, one-to-one maps) and an identity tap skip
+//! that product buffer: their GEMM accumulates straight into `Y`. All weights are packed once per call.
+//! The block's output rows (a few hundred KiB) stay in L2 across its taps.
 //!
 //! Determinism: every output element receives tap 0's contribution, then tap 1's, ..., each tap's pairs
-//! in their (stable, output-sorted) order, and each product is one k-ordered dot product: the bits do
-//! not depend on the block split or the thread count.
+//! in their (stable, output-sorted) order, and each product is one k-ordered dot product (added per KC
+//! block when it goes straight into `Y`); the block split is fixed by the output size, so the bits do
+//! not depend on the thread count.
 
 use crate::gemm::{sgemm_gathered, sgemm_packed, Accum, MatMut, MatRef, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
 use rayon::prelude::*;
 
-/// Largest gathered sub-GEMM: its packed `256 x 64` input block (64 KiB) and product stay in L2.
-const CHUNK_PAIRS: usize = 256;
+/// Largest gathered sub-GEMM: its packed `252 x 64` input block (63 KiB) and product stay in L2. A
+/// multiple of every micro-kernel's MR (4, 6, 14), so no panel computes padding rows (256 left a 4-row
+/// panel of 14).
+const CHUNK_PAIRS: usize = 252;
 
 /// Output rows per task: large enough that each tap's sub-GEMM has a few hundred rows, small enough
 /// that the block's output rows stay in L2 and a layer has tasks for every thread.
-const BLOCK_ROWS: usize = 512;
+const BLOCK_ROWS: usize = 2 * CHUNK_PAIRS;
 
 /// Fewest output rows per task (below this, per-tap call overhead dominates).
 const MIN_BLOCK_ROWS: usize = 64;
@@ -151,6 +155,13 @@ fn add_gathered_product(
     let Buffers { rows, product } = buffers;
     rows.clear();
     rows.extend(chunk.iter().map(|&(i, _)| i));
+    let first = chunk[0].1 as usize - r0;
+    if chunk.iter().enumerate().all(|(k, &(_, o))| o as usize - r0 == first + k) {
+        // Consecutive distinct output rows: accumulate straight into Y, as an identity tap does.
+        let out = MatMut::row_major(&mut y_block[first * c_out..][..chunk.len() * c_out], chunk.len(), c_out);
+        sgemm_gathered(Accum::Add, x, c_in, rows, weight, out, Par::Seq);
+        return;
+    }
     product.resize(chunk.len() * c_out, 0.0);
     let out = MatMut::row_major(product, chunk.len(), c_out);
     sgemm_gathered(Accum::Replace, x, c_in, rows, weight, out, Par::Seq);

@@ -114,6 +114,14 @@ impl ASource<'_> {
                 }
                 ASource::View(a) => pack_a_panel(a, r0, pc, kc, K::MR, panel),
                 ASource::Gathered { x, cols, rows } => {
+                    let ahead = r0 + GATHER_PREFETCH_PANELS * K::MR;
+                    prefetch_row_starts(
+                        x,
+                        *cols,
+                        &rows[ahead.min(rows.len())..rows.len().min(ahead + K::MR)],
+                        pc,
+                        kc,
+                    );
                     let picked = &rows[r0.min(rows.len())..rows.len().min(r0 + K::MR)];
                     let starts: [_; MAX_MR] = std::array::from_fn(|i| {
                         picked.get(i).map_or(null, |&row| x.as_ptr().wrapping_add(row as usize * cols + pc))
@@ -124,6 +132,22 @@ impl ASource<'_> {
                 }
                 ASource::Packed { .. } => unreachable!("pre-packed A is never packed again"),
             }
+        }
+    }
+}
+
+/// How many MR-row panels ahead of its packing the gathered rows are prefetched.
+const GATHER_PREFETCH_PANELS: usize = 2;
+
+/// Asks for the first (up to four) cache lines of depth `pc..pc + kc` of each picked row of `x`: gathered
+/// rows arrive in scrambled order, so no hardware prefetcher sees them coming.
+fn prefetch_row_starts(x: &[f32], cols: usize, picked: &[u32], pc: usize, kc: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for &row in picked {
+        for p in (0..kc.min(64)).step_by(16) {
+            let line = x.as_ptr().wrapping_add(row as usize * cols + pc + p);
+            // SAFETY: a prefetch hint never faults or reads architecturally; SSE is baseline on x86-64.
+            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(line.cast()) }
         }
     }
 }

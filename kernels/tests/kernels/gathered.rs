@@ -223,3 +223,23 @@ fn conv_equals_its_taps_one_gathered_gemm_at_a_time_and_is_thread_count_independ
         assert_eq!(bits(&one), bits(&two), "{isa:?}");
     }
 }
+
+/// One pair per output row in output order with scrambled inputs (a prime stride), then the same map
+/// with gaps: chunks of consecutive outputs accumulate straight into Y, the others through the product
+/// buffer. c_in = 600 spans two KC blocks of every kernel.
+#[test]
+fn one_to_one_maps_with_and_without_gaps_match_reference_on_any_thread_count() {
+    for isa in isa::supported() {
+        for (n, c_in, c_out) in [(1300, 64, 64), (600, 600, 40), (37, 5, 9)] {
+            for gaps in [false, true] {
+                let mut case = Case::new(n, n, c_in, c_out, 0, n as u64);
+                let pairs = (0..n).map(|o| ((o * 7919 % n) as u32, o as u32));
+                case.pairs = pairs.filter(|&(_, o)| !gaps || o % 401 != 7).collect();
+                case.check(isa);
+                let one = with_threads(1, || case.run(Some(isa), Par::Rayon));
+                let two = with_threads(2, || case.run(Some(isa), Par::Rayon));
+                assert_eq!(bits(&one), bits(&two), "{isa:?} n {n} gaps {gaps}");
+            }
+        }
+    }
+}
