@@ -3,7 +3,8 @@
 //!
 //! Each k step issues 28 independent FMAs against 2 vector loads and 14 scalar broadcasts of A (4 of them
 //! folded into the FMAs), so both 512-bit FMA ports stay busy (28 chains >> 2 ports x 4 cycles latency)
-//! and the loads fit the load ports; the k loop is inline assembly (see [`k_loop`]). The column tail is a
+//! and the loads fit the load ports; the k loop is inline assembly (see `k_loop_asm!`), which prefetches
+//! A always and B when the panels are too deep for L1 (then B streams from L2). The column tail is a
 //! `__mmask16` store; the row tail simply skips rows. A panels of contiguous rows are packed by
 //! in-register 16 x 16 transposes.
 
@@ -28,7 +29,7 @@ impl MicroKernel for Avx512Kernel {
     const NR: usize = NR;
     /// Deep panels: the 32-wide B micro-panel does not stay in the 32 KiB L1 even at KC = 256 (it alone
     /// fills L1, and the A panel streaming past evicts it), so A and B both stream from L2, about 0.2 byte
-    /// per flop, far below L2 bandwidth. What depth buys is fewer round trips of each C tile (load, add,
+    /// per flop, below L2 bandwidth once both are prefetched in the k loop. What depth buys is fewer round trips of each C tile (load, add,
     /// store, with power-of-two row strides thrashing a few L1 sets) and fewer (jc, pc) pack-and-barrier
     /// steps: 512 measured 3-5 % faster than 256 at n = 1024, 128 and 192 slower.
     const KC: usize = 512;
@@ -248,7 +249,7 @@ macro_rules! k_loop_asm {
     };
 }
 
-/// [`k_loop_asm`] without B prefetches: the B micro-panel stays in L1 next to the A panel.
+/// `k_loop_asm!` without B prefetches: the B micro-panel stays in L1 next to the A panel.
 ///
 /// # Safety
 /// As for [`MicroKernel::run`], with `kc >= 1`.
@@ -258,7 +259,7 @@ unsafe fn k_loop(kc: usize, a: *const f32, b: *const f32, acc: &mut [[__m512; 2]
     k_loop_asm!(kc, a, b, acc, [], [])
 }
 
-/// [`k_loop_asm`] that also prefetches both lines of B B_PREFETCH_STEPS k steps ahead, for panels too deep
+/// `k_loop_asm!` that also prefetches both lines of B B_PREFETCH_STEPS k steps ahead, for panels too deep
 /// to stay in L1: B then streams from L2 on every A panel and from L3 on the first (measured 3-6 % faster
 /// at n = 1024 and 2048; at kc = 64 the two extra load uops per step cost 5-9 %).
 ///

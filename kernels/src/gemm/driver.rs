@@ -173,8 +173,8 @@ const GATHER_PREFETCH_PANELS: usize = 2;
 
 /// Asks for the first (up to four) cache lines of depth `pc..pc + kc` of each picked row of `x`: gathered
 /// rows arrive in scrambled order, so no hardware prefetcher sees them coming.
+#[cfg(target_arch = "x86_64")]
 fn prefetch_row_starts(x: &[f32], cols: usize, picked: &[u32], pc: usize, kc: usize) {
-    #[cfg(target_arch = "x86_64")]
     for &row in picked {
         for p in (0..kc.min(64)).step_by(16) {
             let line = x.as_ptr().wrapping_add(row as usize * cols + pc + p);
@@ -183,6 +183,9 @@ fn prefetch_row_starts(x: &[f32], cols: usize, picked: &[u32], pc: usize, kc: us
         }
     }
 }
+
+#[cfg(not(target_arch = "x86_64"))]
+fn prefetch_row_starts(_: &[f32], _: usize, _: &[u32], _: usize, _: usize) {}
 
 /// Packs all of `a` in the order [`gemm`] consumes it: KC-deep blocks (pc), each all its MR panels.
 pub(crate) fn pack_a_all<K: MicroKernel>(a: MatRef) -> Vec<f32> {
