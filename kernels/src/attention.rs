@@ -29,6 +29,12 @@
 //! in L2, so each key tile comes from memory once per 288 queries (a head's K and V, 2 MiB at L = 4096, do
 //! not fit L2). 108 is a multiple of every key panel (9, 6, 4) and 288 of every width (48, 16, 2). Any
 //! head dim runs through the same kernels (padded to whole panels).
+//! The value product stays transposed: per value panel it reads a 3.4 KiB `V^T` panel and `P^T` from L1.
+//! The other orientation, `O = c O + P V` with `O` row-major in 6 query x 4 vector register tiles (`V`
+//! rows loaded, `P` broadcast from `P^T`, no final transpose), measured slower: its value product took
+//! about 1.4x the time of this one at 108 keys per tile and still 1.1x at 54 (cpu-clock sample shares of
+//! both loops in one interleaved run), as every 6-query tile re-reads the whole `V` tile (27 KiB at 108
+//! keys), which does not stay in L1 beside `P^T`, and at 54 keys `O` is loaded and stored twice as often.
 //!
 //! The backward starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile.
 //! It runs two deterministic passes instead of atomics: tasks over (segment, head, key tile) accumulate
