@@ -249,18 +249,6 @@ unsafe fn mix_corners<S: Simd>(weighted: [S::V; 3], c: &ClippedCorners, j: usize
 /// depth and view depth.
 pub type ProjectedVertex = [f32; 4];
 
-/// What setup made of one source triangle.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Setup {
-    /// Wholly in front of the near plane and covering pixel centres: this screen triangle.
-    Visible(ScreenTriangle),
-    /// Wholly in front of the near plane but covering no pixel centre (off-screen, degenerate or with a
-    /// non-finite corner), or wholly behind it.
-    Hidden,
-    /// Crossing the near plane: left to the caller's clipper.
-    Crossing,
-}
-
 /// Source triangles for setup: vertex indices into `vertices`, their source indices from `first_id` on.
 #[derive(Clone, Copy, Debug)]
 pub struct SetupBatch<'a> {
@@ -277,35 +265,57 @@ pub struct Viewport {
     pub near: f32,
 }
 
-/// Sets up `batch` for `viewport`, calling `emit(k, setup)` for each of its triangles in order.
-pub fn setup_triangles(batch: SetupBatch, viewport: Viewport, emit: impl FnMut(usize, Setup)) {
-    setup_triangles_with(isa::active(), batch, viewport, emit)
+/// Sets up `batch` for `viewport`: appends to `triangles` the screen triangle of each source triangle
+/// wholly in front of the near plane that covers a pixel centre, in order, and calls
+/// `crossing(k, triangles)` at its place in that order for each triangle `k` that crosses the near
+/// plane (the caller clips it and appends the pieces). The rest (off-screen, degenerate, with a
+/// non-finite corner, or wholly behind the near plane) are dropped.
+pub fn setup_triangles(
+    batch: SetupBatch,
+    viewport: Viewport,
+    triangles: &mut Vec<ScreenTriangle>,
+    crossing: impl FnMut(usize, &mut Vec<ScreenTriangle>),
+) {
+    setup_triangles_with(isa::active(), batch, viewport, triangles, crossing)
 }
 
 /// [`setup_triangles`] on an explicit instruction set.
-pub fn setup_triangles_with(isa: Isa, batch: SetupBatch, viewport: Viewport, emit: impl FnMut(usize, Setup)) {
-    let (SetupBatch { vertices, triangles, first_id }, Viewport { width, height, near }) = (batch, viewport);
+pub fn setup_triangles_with(
+    isa: Isa,
+    batch: SetupBatch,
+    viewport: Viewport,
+    triangles: &mut Vec<ScreenTriangle>,
+    crossing: impl FnMut(usize, &mut Vec<ScreenTriangle>),
+) {
+    let (SetupBatch { vertices, triangles: sources, first_id }, Viewport { width, height, near }) =
+        (batch, viewport);
     assert!(width >= 1 && height >= 1, "image is {width}x{height}");
     assert!(near.is_finite(), "near plane at {near}");
     // Indexing below is checked; this keeps the unchecked gathers of the fast path in bounds.
-    assert!(triangles.iter().flatten().all(|&v| (v as usize) < vertices.len()), "vertex index out of range");
-    dispatch(isa, SetupTriangles { vertices, triangles, first_id, width, height, near, emit })
+    assert!(sources.iter().flatten().all(|&v| (v as usize) < vertices.len()), "vertex index out of range");
+    // The vector gathers' offsets (vertex index times 4) are 32-bit.
+    assert!(vertices.len() <= i32::MAX as usize / 4, "{} vertices are too many", vertices.len());
+    let setup = SetupTriangles { vertices, sources, first_id, width, height, near, out: triangles, crossing };
+    dispatch(isa, setup)
 }
 
 /// The plain twin of [`setup_triangles`]: one triangle at a time.
-pub fn setup_triangles_reference(batch: SetupBatch, viewport: Viewport, mut emit: impl FnMut(usize, Setup)) {
-    let (SetupBatch { vertices, triangles, first_id }, Viewport { width, height, near }) = (batch, viewport);
-    for (k, tri) in triangles.iter().enumerate() {
+pub fn setup_triangles_reference(
+    batch: SetupBatch,
+    viewport: Viewport,
+    triangles: &mut Vec<ScreenTriangle>,
+    mut crossing: impl FnMut(usize, &mut Vec<ScreenTriangle>),
+) {
+    let (SetupBatch { vertices, triangles: sources, first_id }, Viewport { width, height, near }) =
+        (batch, viewport);
+    for (k, tri) in sources.iter().enumerate() {
         let v = tri.map(|i| vertices[i as usize]);
         let in_front = v.map(|v| v[3] >= near);
-        let setup = if in_front == [true; 3] {
-            screen_triangle(v, first_id + k as u32, (width, height)).map_or(Setup::Hidden, Setup::Visible)
+        if in_front == [true; 3] {
+            triangles.extend(screen_triangle(v, first_id + k as u32, (width, height)));
         } else if in_front.contains(&true) {
-            Setup::Crossing
-        } else {
-            Setup::Hidden
-        };
-        emit(k, setup);
+            crossing(k, triangles);
+        }
     }
 }
 
@@ -362,12 +372,13 @@ pub fn screen_triangle(
 
 struct SetupTriangles<'a, F> {
     vertices: &'a [ProjectedVertex],
-    triangles: &'a [[u32; 3]],
+    sources: &'a [[u32; 3]],
     first_id: u32,
     width: u16,
     height: u16,
     near: f32,
-    emit: F,
+    out: &'a mut Vec<ScreenTriangle>,
+    crossing: F,
 }
 
 /// Per-lane results of one vector of triangles, read back lane by lane.
@@ -381,34 +392,31 @@ struct Lanes {
     status: [f32; 16],
 }
 
-impl<F: FnMut(usize, Setup)> SimdOp for SetupTriangles<'_, F> {
+impl<F: FnMut(usize, &mut Vec<ScreenTriangle>)> SimdOp for SetupTriangles<'_, F> {
     type Output = ();
 
     #[inline(always)]
     unsafe fn run<S: Simd>(mut self) {
         let (w, h) = (self.width as f32, self.height as f32);
         let (zero, half, one, two) = (S::splat(0.0), S::splat(0.5), S::splat(1.0), S::splat(2.0));
-        let mut corners = [[[0.0f32; 16]; 4]; 3];
         let mut lanes = Lanes {
             edges: [[[0.0; 16]; 3]; 3],
             inv_depth: [[0.0; 16]; 3],
             bounds: [[0.0; 16]; 4],
             status: [0.0; 16],
         };
-        for (block, tris) in self.triangles.chunks(S::LANES).enumerate() {
-            // Gather the corners into lanes (spare lanes repeat the first triangle and are ignored).
-            for lane in 0..S::LANES {
-                let tri = tris.get(lane).unwrap_or(&tris[0]);
-                for (corner, &index) in corners.iter_mut().zip(tri) {
-                    let vertex = self.vertices.get_unchecked(index as usize);
-                    for (field, &value) in corner.iter_mut().zip(vertex) {
-                        field[lane] = value;
-                    }
-                }
-            }
-            let a = load_fields::<S, 4>(&corners[0]);
-            let b = load_fields::<S, 4>(&corners[1]);
-            let c = load_fields::<S, 4>(&corners[2]);
+        let vertices = self.vertices.as_ptr().cast::<f32>();
+        for (block, tris) in self.sources.chunks(S::LANES).enumerate() {
+            // Gather the corners into lanes (spare lanes repeat the block's first triangle, index 0,
+            // and are ignored). Vertex indices travel through float lanes as bit patterns.
+            let lane_triangle = S::load_n(LANE_INDICES.as_ptr().cast(), tris.len(), f32::from_bits(0));
+            let corner_vertex = |corner: usize| tris.as_ptr().cast::<f32>().add(corner);
+            let a_vertex = S::gather(corner_vertex(0), lane_triangle, 3);
+            let b_vertex = S::gather(corner_vertex(1), lane_triangle, 3);
+            let c_vertex = S::gather(corner_vertex(2), lane_triangle, 3);
+            let a = gather_vertex::<S>(vertices, a_vertex);
+            let b = gather_vertex::<S>(vertices, b_vertex);
+            let c = gather_vertex::<S>(vertices, c_vertex);
             let front_count = S::add(
                 S::add(in_front::<S>(a[3], self.near), in_front::<S>(b[3], self.near)),
                 in_front::<S>(c[3], self.near),
@@ -448,10 +456,12 @@ impl<F: FnMut(usize, Setup)> SimdOp for SetupTriangles<'_, F> {
             let partly = S::select(S::lt(front_count, half), zero, two);
             let status = S::select(S::lt(S::splat(2.5), front_count), S::sub(one, hidden), partly);
             S::store(lanes.status.as_mut_ptr(), status);
+            self.out.reserve(S::LANES);
             for lane in 0..tris.len() {
                 let k = block * S::LANES + lane;
-                let setup = match lanes.status[lane] as u8 {
-                    1 => Setup::Visible(ScreenTriangle {
+                // Statuses and bounds are small whole numbers, so the unchecked conversions are exact.
+                match lanes.status[lane].to_int_unchecked::<u8>() {
+                    1 => self.out.push(ScreenTriangle {
                         edges: [
                             lane_of(&lanes.edges[0], lane),
                             lane_of(&lanes.edges[1], lane),
@@ -460,18 +470,30 @@ impl<F: FnMut(usize, Setup)> SimdOp for SetupTriangles<'_, F> {
                         inv_depth: lane_of(&lanes.inv_depth, lane),
                         triangle: self.first_id + k as u32,
                         clipped: NOT_CLIPPED,
-                        x_first: lanes.bounds[0][lane] as u16,
-                        x_last: lanes.bounds[1][lane] as u16,
-                        y_first: lanes.bounds[2][lane] as u16,
-                        y_last: lanes.bounds[3][lane] as u16,
+                        x_first: lanes.bounds[0][lane].to_int_unchecked(),
+                        x_last: lanes.bounds[1][lane].to_int_unchecked(),
+                        y_first: lanes.bounds[2][lane].to_int_unchecked(),
+                        y_last: lanes.bounds[3][lane].to_int_unchecked(),
                     }),
-                    2 => Setup::Crossing,
-                    _ => Setup::Hidden,
-                };
-                (self.emit)(k, setup);
+                    2 => (self.crossing)(k, self.out),
+                    _ => {}
+                }
             }
         }
     }
+}
+
+/// 0, 1, 2, ...: each lane's triangle within a block.
+static LANE_INDICES: [u32; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
+
+/// The four fields of the vertices whose indices `indices` holds (as bit patterns).
+#[inline(always)]
+unsafe fn gather_vertex<S: Simd>(vertices: *const f32, indices: S::V) -> [S::V; 4] {
+    let mut out = [S::splat(0.0); 4];
+    for (field, value) in out.iter_mut().enumerate() {
+        *value = S::gather(vertices.add(field), indices, 4);
+    }
+    out
 }
 
 /// One lane of each field (a plain loop: `array::map` here was left as a call).
@@ -480,15 +502,6 @@ fn lane_of<const N: usize>(fields: &[[f32; 16]; N], lane: usize) -> [f32; N] {
     let mut out = [0.0; N];
     for (value, field) in out.iter_mut().zip(fields) {
         *value = field[lane];
-    }
-    out
-}
-
-#[inline(always)]
-unsafe fn load_fields<S: Simd, const N: usize>(fields: &[[f32; 16]; N]) -> [S::V; N] {
-    let mut out = [S::splat(0.0); N];
-    for (v, field) in out.iter_mut().zip(fields) {
-        *v = S::load(field.as_ptr());
     }
     out
 }

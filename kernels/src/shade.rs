@@ -1,30 +1,60 @@
-//! Deferred shading of a rasterised band ([`shade`]): the colour and world normal of every pixel of a
-//! [`BandBuffer`], a vector of pixels at a time, with a plain one-pixel-at-a-time twin.
+//! Deferred resolve of a rasterised band ([`resolve`]): from a [`BandBuffer`], each pixel's view depth,
+//! perspective-correct barycentrics, colour and world normal, written into whichever of those images
+//! the caller asks for, a vector of pixels at a time, with a plain one-pixel-at-a-time twin.
 //!
-//! A visible pixel's perspective-correct barycentrics are its stored weights times `1 / inv_depth`;
-//! they blend its triangle's [`Corners`]. The normal is the blended vertex normal normalised, or the
-//! face normal (`(p1 - p0) x (p2 - p0)` normalised, 0 when degenerate) when there are no vertex normals
-//! or the blend is zero or not finite. The colour is the base colour (blended vertex colours or a
-//! constant), when shaded times `ambient + (1 - ambient) |normal . light|` with `light` the normalised
-//! light direction (towards the eye when none is given), then clamped to [0, 1] with `max`/`min`, which
-//! turn a NaN into 0. Background pixels get the background colour and a zero normal.
+//! A pixel's depth is `1 / inv_depth` (+inf on the background, whose inverse depth is 0); a visible
+//! pixel's barycentrics are its stored weights times that depth, and they blend its triangle's corners
+//! ([`ShadeMesh`]). The normal is the blended vertex normal normalised, or the face normal
+//! (`(p1 - p0) x (p2 - p0)` normalised, 0 when degenerate) when there are no vertex normals or the blend
+//! is zero or not finite. The colour is the base colour (blended vertex colours or a constant), when
+//! shaded times `ambient + (1 - ambient) |normal . light|` with `light` the normalised light direction
+//! (towards the eye when none is given), then clamped to [0, 1] with `max`/`min`, which turn a NaN into 0.
+//! Background pixels get the background colour, a zero normal and zero barycentrics.
 //!
-//! The fast path gathers each lane's corners (once per run of same-triangle pixels) into lane arrays
-//! and repeats the twin's arithmetic operation for operation (multiplies and adds, no FMA; IEEE division
-//! and square root), so every path gives the same bits.
+//! The fast path gathers each lane's triangle corners straight from the mesh (vector gathers), repeats
+//! the twin's arithmetic operation for operation (multiplies and adds, no FMA; IEEE division and square
+//! root), so every path gives the same bits, and stores the point images interleaved.
 
 use crate::isa::{self, Isa};
 use crate::raster::{BandBuffer, NO_TRIANGLE, SLACK};
 use crate::simd::{dispatch, Simd, SimdOp};
 
-/// A visible triangle's corner attributes: `positions[i]` is corner i's world position.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Corners {
-    pub positions: [[f32; 3]; 3],
-    /// Shading normals, read only with `Lighting::vertex_normals`.
-    pub normals: [[f32; 3]; 3],
-    /// Base colours, read only with `Lighting::vertex_colors`.
-    pub colors: [[f32; 3]; 3],
+/// The mesh a band was drawn from, as shading reads it; indices checked once, on construction.
+#[derive(Clone, Copy, Debug)]
+pub struct ShadeMesh<'a> {
+    positions: &'a [[f32; 3]],
+    triangles: &'a [[u32; 3]],
+    normals: Option<&'a [[f32; 3]]>,
+    colors: Option<&'a [[f32; 3]]>,
+}
+
+impl<'a> ShadeMesh<'a> {
+    /// Vertex normals and base colours, when given, have one entry per position.
+    ///
+    /// # Panics
+    /// When a triangle indexes past `positions`, an attribute's length differs from it, or the mesh is
+    /// too large for the vector gathers' 32-bit offsets.
+    pub fn new(
+        positions: &'a [[f32; 3]],
+        triangles: &'a [[u32; 3]],
+        normals: Option<&'a [[f32; 3]]>,
+        colors: Option<&'a [[f32; 3]]>,
+    ) -> Self {
+        let limit = i32::MAX as usize / 3;
+        assert!(positions.len() <= limit && triangles.len() <= limit, "mesh too large to shade");
+        for (name, attribute) in [("normals", normals), ("colors", colors)] {
+            let len = attribute.map_or(positions.len(), <[_]>::len);
+            assert_eq!(len, positions.len(), "{name} do not match the positions");
+        }
+        let vertices = positions.len();
+        assert!(triangles.iter().flatten().all(|&v| (v as usize) < vertices), "vertex index out of range");
+        ShadeMesh { positions, triangles, normals, colors }
+    }
+
+    /// Triangle `t`'s corner values of `attribute`.
+    fn corners(attribute: &[[f32; 3]], triangle: [u32; 3]) -> [[f32; 3]; 3] {
+        triangle.map(|v| attribute[v as usize])
+    }
 }
 
 /// How pixels are shaded.
@@ -40,89 +70,117 @@ pub struct Lighting {
     /// Base colour when there are no vertex colours.
     pub base_color: [f32; 3],
     pub background: [f32; 3],
-    pub vertex_normals: bool,
-    pub vertex_colors: bool,
 }
 
-/// Shades the first `pixels` pixels of `buffer`, calling `corners(triangle)` for the visible triangles
-/// (once per run of same-triangle pixels) and `emit(k, color, normal)` for each pixel in order.
-pub fn shade(
+/// A band's pixels of the images to fill, in the band buffer's pixel order; each is either empty (not
+/// wanted) or at least as long as the pixels resolved.
+#[derive(Debug, Default)]
+pub struct BandImages<'a> {
+    pub color: &'a mut [[f32; 3]],
+    pub normal: &'a mut [[f32; 3]],
+    pub depth: &'a mut [f32],
+    pub barycentric: &'a mut [[f32; 3]],
+}
+
+/// Resolves the first `pixels` pixels of `buffer`, drawn from `mesh`, into `images`.
+///
+/// # Panics
+/// When a wanted image is shorter than `pixels`, or a pixel's triangle is not one of `mesh`'s.
+pub fn resolve(
     buffer: &BandBuffer,
     pixels: usize,
+    mesh: &ShadeMesh,
     lighting: &Lighting,
-    corners: impl FnMut(u32) -> Corners,
-    emit: impl FnMut(usize, [f32; 3], [f32; 3]),
+    images: BandImages,
 ) {
-    shade_with(isa::active(), buffer, pixels, lighting, corners, emit)
+    resolve_with(isa::active(), buffer, pixels, mesh, lighting, images)
 }
 
-/// [`shade`] on an explicit instruction set.
-pub fn shade_with(
+/// [`resolve`] on an explicit instruction set.
+pub fn resolve_with(
     isa: Isa,
     buffer: &BandBuffer,
     pixels: usize,
+    mesh: &ShadeMesh,
     lighting: &Lighting,
-    corners: impl FnMut(u32) -> Corners,
-    emit: impl FnMut(usize, [f32; 3], [f32; 3]),
+    images: BandImages,
 ) {
-    check_pixels(buffer, pixels);
-    dispatch(isa, Shade { buffer, pixels, lighting, corners, emit })
+    check(buffer, pixels, &images);
+    dispatch(isa, Resolve { buffer, pixels, mesh, lighting, images })
 }
 
-/// The plain twin of [`shade`]: one pixel at a time.
-pub fn shade_reference(
+/// The plain twin of [`resolve`]: one pixel at a time.
+pub fn resolve_reference(
     buffer: &BandBuffer,
     pixels: usize,
+    mesh: &ShadeMesh,
     lighting: &Lighting,
-    mut corners: impl FnMut(u32) -> Corners,
-    mut emit: impl FnMut(usize, [f32; 3], [f32; 3]),
+    images: BandImages,
 ) {
-    check_pixels(buffer, pixels);
-    let mut current: Option<(u32, Corners)> = None;
+    check(buffer, pixels, &images);
+    let shading = !(images.color.is_empty() && images.normal.is_empty());
     for k in 0..pixels {
         let t = buffer.triangle[k];
-        if t == NO_TRIANGLE {
-            emit(k, lighting.background, [0.0; 3]);
-            continue;
-        }
-        let c = match current {
-            Some((cached, c)) if cached == t => c,
-            _ => current.insert((t, corners(t))).1,
-        };
         let r = 1.0 / buffer.inv_depth[k];
-        let bary = [buffer.weights[0][k] * r, buffer.weights[1][k] * r, buffer.weights[2][k] * r];
-        let blend = |v: &[[f32; 3]; 3]| {
-            [0, 1, 2].map(|a| (bary[0] * v[0][a] + bary[1] * v[1][a]) + bary[2] * v[2][a])
-        };
-        let [p0, p1, p2] = c.positions;
-        let (e1, e2) = (sub(p1, p0), sub(p2, p0));
-        let cross =
-            [e1[1] * e2[2] - e2[1] * e1[2], e1[2] * e2[0] - e2[2] * e1[0], e1[0] * e2[1] - e2[0] * e1[1]];
-        let face_normal = normalize_or(cross, [0.0; 3]);
-        let normal =
-            if lighting.vertex_normals { normalize_or(blend(&c.normals), face_normal) } else { face_normal };
-        let base = if lighting.vertex_colors { blend(&c.colors) } else { lighting.base_color };
-        let color = if lighting.shaded {
-            let light = normalize_or(
-                lighting.light_direction.unwrap_or(sub(lighting.eye, blend(&c.positions))),
-                [0.0; 3],
-            );
-            let dot = (normal[0] * light[0] + normal[1] * light[1]) + normal[2] * light[2];
-            let factor = lighting.ambient + (1.0 - lighting.ambient) * dot.abs();
-            base.map(|b| b * factor)
+        if let Some(depth) = images.depth.get_mut(k) {
+            *depth = r;
+        }
+        let (bary, color, normal) = if t == NO_TRIANGLE {
+            ([0.0; 3], lighting.background, [0.0; 3])
         } else {
-            base
+            let triangle = *mesh.triangles.get(t as usize).expect("pixel of a triangle not in the mesh");
+            let bary = [buffer.weights[0][k] * r, buffer.weights[1][k] * r, buffer.weights[2][k] * r];
+            let (color, normal) =
+                if shading { shade_pixel(mesh, triangle, bary, lighting) } else { ([0.0; 3], [0.0; 3]) };
+            (bary, color, normal)
         };
-        let clamp = |v: f32| {
-            let v = if v > 0.0 { v } else { 0.0 };
-            if v < 1.0 {
-                v
-            } else {
-                1.0
+        for (image, value) in
+            [(&mut *images.barycentric, bary), (&mut *images.color, color), (&mut *images.normal, normal)]
+        {
+            if let Some(pixel) = image.get_mut(k) {
+                *pixel = value;
             }
-        };
-        emit(k, color.map(clamp), normal);
+        }
     }
+}
+
+/// The twin's colour and normal of a visible pixel.
+fn shade_pixel(
+    mesh: &ShadeMesh,
+    triangle: [u32; 3],
+    bary: [f32; 3],
+    lighting: &Lighting,
+) -> ([f32; 3], [f32; 3]) {
+    let blend =
+        |v: [[f32; 3]; 3]| [0, 1, 2].map(|a| (bary[0] * v[0][a] + bary[1] * v[1][a]) + bary[2] * v[2][a]);
+    let positions = ShadeMesh::corners(mesh.positions, triangle);
+    let [p0, p1, p2] = positions;
+    let (e1, e2) = (sub(p1, p0), sub(p2, p0));
+    let cross = [e1[1] * e2[2] - e2[1] * e1[2], e1[2] * e2[0] - e2[2] * e1[0], e1[0] * e2[1] - e2[0] * e1[1]];
+    let face_normal = normalize_or(cross, [0.0; 3]);
+    let normal = match mesh.normals {
+        Some(normals) => normalize_or(blend(ShadeMesh::corners(normals, triangle)), face_normal),
+        None => face_normal,
+    };
+    let base = mesh.colors.map_or(lighting.base_color, |colors| blend(ShadeMesh::corners(colors, triangle)));
+    let color = if lighting.shaded {
+        let light =
+            normalize_or(lighting.light_direction.unwrap_or(sub(lighting.eye, blend(positions))), [0.0; 3]);
+        let dot = (normal[0] * light[0] + normal[1] * light[1]) + normal[2] * light[2];
+        let factor = lighting.ambient + (1.0 - lighting.ambient) * dot.abs();
+        base.map(|b| b * factor)
+    } else {
+        base
+    };
+    let clamp = |v: f32| {
+        let v = if v > 0.0 { v } else { 0.0 };
+        if v < 1.0 {
+            v
+        } else {
+            1.0
+        }
+    };
+    (color.map(clamp), normal)
 }
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
@@ -139,86 +197,94 @@ fn normalize_or(v: [f32; 3], fallback: [f32; 3]) -> [f32; 3] {
     }
 }
 
-/// The fast path's full-vector loads rely on it.
-fn check_pixels(buffer: &BandBuffer, pixels: usize) {
+/// The fast path's full-vector loads rely on the band's slack.
+fn check(buffer: &BandBuffer, pixels: usize, images: &BandImages) {
     let planes = [&buffer.inv_depth, &buffer.weights[0], &buffer.weights[1], &buffer.weights[2]];
     let shortest = planes.iter().map(|p| p.len()).min().unwrap_or(0).min(buffer.triangle.len());
     assert!(pixels + SLACK <= shortest, "{pixels} pixels in a band of {shortest}");
+    let lengths = [images.color.len(), images.normal.len(), images.depth.len(), images.barycentric.len()];
+    assert!(lengths.iter().all(|&len| len == 0 || len >= pixels), "image shorter than {pixels} pixels");
 }
 
-struct Shade<'a, C, E> {
+struct Resolve<'a> {
     buffer: &'a BandBuffer,
     pixels: usize,
+    mesh: &'a ShadeMesh<'a>,
     lighting: &'a Lighting,
-    corners: C,
-    emit: E,
+    images: BandImages<'a>,
 }
 
-/// Lane arrays: corner positions (0..9), normals (9..18) and colours (18..27) as `corner * 3 + axis`.
-const POSITIONS: usize = 0;
-const NORMALS: usize = 9;
-const COLORS: usize = 18;
-
-impl<C: FnMut(u32) -> Corners, E: FnMut(usize, [f32; 3], [f32; 3])> SimdOp for Shade<'_, C, E> {
+impl SimdOp for Resolve<'_> {
     type Output = ();
 
     // No closures over vector values: a closure does not inherit the ISA's target features.
     #[inline(always)]
-    unsafe fn run<S: Simd>(mut self) {
-        let lighting = *self.lighting;
+    unsafe fn run<S: Simd>(self) {
+        let (lighting, mesh, buffer) = (*self.lighting, self.mesh, self.buffer);
+        let images = self.images;
+        let shading = !(images.color.is_empty() && images.normal.is_empty());
         let (zero, one) = (S::splat(0.0), S::splat(1.0));
+        let background_id = S::splat(f32::from_bits(NO_TRIANGLE));
         let background = splat3::<S>(lighting.background);
         let base_color = splat3::<S>(lighting.base_color);
         let (ambient, diffuse) = (S::splat(lighting.ambient), S::splat(1.0 - lighting.ambient));
         let eye = splat3::<S>(lighting.eye);
-        let mut attributes = [[0.0f32; 16]; 27];
-        let mut visible = [0.0f32; 16];
-        let mut out = [[0.0f32; 16]; 6];
-        // The corners of `current_triangle` (none yet: `NO_TRIANGLE` is never fetched).
-        let (mut current_triangle, mut current) = (NO_TRIANGLE, Corners::default());
-        let triangles = &self.buffer.triangle;
+        let triangle_count = mesh.triangles.len() as u32;
+        // Triangle ids travel through float lanes as bit patterns (only compared and gathered with).
+        let triangle_plane = buffer.triangle.as_ptr().cast::<f32>();
+        let [w0, w1, w2] = &buffer.weights;
         let mut k = 0;
         while k < self.pixels {
             let count = S::LANES.min(self.pixels - k);
-            // Most vectors of a view are wholly background: they skip the arithmetic.
-            if triangles[k..k + count].iter().all(|&t| t == NO_TRIANGLE) {
-                for pixel in k..k + count {
-                    (self.emit)(pixel, lighting.background, [0.0; 3]);
-                }
+            // Branch-free over the lanes, so it compiles to vector compares.
+            let (mut any_visible, mut in_mesh) = (false, true);
+            for &t in &buffer.triangle[k..k + count] {
+                any_visible |= t != NO_TRIANGLE;
+                in_mesh &= t == NO_TRIANGLE || t < triangle_count;
+            }
+            assert!(in_mesh, "pixel of a triangle not in the mesh");
+            // The planes hold a vector of slack past the band, so full loads stay in bounds.
+            let r = S::div(one, S::load(buffer.inv_depth.as_ptr().add(k)));
+            if !images.depth.is_empty() {
+                S::store_n(images.depth.as_mut_ptr().add(k), count, r);
+            }
+            let color_out = images.color.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
+            let normal_out = images.normal.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
+            let bary_out = images.barycentric.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
+            // Most vectors of a view are wholly background.
+            if !any_visible {
+                store3_if::<S>(!images.color.is_empty(), color_out, count, background);
+                store3_if::<S>(!images.normal.is_empty(), normal_out, count, [zero; 3]);
+                store3_if::<S>(!images.barycentric.is_empty(), bary_out, count, [zero; 3]);
                 k += S::LANES;
                 continue;
             }
-            for lane in 0..S::LANES {
-                let t = if lane < count { triangles[k + lane] } else { NO_TRIANGLE };
-                if t == NO_TRIANGLE {
-                    visible[lane] = 0.0;
-                    continue;
-                }
-                visible[lane] = 1.0;
-                if t != current_triangle {
-                    (current_triangle, current) = (t, (self.corners)(t));
-                }
-                set_lane(&mut attributes, POSITIONS, &current.positions, lane);
-                if lighting.vertex_normals {
-                    set_lane(&mut attributes, NORMALS, &current.normals, lane);
-                }
-                if lighting.vertex_colors {
-                    set_lane(&mut attributes, COLORS, &current.colors, lane);
-                }
-            }
-            // The planes hold a vector of slack past the band, so full loads stay in bounds.
-            let r = S::div(one, S::load(self.buffer.inv_depth.as_ptr().add(k)));
-            let [w0, w1, w2] = &self.buffer.weights;
+            let ids = S::load_n(triangle_plane.add(k), count, f32::from_bits(NO_TRIANGLE));
+            let background_lanes = S::eq_bits(ids, background_id);
             let bary = [
                 S::mul(S::load(w0.as_ptr().add(k)), r),
                 S::mul(S::load(w1.as_ptr().add(k)), r),
                 S::mul(S::load(w2.as_ptr().add(k)), r),
             ];
-            let (p0, p1, p2) = (
-                load3::<S>(&attributes, POSITIONS),
-                load3::<S>(&attributes, POSITIONS + 3),
-                load3::<S>(&attributes, POSITIONS + 6),
-            );
+            if !images.barycentric.is_empty() {
+                let shown_bary = [
+                    S::select(background_lanes, zero, bary[0]),
+                    S::select(background_lanes, zero, bary[1]),
+                    S::select(background_lanes, zero, bary[2]),
+                ];
+                S::store3_n(bary_out, count, shown_bary);
+            }
+            if !shading {
+                k += S::LANES;
+                continue;
+            }
+            // Background lanes shade triangle 0 (the mesh has one: a lane is visible) and are replaced.
+            let ids = S::select(background_lanes, zero, ids);
+            let tri = mesh.triangles.as_ptr().cast::<f32>();
+            let vertex =
+                [S::gather(tri, ids, 3), S::gather(tri.add(1), ids, 3), S::gather(tri.add(2), ids, 3)];
+            let positions = gather_corners::<S>(mesh.positions, vertex);
+            let [p0, p1, p2] = positions;
             let (e1, e2) = (sub3::<S>(p1, p0), sub3::<S>(p2, p0));
             let cross = [
                 S::sub(S::mul(e1[1], e2[2]), S::mul(e2[1], e1[2])),
@@ -226,18 +292,22 @@ impl<C: FnMut(u32) -> Corners, E: FnMut(usize, [f32; 3], [f32; 3])> SimdOp for S
                 S::sub(S::mul(e1[0], e2[1]), S::mul(e2[0], e1[1])),
             ];
             let face_normal = normalize_lanes_or::<S>(cross, [zero; 3]);
-            let normal = if lighting.vertex_normals {
-                normalize_lanes_or::<S>(blend::<S>(&attributes, NORMALS, bary), face_normal)
-            } else {
-                face_normal
+            let normal = match mesh.normals {
+                Some(normals) => normalize_lanes_or::<S>(
+                    blend::<S>(gather_corners::<S>(normals, vertex), bary),
+                    face_normal,
+                ),
+                None => face_normal,
             };
-            let base =
-                if lighting.vertex_colors { blend::<S>(&attributes, COLORS, bary) } else { base_color };
+            let base = match mesh.colors {
+                Some(colors) => blend::<S>(gather_corners::<S>(colors, vertex), bary),
+                None => base_color,
+            };
             let mut color = base;
             if lighting.shaded {
                 let towards = match lighting.light_direction {
                     Some(d) => splat3::<S>(d),
-                    None => sub3::<S>(eye, blend::<S>(&attributes, POSITIONS, bary)),
+                    None => sub3::<S>(eye, blend::<S>(positions, bary)),
                 };
                 let light = normalize_lanes_or::<S>(towards, [zero; 3]);
                 let dot = S::add(
@@ -247,33 +317,39 @@ impl<C: FnMut(u32) -> Corners, E: FnMut(usize, [f32; 3], [f32; 3])> SimdOp for S
                 let factor = S::add(ambient, S::mul(diffuse, S::abs(dot)));
                 color = [S::mul(base[0], factor), S::mul(base[1], factor), S::mul(base[2], factor)];
             }
-            let shown = S::lt(S::splat(0.5), S::load(visible.as_ptr()));
+            let mut shown_color = [zero; 3];
+            let mut shown_normal = [zero; 3];
             for axis in 0..3 {
                 let clamped = S::min(S::max(color[axis], zero), one);
-                S::store(out[axis].as_mut_ptr(), S::select(shown, clamped, background[axis]));
-                S::store(out[3 + axis].as_mut_ptr(), S::select(shown, normal[axis], zero));
+                shown_color[axis] = S::select(background_lanes, background[axis], clamped);
+                shown_normal[axis] = S::select(background_lanes, zero, normal[axis]);
             }
-            for (pixel, lane) in (k..k + count).zip(0..) {
-                (self.emit)(
-                    pixel,
-                    [out[0][lane], out[1][lane], out[2][lane]],
-                    [out[3][lane], out[4][lane], out[5][lane]],
-                );
-            }
+            store3_if::<S>(!images.color.is_empty(), color_out, count, shown_color);
+            store3_if::<S>(!images.normal.is_empty(), normal_out, count, shown_normal);
             k += S::LANES;
         }
     }
 }
 
-/// Stores a corner attribute in `lane` of lane arrays `first..first + 9`.
+/// `store3_n` into an image that is wanted.
 #[inline(always)]
-fn set_lane(attributes: &mut [[f32; 16]; 27], first: usize, values: &[[f32; 3]; 3], lane: usize) {
-    // Index loops (not `flatten`) so the copy unrolls into nine stores.
-    for corner in 0..3 {
-        for axis in 0..3 {
-            attributes[first + corner * 3 + axis][lane] = values[corner][axis];
+unsafe fn store3_if<S: Simd>(wanted: bool, ptr: *mut f32, count: usize, v: [S::V; 3]) {
+    if wanted {
+        S::store3_n(ptr, count, v);
+    }
+}
+
+/// Each corner's `attribute` value in lanes: `vertex[c]` holds the lanes' corner-c vertex indices.
+#[inline(always)]
+unsafe fn gather_corners<S: Simd>(attribute: &[[f32; 3]], vertex: [S::V; 3]) -> [[S::V; 3]; 3] {
+    let base = attribute.as_ptr().cast::<f32>();
+    let mut out = [[S::splat(0.0); 3]; 3];
+    for (corner, &indices) in out.iter_mut().zip(&vertex) {
+        for (axis, value) in corner.iter_mut().enumerate() {
+            *value = S::gather(base.add(axis), indices, 3);
         }
     }
+    out
 }
 
 #[inline(always)]
@@ -281,26 +357,15 @@ unsafe fn splat3<S: Simd>(v: [f32; 3]) -> [S::V; 3] {
     [S::splat(v[0]), S::splat(v[1]), S::splat(v[2])]
 }
 
-/// Lane arrays `first..first + 3` as vectors.
-#[inline(always)]
-unsafe fn load3<S: Simd>(attributes: &[[f32; 16]; 27], first: usize) -> [S::V; 3] {
-    [
-        S::load(attributes[first].as_ptr()),
-        S::load(attributes[first + 1].as_ptr()),
-        S::load(attributes[first + 2].as_ptr()),
-    ]
-}
-
 #[inline(always)]
 unsafe fn sub3<S: Simd>(a: [S::V; 3], b: [S::V; 3]) -> [S::V; 3] {
     [S::sub(a[0], b[0]), S::sub(a[1], b[1]), S::sub(a[2], b[2])]
 }
 
-/// `(bary0 v0 + bary1 v1) + bary2 v2` of the attribute starting at lane array `first`.
+/// `(bary0 v0 + bary1 v1) + bary2 v2` of three corners' values.
 #[inline(always)]
-unsafe fn blend<S: Simd>(attributes: &[[f32; 16]; 27], first: usize, bary: [S::V; 3]) -> [S::V; 3] {
-    let (v0, v1, v2) =
-        (load3::<S>(attributes, first), load3::<S>(attributes, first + 3), load3::<S>(attributes, first + 6));
+unsafe fn blend<S: Simd>(corners: [[S::V; 3]; 3], bary: [S::V; 3]) -> [S::V; 3] {
+    let [v0, v1, v2] = corners;
     let mut out = [S::splat(0.0); 3];
     for axis in 0..3 {
         let pair = S::add(S::mul(bary[0], v0[axis]), S::mul(bary[1], v1[axis]));

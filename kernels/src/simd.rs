@@ -46,6 +46,11 @@ pub(crate) trait Simd: Copy {
     unsafe fn lt(a: Self::V, b: Self::V) -> Self::M;
     /// Lanes of `a` where `mask`, else of `b`.
     unsafe fn select(mask: Self::M, a: Self::V, b: Self::V) -> Self::V;
+    /// Lanes whose bit patterns are equal (for integers travelling through float lanes).
+    unsafe fn eq_bits(a: Self::V, b: Self::V) -> Self::M;
+    /// Lane i is `*base.add(index_i * stride)`, `index_i` being lane i of `indices` read as a u32. The
+    /// caller guarantees every `index_i * stride` fits in an i32 and addresses a readable element.
+    unsafe fn gather(base: *const f32, indices: Self::V, stride: u32) -> Self::V;
     unsafe fn reduce_add(v: Self::V) -> f32;
     unsafe fn reduce_max(v: Self::V) -> f32;
 
@@ -83,6 +88,37 @@ pub(crate) trait Simd: Copy {
         let mut lanes = [0.0f32; 16];
         Self::store(lanes.as_mut_ptr(), v);
         std::ptr::copy_nonoverlapping(lanes.as_ptr(), ptr, n);
+    }
+
+    /// Stores the lanes of `v` interleaved, as `LANES` consecutive triples `[v0_i, v1_i, v2_i]` (an
+    /// array of points from their coordinate vectors).
+    #[inline(always)]
+    unsafe fn store3(ptr: *mut f32, v: [Self::V; 3]) {
+        Self::store3_partial(ptr, Self::LANES, v)
+    }
+
+    /// The first `n <= LANES` triples of [`Simd::store3`].
+    #[inline(always)]
+    unsafe fn store3_n(ptr: *mut f32, n: usize, v: [Self::V; 3]) {
+        if n == Self::LANES {
+            Self::store3(ptr, v)
+        } else {
+            Self::store3_partial(ptr, n, v)
+        }
+    }
+
+    /// The first `n <= LANES` triples of [`Simd::store3`], through lane arrays.
+    #[inline(always)]
+    unsafe fn store3_partial(ptr: *mut f32, n: usize, v: [Self::V; 3]) {
+        let mut lanes = [[0.0f32; 16]; 3];
+        for (lane, v) in lanes.iter_mut().zip(v) {
+            Self::store(lane.as_mut_ptr(), v);
+        }
+        for i in 0..n {
+            for (axis, lane) in lanes.iter().enumerate() {
+                *ptr.add(3 * i + axis) = lane[i];
+            }
+        }
     }
 }
 
@@ -217,6 +253,14 @@ impl Simd for Scalar {
         }
     }
     #[inline(always)]
+    unsafe fn eq_bits(a: f32, b: f32) -> bool {
+        a.to_bits() == b.to_bits()
+    }
+    #[inline(always)]
+    unsafe fn gather(base: *const f32, indices: f32, stride: u32) -> f32 {
+        *base.add(indices.to_bits() as usize * stride as usize)
+    }
+    #[inline(always)]
     unsafe fn reduce_add(v: f32) -> f32 {
         v
     }
@@ -312,6 +356,15 @@ impl Simd for Avx2 {
         _mm256_blendv_ps(b, a, mask)
     }
     #[inline(always)]
+    unsafe fn eq_bits(a: __m256, b: __m256) -> __m256 {
+        _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_castps_si256(a), _mm256_castps_si256(b)))
+    }
+    #[inline(always)]
+    unsafe fn gather(base: *const f32, indices: __m256, stride: u32) -> __m256 {
+        let offsets = _mm256_mullo_epi32(_mm256_castps_si256(indices), _mm256_set1_epi32(stride as i32));
+        _mm256_i32gather_ps::<4>(base, offsets)
+    }
+    #[inline(always)]
     unsafe fn reduce_add(v: __m256) -> f32 {
         let half = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
         let quarter = _mm_add_ps(half, _mm_movehl_ps(half, half));
@@ -323,6 +376,33 @@ impl Simd for Avx2 {
         let quarter = _mm_max_ps(half, _mm_movehl_ps(half, half));
         _mm_cvtss_f32(_mm_max_ss(quarter, _mm_shuffle_ps::<1>(quarter, quarter)))
     }
+}
+
+/// `Avx512::store3`'s permutes: for output vector o, the indices taking its v0/v1 elements from
+/// (v0, v1), then those keeping them and taking its v2 elements from (that, v2).
+#[cfg(target_arch = "x86_64")]
+static STORE3_PERMUTES: [[[i32; 16]; 2]; 3] = store3_permutes();
+
+#[cfg(target_arch = "x86_64")]
+const fn store3_permutes() -> [[[i32; 16]; 2]; 3] {
+    let mut out = [[[0; 16]; 2]; 3];
+    let mut o = 0;
+    while o < 3 {
+        let mut j = 0;
+        while j < 16 {
+            let element = 16 * o + j;
+            let (point, axis) = ((element / 3) as i32, element % 3);
+            out[o][0][j] = match axis {
+                0 => point,
+                1 => 16 + point,
+                _ => 0,
+            };
+            out[o][1][j] = if axis == 2 { 16 + point } else { j as i32 };
+            j += 1;
+        }
+        o += 1;
+    }
+    out
 }
 
 /// Sixteen lanes of AVX-512 F.
@@ -414,6 +494,25 @@ impl Simd for Avx512 {
     #[inline(always)]
     unsafe fn select(mask: __mmask16, a: __m512, b: __m512) -> __m512 {
         _mm512_mask_blend_ps(mask, b, a)
+    }
+    #[inline(always)]
+    unsafe fn eq_bits(a: __m512, b: __m512) -> __mmask16 {
+        _mm512_cmpeq_epi32_mask(_mm512_castps_si512(a), _mm512_castps_si512(b))
+    }
+    #[inline(always)]
+    unsafe fn gather(base: *const f32, indices: __m512, stride: u32) -> __m512 {
+        let offsets = _mm512_mullo_epi32(_mm512_castps_si512(indices), _mm512_set1_epi32(stride as i32));
+        _mm512_i32gather_ps::<4>(offsets, base.cast())
+    }
+    #[inline(always)]
+    unsafe fn store3(ptr: *mut f32, v: [__m512; 3]) {
+        // Output vector o holds triple elements 16 o .. 16 o + 16: the v0/v1 ones picked by a first
+        // two-source permute, the v2 ones by a second.
+        for (o, [pick01, pick2]) in STORE3_PERMUTES.iter().enumerate() {
+            let first = _mm512_permutex2var_ps(v[0], _mm512_loadu_si512(pick01.as_ptr().cast()), v[1]);
+            let whole = _mm512_permutex2var_ps(first, _mm512_loadu_si512(pick2.as_ptr().cast()), v[2]);
+            _mm512_storeu_ps(ptr.add(16 * o), whole);
+        }
     }
     #[inline(always)]
     unsafe fn reduce_add(v: __m512) -> f32 {

@@ -29,9 +29,9 @@ pub use camera::{hammersley_cameras, Camera};
 use glam::Vec3;
 use rayon::prelude::*;
 use rigel_kernels::raster::{
-    self, BandBuffer, ClippedCorners, ProjectedVertex, ScreenTriangle, Setup, SetupBatch, Viewport,
+    self, BandBuffer, ClippedCorners, ProjectedVertex, ScreenTriangle, SetupBatch, Viewport,
 };
-use rigel_kernels::shade::{self, Corners, Lighting};
+use rigel_kernels::shade::{self, Lighting, ShadeMesh};
 use std::sync::Mutex;
 
 /// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
@@ -142,8 +142,46 @@ struct SetupChunk {
     triangles: Vec<ScreenTriangle>,
     /// Each clipped screen triangle's corners as barycentrics of its source triangle.
     clipped_corners: Vec<ClippedCorners>,
-    /// Per band, the indices into `triangles` of those touching it, in triangle order.
-    bins: Vec<Vec<u32>>,
+    /// The indices into `triangles` of those touching each band, in triangle order: band b's are
+    /// `binned[bin_starts[b]..bin_starts[b + 1]]`.
+    binned: Vec<u32>,
+    bin_starts: Vec<usize>,
+}
+
+impl SetupChunk {
+    /// Bins the triangles into `bands` bands (a counting sort, stable in triangle order).
+    fn bin(&mut self, bands: usize) {
+        let bands_of = |t: &ScreenTriangle| t.y_first as usize / BAND_ROWS..=t.y_last as usize / BAND_ROWS;
+        let starts = &mut self.bin_starts;
+        starts.clear();
+        starts.resize(bands + 1, 0);
+        for t in &self.triangles {
+            for band in bands_of(t) {
+                starts[band + 1] += 1;
+            }
+        }
+        for band in 0..bands {
+            starts[band + 1] += starts[band];
+        }
+        self.binned.resize(starts[bands], 0);
+        // Fill each band from its start on, then shift the starts back.
+        for (index, t) in self.triangles.iter().enumerate() {
+            for band in bands_of(t) {
+                self.binned[starts[band]] = index as u32;
+                starts[band] += 1;
+            }
+        }
+        starts.copy_within(..bands, 1);
+        starts[0] = 0;
+    }
+
+    fn bin_of(&self, band: usize) -> raster::Bin<'_> {
+        raster::Bin {
+            triangles: &self.triangles,
+            indices: &self.binned[self.bin_starts[band]..self.bin_starts[band + 1]],
+            clipped_corners: &self.clipped_corners,
+        }
+    }
 }
 
 /// Renders views one after another into the same images, keeping every scratch buffer (projected
@@ -208,33 +246,20 @@ impl Renderer {
         self.chunks.resize_with(mesh.triangles.len().div_ceil(SETUP_CHUNK), SetupChunk::default);
         let (camera_space, projected) = (&self.camera_space, &self.projected);
         self.chunks.par_iter_mut().zip(mesh.triangles.par_chunks(SETUP_CHUNK)).enumerate().for_each(
-            |(chunk_index, (chunk, triangles))| {
+            |(chunk_index, (chunk, sources))| {
                 chunk.triangles.clear();
                 chunk.clipped_corners.clear();
-                chunk.bins.resize_with(bands, Vec::new);
-                chunk.bins.iter_mut().for_each(Vec::clear);
                 let first_id = (chunk_index * SETUP_CHUNK) as u32;
                 // Image sides are at most `MAX_IMAGE_SIDE` (16384), so they fit in u16.
                 let viewport =
                     Viewport { width: camera.width as u16, height: camera.height as u16, near: camera.near };
-                let batch = SetupBatch { vertices: projected, triangles, first_id };
-                raster::setup_triangles(batch, viewport, |k, setup| {
-                    let first_new = chunk.triangles.len();
-                    match setup {
-                        Setup::Visible(t) => chunk.triangles.push(t),
-                        Setup::Hidden => {}
-                        Setup::Crossing => {
-                            let id = first_id + k as u32;
-                            clip_triangle(camera, viewport, camera_space, triangles[k], id, chunk)
-                        }
-                    }
-                    for (index, t) in chunk.triangles.iter().enumerate().skip(first_new) {
-                        let (first, last) = (t.y_first as usize / BAND_ROWS, t.y_last as usize / BAND_ROWS);
-                        for bin in &mut chunk.bins[first..=last] {
-                            bin.push(index as u32);
-                        }
-                    }
+                let batch = SetupBatch { vertices: projected, triangles: sources, first_id };
+                let clipped_corners = &mut chunk.clipped_corners;
+                raster::setup_triangles(batch, viewport, &mut chunk.triangles, |k, triangles| {
+                    let clip = Clip { camera, viewport, camera_space };
+                    clip.triangle(sources[k], first_id + k as u32, triangles, clipped_corners)
                 });
+                chunk.bin(bands);
             },
         );
         let images = &mut self.images;
@@ -257,6 +282,20 @@ impl Renderer {
                 barycentric: barycentric.next().unwrap_or_default(),
             })
             .collect();
+        let shade_mesh = ShadeMesh::new(
+            bytemuck::cast_slice(mesh.positions),
+            mesh.triangles,
+            mesh.normals.map(bytemuck::cast_slice),
+            mesh.colors.map(bytemuck::cast_slice),
+        );
+        let lighting = Lighting {
+            eye: camera.eye.to_array(),
+            light_direction: options.light_direction.map(|d| d.to_array()),
+            ambient: options.ambient,
+            shaded: options.shaded,
+            base_color: options.base_color.to_array(),
+            background: options.background.to_array(),
+        };
         let chunks = &self.chunks;
         let workers = &mut self.band_buffers.0;
         workers.resize_with(rayon::current_num_threads(), Mutex::default);
@@ -268,57 +307,63 @@ impl Renderer {
             let rows = BAND_ROWS.min(height - y0);
             zbuffer.clear(width, BAND_ROWS, rows);
             for chunk in chunks {
-                let bin = raster::Bin {
-                    triangles: &chunk.triangles,
-                    indices: &chunk.bins[band],
-                    clipped_corners: &chunk.clipped_corners,
-                };
-                raster::rasterize(&mut zbuffer, y0, rows, bin);
+                raster::rasterize(&mut zbuffer, y0, rows, chunk.bin_of(band));
             }
-            resolve(&zbuffer, out, rows * width, mesh, camera, options);
+            resolve(&zbuffer, out, rows * width, &shade_mesh, &lighting);
         });
         Ok(&self.images)
     }
 }
 
-/// Clips a triangle that crosses the near plane against it, projects the (1 or 2) pieces and appends
-/// those covering pixel centres to `chunk.triangles`.
-fn clip_triangle(
-    camera: &Camera,
+/// The near-plane clipper of one view.
+struct Clip<'a> {
+    camera: &'a Camera,
     viewport: Viewport,
-    camera_space: &[Vec3],
-    tri: [u32; 3],
-    id: u32,
-    chunk: &mut SetupChunk,
-) {
-    let near = viewport.near;
-    let corners = tri.map(|i| camera_space[i as usize]);
-    let in_front = corners.map(|c| -c.z >= near);
-    // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
-    // At most 4 corners survive clipping a triangle against one plane.
-    let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
-    let mut corners_kept = 0;
-    for k in 0..3 {
-        let (a, b) = (k, (k + 1) % 3);
-        if in_front[a] {
-            polygon[corners_kept] = (corners[a], Vec3::AXES[a]);
-            corners_kept += 1;
+    camera_space: &'a [Vec3],
+}
+
+impl Clip<'_> {
+    /// Clips source triangle `tri` (index `id`), which crosses the near plane, against it, projects the
+    /// (1 or 2) pieces and appends those covering pixel centres to `triangles`, their corners (as
+    /// barycentrics of the source triangle) to `clipped_corners`.
+    fn triangle(
+        &self,
+        tri: [u32; 3],
+        id: u32,
+        triangles: &mut Vec<ScreenTriangle>,
+        clipped_corners: &mut Vec<ClippedCorners>,
+    ) {
+        let (camera, viewport) = (self.camera, self.viewport);
+        let near = viewport.near;
+        let corners = tri.map(|i| self.camera_space[i as usize]);
+        let in_front = corners.map(|c| -c.z >= near);
+        // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
+        // At most 4 corners survive clipping a triangle against one plane.
+        let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
+        let mut corners_kept = 0;
+        for k in 0..3 {
+            let (a, b) = (k, (k + 1) % 3);
+            if in_front[a] {
+                polygon[corners_kept] = (corners[a], Vec3::AXES[a]);
+                corners_kept += 1;
+            }
+            if in_front[a] != in_front[b] {
+                let t = (-near - corners[a].z) / (corners[b].z - corners[a].z);
+                polygon[corners_kept] =
+                    (corners[a].lerp(corners[b], t), Vec3::AXES[a].lerp(Vec3::AXES[b], t));
+                corners_kept += 1;
+            }
         }
-        if in_front[a] != in_front[b] {
-            let t = (-near - corners[a].z) / (corners[b].z - corners[a].z);
-            polygon[corners_kept] = (corners[a].lerp(corners[b], t), Vec3::AXES[a].lerp(Vec3::AXES[b], t));
-            corners_kept += 1;
-        }
-    }
-    for k in 1..corners_kept - 1 {
-        let v = [polygon[0], polygon[k], polygon[k + 1]];
-        let projected = v.map(|(c, _)| {
-            let xy = camera.pixel_of(c);
-            [xy.x, xy.y, 1.0 / -c.z, -c.z]
-        });
-        if let Some(t) = raster::screen_triangle(projected, id, (viewport.width, viewport.height)) {
-            chunk.triangles.push(ScreenTriangle { clipped: chunk.clipped_corners.len() as u32, ..t });
-            chunk.clipped_corners.push(v.map(|(_, b)| b.to_array()));
+        for k in 1..corners_kept - 1 {
+            let v = [polygon[0], polygon[k], polygon[k + 1]];
+            let projected = v.map(|(c, _)| {
+                let xy = camera.pixel_of(c);
+                [xy.x, xy.y, 1.0 / -c.z, -c.z]
+            });
+            if let Some(t) = raster::screen_triangle(projected, id, (viewport.width, viewport.height)) {
+                triangles.push(ScreenTriangle { clipped: clipped_corners.len() as u32, ..t });
+                clipped_corners.push(v.map(|(_, b)| b.to_array()));
+            }
         }
     }
 }
@@ -335,69 +380,19 @@ struct BandImages<'a> {
 
 /// Writes a band z-buffer's first `pixels` pixels into the requested images: visible ones shaded once,
 /// the rest background.
-fn resolve(
-    zbuffer: &BandBuffer,
-    out: BandImages,
-    pixels: usize,
-    mesh: &RenderMesh,
-    camera: &Camera,
-    options: &RenderOptions,
-) {
+fn resolve(zbuffer: &BandBuffer, out: BandImages, pixels: usize, mesh: &ShadeMesh, lighting: &Lighting) {
     let triangle = &zbuffer.triangle[..pixels];
-    let inv_depth = &zbuffer.inv_depth[..pixels];
-    let [w0, w1, w2] = &zbuffer.weights;
-    // Perspective-correct barycentrics of a visible pixel.
-    let barycentric = |k: usize| Vec3::new(w0[k], w1[k], w2[k]) * (1.0 / inv_depth[k]);
-    if !(out.color.is_empty() && out.normal.is_empty()) {
-        let lighting = Lighting {
-            eye: camera.eye.to_array(),
-            light_direction: options.light_direction.map(|d| d.to_array()),
-            ambient: options.ambient,
-            shaded: options.shaded,
-            base_color: options.base_color.to_array(),
-            background: options.background.to_array(),
-            vertex_normals: mesh.normals.is_some(),
-            vertex_colors: mesh.colors.is_some(),
-        };
-        shade::shade(
-            zbuffer,
-            pixels,
-            &lighting,
-            |t| corners_of(mesh, t),
-            |k, color, normal| {
-                if let Some(c) = out.color.get_mut(k) {
-                    *c = Vec3::from_array(color);
-                }
-                if let Some(n) = out.normal.get_mut(k) {
-                    *n = Vec3::from_array(normal);
-                }
-            },
-        );
-    }
-    // Background pixels hold inverse depth 0: depth +inf.
-    for (d, &inv) in out.depth.iter_mut().zip(inv_depth) {
-        *d = 1.0 / inv;
-    }
+    let images = shade::BandImages {
+        color: bytemuck::cast_slice_mut(out.color),
+        normal: bytemuck::cast_slice_mut(out.normal),
+        depth: out.depth,
+        barycentric: bytemuck::cast_slice_mut(out.barycentric),
+    };
+    shade::resolve(zbuffer, pixels, mesh, lighting, images);
     for (m, &t) in out.mask.iter_mut().zip(triangle) {
         *m = t != NO_TRIANGLE;
     }
     out.triangle.copy_from_slice(&triangle[..out.triangle.len()]);
-    for (k, (b, &t)) in out.barycentric.iter_mut().zip(triangle).enumerate() {
-        // The z-buffer's barycentrics are stale where nothing was drawn.
-        *b = if t == NO_TRIANGLE { Vec3::ZERO } else { barycentric(k) };
-    }
-}
-
-/// The shading attributes of triangle `t`'s corners (zero where the mesh has none).
-fn corners_of(mesh: &RenderMesh, t: u32) -> Corners {
-    let corners = mesh.triangles[t as usize].map(|i| i as usize);
-    let attribute =
-        |values: Option<&[Vec3]>| values.map_or([[0.0; 3]; 3], |v| corners.map(|i| v[i].to_array()));
-    Corners {
-        positions: attribute(Some(mesh.positions)),
-        normals: attribute(mesh.normals),
-        colors: attribute(mesh.colors),
-    }
 }
 
 impl Images {

@@ -120,25 +120,32 @@ fn every_isa_matches_reference_bit_for_bit() {
     }
 }
 
-/// A setup result as bits (edges may be non-finite for slivers), for exact comparison.
+/// A setup event as bits (edges may be non-finite for slivers), for exact comparison.
 #[derive(Debug, PartialEq)]
 enum SetupBits {
-    Crossing,
-    Hidden,
+    /// Source triangle k crossing the near plane, met after this many screen triangles.
+    Crossing(usize, usize),
     /// Edge and inverse-depth bits, triangle, pixel bounds.
     Visible(Vec<u32>, u32, [u16; 4]),
 }
 
-fn setup_bits(setup: &Setup) -> SetupBits {
-    match setup {
-        Setup::Crossing => SetupBits::Crossing,
-        Setup::Hidden => SetupBits::Hidden,
-        Setup::Visible(t) => {
-            let floats = t.edges.iter().flatten().chain(&t.inv_depth).map(|v| v.to_bits()).collect();
-            assert_eq!(t.clipped, NOT_CLIPPED);
-            SetupBits::Visible(floats, t.triangle, [t.x_first, t.x_last, t.y_first, t.y_last])
-        }
+fn visible_bits(t: &ScreenTriangle) -> SetupBits {
+    let floats = t.edges.iter().flatten().chain(&t.inv_depth).map(|v| v.to_bits()).collect();
+    assert_eq!(t.clipped, NOT_CLIPPED);
+    SetupBits::Visible(floats, t.triangle, [t.x_first, t.x_last, t.y_first, t.y_last])
+}
+
+/// Runs `setup` and lists its screen triangles with the crossing calls in between, in order.
+fn setup_events(
+    setup: impl FnOnce(&mut Vec<ScreenTriangle>, &mut dyn FnMut(usize, &mut Vec<ScreenTriangle>)),
+) -> Vec<SetupBits> {
+    let (mut triangles, mut crossings) = (Vec::new(), Vec::new());
+    setup(&mut triangles, &mut |k, triangles| crossings.push((k, triangles.len())));
+    let mut events: Vec<SetupBits> = triangles.iter().map(visible_bits).collect();
+    for &(k, before) in crossings.iter().rev() {
+        events.insert(before, SetupBits::Crossing(k, before));
     }
+    events
 }
 
 #[test]
@@ -171,20 +178,21 @@ fn setup_every_isa_matches_reference_bit_for_bit() {
         })
         .collect();
     triangles.push([4, 4, 9]);
-    let mut want = Vec::new();
     let viewport = Viewport { width, height, near };
     let batch = SetupBatch { vertices: &vertices, triangles: &triangles, first_id: 1000 };
-    setup_triangles_reference(batch, viewport, |k, s| want.push((k, setup_bits(&s))));
-    let count = |f: fn(&SetupBits) -> bool| want.iter().filter(|(_, s)| f(s)).count();
-    assert!(count(|s| matches!(s, SetupBits::Visible(..))) > 300, "too few visible triangles");
-    assert!(count(|s| *s == SetupBits::Crossing) > 20, "too few crossing triangles");
-    assert!(count(|s| *s == SetupBits::Hidden) > 20, "too few hidden triangles");
-    for isa in isa::supported() {
-        for len in [triangles.len(), 17, 5] {
-            let mut got = Vec::new();
-            let batch = SetupBatch { triangles: &triangles[..len], ..batch };
-            setup_triangles_with(isa, batch, viewport, |k, s| got.push((k, setup_bits(&s))));
-            assert_eq!(got, want[..len], "{isa:?}, {len} triangles");
+    for len in [triangles.len(), 17, 5] {
+        let batch = SetupBatch { triangles: &triangles[..len], ..batch };
+        let want = setup_events(|out, crossing| setup_triangles_reference(batch, viewport, out, crossing));
+        if len == triangles.len() {
+            let visible = want.iter().filter(|s| matches!(s, SetupBits::Visible(..))).count();
+            let crossing = want.len() - visible;
+            assert!(visible > 300, "too few visible triangles");
+            assert!(crossing > 20, "too few crossing triangles");
+            assert!(len - visible - crossing > 20, "too few hidden triangles");
+        }
+        for isa in isa::supported() {
+            let got = setup_events(|out, crossing| setup_triangles_with(isa, batch, viewport, out, crossing));
+            assert_eq!(got, want, "{isa:?}, {len} triangles");
         }
     }
 }

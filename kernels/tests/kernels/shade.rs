@@ -1,6 +1,7 @@
-//! Band shading: every ISA against the one-pixel-at-a-time reference, bit for bit, with and without
-//! vertex normals and colours, lit from the eye or a fixed direction, on runs of one triangle, background,
-//! degenerate triangles, zero and non-finite normals and out-of-range or NaN colours.
+//! Band resolve: every ISA against the one-pixel-at-a-time reference, bit for bit, with and without
+//! vertex normals and colours, lit from the eye or a fixed direction, for several sets of wanted images,
+//! on runs of one triangle, background, degenerate triangles, zero and non-finite normals and
+//! out-of-range or NaN colours.
 
 use crate::support::values;
 use rigel_kernels::isa;
@@ -9,31 +10,40 @@ use rigel_kernels::shade::*;
 
 const TRIANGLES: usize = 40;
 
-/// Each triangle's corners; a few degenerate, with zero or NaN normals, or with out-of-range colours.
-fn mesh(seed: u64) -> Vec<Corners> {
-    let v = values(seed, TRIANGLES * 27);
-    v.chunks(27)
-        .enumerate()
-        .map(|(i, r)| {
-            let triple = |first: usize, scale: f32, offset: f32| {
-                [0, 1, 2].map(|c| [0, 1, 2].map(|a| r[first + c * 3 + a] * scale + offset))
-            };
-            let mut c = Corners {
-                positions: triple(0, 2.0, 0.0),
-                normals: triple(9, 1.0, 0.0),
-                colors: triple(18, 0.8, 0.5),
-            };
-            match i % 9 {
-                1 => c.positions[2] = c.positions[0],
-                2 => c.normals = [[0.0; 3]; 3],
-                3 => c.normals[1][0] = f32::NAN,
-                4 => c.colors[0] = [f32::NAN, 2.0, -1.0],
-                5 => c.normals[2] = [f32::INFINITY, 0.0, 0.0],
-                _ => {}
-            }
-            c
-        })
-        .collect()
+/// A mesh of separate triangles whose vertices are stored in a scrambled order; a few triangles
+/// degenerate, with zero or NaN normals, or with out-of-range colours.
+struct Mesh {
+    positions: Vec<[f32; 3]>,
+    normals: Vec<[f32; 3]>,
+    colors: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+}
+
+fn mesh(seed: u64) -> Mesh {
+    let vertices = TRIANGLES * 3;
+    let v = values(seed, vertices * 9);
+    let attribute = |first: usize, scale: f32, offset: f32| -> Vec<[f32; 3]> {
+        (0..vertices).map(|i| [0, 1, 2].map(|a| v[first * vertices + i * 3 + a] * scale + offset)).collect()
+    };
+    let mut m = Mesh {
+        positions: attribute(0, 2.0, 0.0),
+        normals: attribute(1, 1.0, 0.0),
+        colors: attribute(2, 0.8, 0.5),
+        // 7 is coprime to the vertex count: a permutation.
+        triangles: (0..TRIANGLES).map(|t| [0, 1, 2].map(|c| ((3 * t + c) * 7 % vertices) as u32)).collect(),
+    };
+    for (t, corners) in m.triangles.iter().enumerate() {
+        let [a, b, c] = corners.map(|i| i as usize);
+        match t % 9 {
+            1 => m.positions[c] = m.positions[a],
+            2 => [a, b, c].iter().for_each(|&i| m.normals[i] = [0.0; 3]),
+            3 => m.normals[b][0] = f32::NAN,
+            4 => m.colors[a] = [f32::NAN, 2.0, -1.0],
+            5 => m.normals[c] = [f32::INFINITY, 0.0, 0.0],
+            _ => {}
+        }
+    }
+    m
 }
 
 /// A band of `width` x `rows` pixels: runs of triangles, background, and stale weights under it.
@@ -58,49 +68,81 @@ fn band(seed: u64, width: usize, rows: usize) -> BandBuffer {
     buffer
 }
 
-type Pixel = (usize, [u32; 3], [u32; 3]);
+/// The four images of a band, as bits.
+#[derive(Debug, PartialEq)]
+struct Resolved {
+    color: Vec<[u32; 3]>,
+    normal: Vec<[u32; 3]>,
+    depth: Vec<u32>,
+    barycentric: Vec<[u32; 3]>,
+}
 
-fn bits(k: usize, color: [f32; 3], normal: [f32; 3]) -> Pixel {
-    (k, color.map(f32::to_bits), normal.map(f32::to_bits))
+/// Resolves `pixels` pixels with `run` into the images `wanted` (color, normal, depth, barycentric)
+/// asks for, starting from NaN-filled images so that unwritten pixels show.
+fn resolved(pixels: usize, wanted: [bool; 4], run: impl FnOnce(BandImages)) -> Resolved {
+    let size = |i: usize| if wanted[i] { pixels } else { 0 };
+    let (mut color, mut normal) = (vec![[f32::NAN; 3]; size(0)], vec![[f32::NAN; 3]; size(1)]);
+    let (mut depth, mut barycentric) = (vec![f32::NAN; size(2)], vec![[f32::NAN; 3]; size(3)]);
+    run(BandImages {
+        color: &mut color,
+        normal: &mut normal,
+        depth: &mut depth,
+        barycentric: &mut barycentric,
+    });
+    let points = |v: Vec<[f32; 3]>| v.into_iter().map(|p| p.map(f32::to_bits)).collect();
+    Resolved {
+        color: points(color),
+        normal: points(normal),
+        depth: depth.into_iter().map(f32::to_bits).collect(),
+        barycentric: points(barycentric),
+    }
+}
+
+fn lighting(variant: u32) -> Lighting {
+    Lighting {
+        eye: [0.5, 3.0, 4.0],
+        light_direction: (variant & 1 != 0).then_some([0.3, -1.0, 0.2]),
+        ambient: 0.3,
+        shaded: variant & 2 == 0,
+        base_color: [0.8, 0.6, 1.5],
+        background: [0.1, 0.2, 0.3],
+    }
 }
 
 #[test]
 fn every_isa_matches_reference_bit_for_bit() {
-    let corners = mesh(3);
+    let m = mesh(3);
     for (width, rows, pixels) in [(64, 16, 64 * 16), (37, 5, 37 * 5), (37, 5, 37 * 3 + 7)] {
         let buffer = band(width as u64, width, rows);
-        for mask in 0..16u32 {
-            let lighting = Lighting {
-                eye: [0.5, 3.0, 4.0],
-                light_direction: (mask & 4 != 0).then_some([0.3, -1.0, 0.2]),
-                ambient: 0.3,
-                shaded: mask & 8 == 0,
-                base_color: [0.8, 0.6, 1.5],
-                background: [0.1, 0.2, 0.3],
-                vertex_normals: mask & 1 != 0,
-                vertex_colors: mask & 2 != 0,
-            };
-            let mut want = Vec::new();
-            shade_reference(
-                &buffer,
-                pixels,
-                &lighting,
-                |t| corners[t as usize],
-                |k, c, n| want.push(bits(k, c, n)),
+        for attributes in 0..4u32 {
+            let shade_mesh = ShadeMesh::new(
+                &m.positions,
+                &m.triangles,
+                (attributes & 1 != 0).then_some(&m.normals[..]),
+                (attributes & 2 != 0).then_some(&m.colors[..]),
             );
-            assert_eq!(want.len(), pixels);
-            assert!(want.iter().all(|(_, c, _)| c.iter().all(|&c| f32::from_bits(c) <= 1.5)));
-            for isa in isa::supported() {
-                let mut got = Vec::new();
-                shade_with(
-                    isa,
-                    &buffer,
-                    pixels,
-                    &lighting,
-                    |t| corners[t as usize],
-                    |k, c, n| got.push(bits(k, c, n)),
-                );
-                assert_eq!(got, want, "{isa:?}, {width}x{rows} band, {pixels} pixels, lighting {mask}");
+            for variant in 0..4 {
+                let lighting = lighting(variant);
+                for wanted in [[true; 4], [false, false, true, true], [true, false, false, false], [false; 4]]
+                {
+                    let want = resolved(pixels, wanted, |images| {
+                        resolve_reference(&buffer, pixels, &shade_mesh, &lighting, images)
+                    });
+                    let written = |image: &[u32]| image.iter().all(|&b| !f32::from_bits(b).is_nan());
+                    assert!(want.color.iter().all(|c| c.iter().all(|&c| f32::from_bits(c) <= 1.0)));
+                    assert!(want.color.iter().all(|c| written(c)) && written(&want.depth));
+                    assert!(want.barycentric.iter().all(|b| written(b)));
+                    for isa in isa::supported() {
+                        let got = resolved(pixels, wanted, |images| {
+                            resolve_with(isa, &buffer, pixels, &shade_mesh, &lighting, images)
+                        });
+                        assert_eq!(
+                            got, want,
+                            "{isa:?}, {width}x{rows} band, {pixels} pixels, attributes {attributes}, \
+                             lighting {variant}, images {wanted:?}"
+                        );
+                    }
+                }
             }
         }
     }
@@ -108,26 +150,25 @@ fn every_isa_matches_reference_bit_for_bit() {
 
 #[test]
 fn colours_are_clamped_and_never_nan() {
-    let corners = mesh(5);
+    let m = mesh(5);
     let buffer = band(9, 40, 4);
-    let lighting = Lighting {
-        eye: [0.0, 0.0, 5.0],
-        light_direction: None,
-        ambient: 0.3,
-        shaded: true,
-        base_color: [0.8; 3],
-        background: [0.0; 3],
-        vertex_normals: true,
-        vertex_colors: true,
-    };
-    shade(
-        &buffer,
-        160,
-        &lighting,
-        |t| corners[t as usize],
-        |_, color, normal| {
-            assert!(color.iter().all(|c| (0.0..=1.0).contains(c)), "colour {color:?}");
-            assert!(normal.iter().all(|n| n.is_finite()), "normal {normal:?}");
-        },
-    );
+    let shade_mesh = ShadeMesh::new(&m.positions, &m.triangles, Some(&m.normals), Some(&m.colors));
+    let lighting = Lighting { eye: [0.0, 0.0, 5.0], light_direction: None, ..lighting(0) };
+    let images = resolved(160, [true; 4], |images| resolve(&buffer, 160, &shade_mesh, &lighting, images));
+    for (color, normal) in images.color.iter().zip(&images.normal) {
+        assert!(color.iter().all(|&c| (0.0..=1.0).contains(&f32::from_bits(c))), "colour {color:?}");
+        assert!(normal.iter().all(|&n| f32::from_bits(n).is_finite()), "normal {normal:?}");
+    }
+}
+
+#[test]
+#[should_panic(expected = "not in the mesh")]
+fn a_pixel_of_a_foreign_triangle_is_refused() {
+    let m = mesh(7);
+    let mut buffer = band(4, 16, 2);
+    buffer.triangle[5] = TRIANGLES as u32;
+    let shade_mesh = ShadeMesh::new(&m.positions, &m.triangles, None, None);
+    resolved(32, [false, false, true, false], |images| {
+        resolve(&buffer, 32, &shade_mesh, &lighting(0), images)
+    });
 }
