@@ -292,7 +292,7 @@ pub fn setup_triangles_with(
     assert!(width >= 1 && height >= 1, "image is {width}x{height}");
     assert!(near.is_finite(), "near plane at {near}");
     // Indexing below is checked; this keeps the unchecked gathers of the fast path in bounds.
-    assert!(sources.iter().flatten().all(|&v| (v as usize) < vertices.len()), "vertex index out of range");
+    assert!(indices_below(sources, vertices.len()), "vertex index out of range");
     // The vector gathers' offsets (vertex index times 4) are 32-bit.
     assert!(vertices.len() <= i32::MAX as usize / 4, "{} vertices are too many", vertices.len());
     let setup = SetupTriangles { vertices, sources, first_id, width, height, near, out: triangles, crossing };
@@ -316,6 +316,25 @@ pub fn setup_triangles_reference(
         } else if in_front.contains(&true) {
             crossing(k, triangles);
         }
+    }
+}
+
+/// Whether every vertex index of `triangles` is below `vertices` (meshes are checked once per view,
+/// so this must be cheap: a branch-free maximum, compiled for the CPU's vector ISA).
+pub fn indices_below(triangles: &[[u32; 3]], vertices: usize) -> bool {
+    triangles.is_empty()
+        || (dispatch(isa::active(), LargestIndex(triangles.as_flattened())) as usize) < vertices
+}
+
+struct LargestIndex<'a>(&'a [u32]);
+
+impl SimdOp for LargestIndex<'_> {
+    type Output = u32;
+
+    // Plain code: inside the ISA's target-feature wrapper it vectorises to that ISA's integer maximum.
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) -> u32 {
+        self.0.iter().fold(0, |largest, &v| largest.max(v))
     }
 }
 

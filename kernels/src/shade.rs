@@ -16,7 +16,7 @@
 //! root), so every path gives the same bits, and stores the point images interleaved.
 
 use crate::isa::{self, Isa};
-use crate::raster::{BandBuffer, NO_TRIANGLE, SLACK};
+use crate::raster::{self, BandBuffer, NO_TRIANGLE, SLACK};
 use crate::simd::{dispatch, Simd, SimdOp};
 
 /// The mesh a band was drawn from, as shading reads it; indices checked once, on construction.
@@ -46,8 +46,7 @@ impl<'a> ShadeMesh<'a> {
             let len = attribute.map_or(positions.len(), <[_]>::len);
             assert_eq!(len, positions.len(), "{name} do not match the positions");
         }
-        let vertices = positions.len();
-        assert!(triangles.iter().flatten().all(|&v| (v as usize) < vertices), "vertex index out of range");
+        assert!(raster::indices_below(triangles, positions.len()), "vertex index out of range");
         ShadeMesh { positions, triangles, normals, colors }
     }
 

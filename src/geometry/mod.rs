@@ -50,8 +50,15 @@ pub enum GeometryError {
 
 /// Checks that every position is finite and every index is in range; errors name the first offender.
 pub fn validate_mesh(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<(), GeometryError> {
-    if let Some(v) = positions.iter().position(|p| !p.is_finite()) {
+    // Branch-free scans first (they vectorise; views of large meshes call this per render), then the
+    // search for the culprit only when there is one.
+    let all_finite = positions.iter().fold(true, |finite, p| finite & p.is_finite());
+    if !all_finite {
+        let v = positions.iter().position(|p| !p.is_finite()).unwrap_or_default();
         return Err(GeometryError::NonFinitePosition(v));
+    }
+    if rigel_kernels::raster::indices_below(triangles, positions.len()) {
+        return Ok(());
     }
     for (t, tri) in triangles.iter().enumerate() {
         if let Some(&index) = tri.iter().find(|&&i| i as usize >= positions.len()) {

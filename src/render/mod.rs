@@ -37,7 +37,7 @@ use std::sync::Mutex;
 /// Rows per band of the parallel rasteriser (fixed, so the split never depends on the thread count;
 /// small enough that a band's z-buffer stays in cache, tall enough that few small triangles straddle two).
 const BAND_ROWS: usize = 16;
-/// Triangles per setup work item.
+/// Triangles (and vertices) per setup (and projection) work item.
 const SETUP_CHUNK: usize = 4096;
 
 /// Errors from rendering user data.
@@ -151,22 +151,30 @@ struct SetupChunk {
 impl SetupChunk {
     /// Bins the triangles into `bands` bands (a counting sort, stable in triangle order).
     fn bin(&mut self, bands: usize) {
-        let bands_of = |t: &ScreenTriangle| t.y_first as usize / BAND_ROWS..=t.y_last as usize / BAND_ROWS;
+        let bands_of =
+            |t: &ScreenTriangle| (t.y_first as usize / BAND_ROWS, t.y_last as usize / BAND_ROWS + 1);
+        // A triangle covers one run of bands: count them with a difference array (+1 at its first
+        // band, -1 past its last, wrapping), whose running sum is the per-band count.
         let starts = &mut self.bin_starts;
         starts.clear();
         starts.resize(bands + 1, 0);
         for t in &self.triangles {
-            for band in bands_of(t) {
-                starts[band + 1] += 1;
-            }
+            let (first, end) = bands_of(t);
+            starts[first] = starts[first].wrapping_add(1);
+            starts[end] = starts[end].wrapping_sub(1);
         }
-        for band in 0..bands {
-            starts[band + 1] += starts[band];
+        // Running sums twice: counts, then (shifted by one band) where each band's run starts.
+        let (mut count, mut start) = (0usize, 0usize);
+        for slot in starts.iter_mut() {
+            count = count.wrapping_add(*slot);
+            *slot = start;
+            start += count;
         }
         self.binned.resize(starts[bands], 0);
         // Fill each band from its start on, then shift the starts back.
         for (index, t) in self.triangles.iter().enumerate() {
-            for band in bands_of(t) {
+            let (first, end) = bands_of(t);
+            for band in first..end {
                 self.binned[starts[band]] = index as u32;
                 starts[band] += 1;
             }
@@ -234,15 +242,20 @@ impl Renderer {
         }
         let (width, height) = (camera.width as usize, camera.height as usize);
         let bands = height.div_ceil(BAND_ROWS);
-        mesh.positions
-            .par_iter()
-            .map(|&p| {
-                let c = camera.world_to_camera.transform_point3(p);
-                let depth = -c.z;
-                let xy = camera.pixel_of(c);
-                (c, [xy.x, xy.y, 1.0 / depth, depth])
-            })
-            .unzip_into_vecs(&mut self.camera_space, &mut self.projected);
+        self.camera_space.resize(vertices, Vec3::ZERO);
+        self.projected.resize(vertices, [0.0; 4]);
+        let projections =
+            self.camera_space.par_chunks_mut(SETUP_CHUNK).zip(self.projected.par_chunks_mut(SETUP_CHUNK));
+        projections.zip(mesh.positions.par_chunks(SETUP_CHUNK)).for_each(
+            |((camera_space, projected), positions)| {
+                for ((c, v), &p) in camera_space.iter_mut().zip(projected).zip(positions) {
+                    *c = camera.world_to_camera.transform_point3(p);
+                    let depth = -c.z;
+                    let xy = camera.pixel_of(*c);
+                    *v = [xy.x, xy.y, 1.0 / depth, depth];
+                }
+            },
+        );
         self.chunks.resize_with(mesh.triangles.len().div_ceil(SETUP_CHUNK), SetupChunk::default);
         let (camera_space, projected) = (&self.camera_space, &self.projected);
         self.chunks.par_iter_mut().zip(mesh.triangles.par_chunks(SETUP_CHUNK)).enumerate().for_each(
