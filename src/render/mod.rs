@@ -171,12 +171,14 @@ impl SetupChunk {
             start += count;
         }
         self.binned.resize(starts[bands], 0);
-        // Fill each band from its start on, then shift the starts back.
+        // Fill each band from its start on, then shift the starts back. (Plain slices: the compiler
+        // then keeps their bounds in registers.)
+        let (binned, starts_of_bands) = (&mut self.binned[..], &mut starts[..]);
         for (index, t) in self.triangles.iter().enumerate() {
             let (first, end) = bands_of(t);
             for band in first..end {
-                self.binned[starts[band]] = index as u32;
-                starts[band] += 1;
+                binned[starts_of_bands[band]] = index as u32;
+                starts_of_bands[band] += 1;
             }
         }
         starts.copy_within(..bands, 1);
