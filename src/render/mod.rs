@@ -15,7 +15,8 @@
 //! order, then resolved: depth and perspective-correct barycentrics recovered with one division per
 //! pixel, visible pixels shaded once (deferred), the rest set to background, and only the requested
 //! images written, while the band is in cache. Setup and scan conversion are the SIMD kernels of
-//! `rigel_kernels::raster`, shading that of `rigel_kernels::shade`. Both faces are drawn. Ties keep the
+//! `rigel_kernels::raster`; the resolve (depth, barycentrics, colour and normal, corners gathered
+//! straight from the mesh) is that of `rigel_kernels::shade`. Both faces are drawn. Ties keep the
 //! lower triangle index (a band sees its triangles in index order and replaces only on strictly nearer
 //! depth), so images are identical for any thread count. A `Renderer` keeps the images, projected
 //! vertices, screen triangles, bins and one band z-buffer per worker thread across views; only the list
@@ -287,14 +288,16 @@ impl Renderer {
         let mut triangle = images.triangle.chunks_mut(band_pixels);
         let mut barycentric = images.barycentric.chunks_mut(band_pixels);
         // Unrequested images have no chunks: their bands get empty slices.
-        let outputs: Vec<BandImages> = (0..bands)
-            .map(|_| BandImages {
-                color: color.next().unwrap_or_default(),
-                normal: normal.next().unwrap_or_default(),
-                depth: depth.next().unwrap_or_default(),
+        let outputs: Vec<BandOutputs> = (0..bands)
+            .map(|_| BandOutputs {
+                resolved: shade::BandImages {
+                    color: bytemuck::cast_slice_mut(color.next().unwrap_or_default()),
+                    normal: bytemuck::cast_slice_mut(normal.next().unwrap_or_default()),
+                    depth: depth.next().unwrap_or_default(),
+                    barycentric: bytemuck::cast_slice_mut(barycentric.next().unwrap_or_default()),
+                },
                 mask: mask.next().unwrap_or_default(),
                 triangle: triangle.next().unwrap_or_default(),
-                barycentric: barycentric.next().unwrap_or_default(),
             })
             .collect();
         let shade_mesh = ShadeMesh::new(
@@ -383,27 +386,19 @@ impl Clip<'_> {
     }
 }
 
-/// One band's slices of the output images (empty for the images not requested).
-struct BandImages<'a> {
-    color: &'a mut [Vec3],
-    normal: &'a mut [Vec3],
-    depth: &'a mut [f32],
+/// One band's slices of the output images (empty for the images not requested): those the shade
+/// kernel resolves, and the two copied from the band z-buffer's triangle plane.
+struct BandOutputs<'a> {
+    resolved: shade::BandImages<'a>,
     mask: &'a mut [bool],
     triangle: &'a mut [u32],
-    barycentric: &'a mut [Vec3],
 }
 
 /// Writes a band z-buffer's first `pixels` pixels into the requested images: visible ones shaded once,
 /// the rest background.
-fn resolve(zbuffer: &BandBuffer, out: BandImages, pixels: usize, mesh: &ShadeMesh, lighting: &Lighting) {
+fn resolve(zbuffer: &BandBuffer, out: BandOutputs, pixels: usize, mesh: &ShadeMesh, lighting: &Lighting) {
+    shade::resolve(zbuffer, pixels, mesh, lighting, out.resolved);
     let triangle = &zbuffer.triangle[..pixels];
-    let images = shade::BandImages {
-        color: bytemuck::cast_slice_mut(out.color),
-        normal: bytemuck::cast_slice_mut(out.normal),
-        depth: out.depth,
-        barycentric: bytemuck::cast_slice_mut(out.barycentric),
-    };
-    shade::resolve(zbuffer, pixels, mesh, lighting, images);
     for (m, &t) in out.mask.iter_mut().zip(triangle) {
         *m = t != NO_TRIANGLE;
     }
