@@ -235,11 +235,13 @@ impl SimdOp for Resolve<'_> {
         let mut k = 0;
         while k < self.pixels {
             let count = S::LANES.min(self.pixels - k);
-            // Branch-free over the lanes, so it compiles to vector compares.
+            // Branch-free over a whole vector of lanes (the plane has slack past the band), so it
+            // compiles to vector compares; lanes past `count` are ignored.
             let (mut any_visible, mut in_mesh) = (false, true);
-            for &t in &buffer.triangle[k..k + count] {
-                any_visible |= t != NO_TRIANGLE;
-                in_mesh &= t == NO_TRIANGLE || t < triangle_count;
+            for (lane, &t) in buffer.triangle[k..k + S::LANES].iter().enumerate() {
+                let visible = (lane < count) & (t != NO_TRIANGLE);
+                any_visible |= visible;
+                in_mesh &= !visible | (t < triangle_count);
             }
             assert!(in_mesh, "pixel of a triangle not in the mesh");
             // The planes hold a vector of slack past the band, so full loads stay in bounds.
