@@ -9,7 +9,7 @@
 # OPENBLAS_L2_SIZE unset (for its process only) so it picks its own kernel, which is printed.
 # torch comes from RIGEL_TORCH_PYTHON (an interpreter that imports torch, e.g. /work/pyenv-torch/bin/python)
 # when set, else from the numpy venv or python3 if either imports it; without torch the SDPA column is skipped.
-# Attention is timed in ROUNDS interleaved rounds too (Rigel, then torch), medians reported with the ratio.
+# Attention is timed in ROUNDS interleaved rounds too; every ratio is the median of per-round paired ratios.
 # Usage: [RIGEL_TORCH_PYTHON=...] [RIGEL_BIN=...] benches/vs_reference.sh [ROUNDS]   (default 3)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -71,30 +71,38 @@ rigel_field() { # kernel size threads field
     $RIGEL --threads "$3" bench "$1" --size "$2" --json | "$VENV/bin/python" -c "import json,sys; print(json.loads(sys.stdin.readline())['$4'])"
 }
 median() { tr ' ' '\n' | grep -v '^$' | sort -g | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
+spread() { tr ' ' '\n' | grep -v '^$' | sort -g | awk 'NR == 1 {lo = $1} {hi = $1} END {printf "%.2f-%.2f", lo, hi}'; }
 
-declare -A R O RC OC G P
+# The host's speed drifts within seconds, so each round times the two sides back to back, in alternating
+# order (odd rounds Rigel first, even rounds the competitor first), and the ratios reported are medians of
+# these per-round pairs: a pair shares the host's state, while medians of the separate columns need not.
+declare -A R O RC OC G P RATIO RATIO_CPU RATIO_G
 for round in $(seq 1 "$ROUNDS"); do
     for t in 1 2; do
         for n in 512 1024 2048; do
-            line=$($RIGEL --threads "$t" bench gemm --size "$n" --json)
-            R[$t,$n]+=" $(echo "$line" | "$VENV/bin/python" -c "import json,sys; print(json.load(sys.stdin)['gflops'])")"
-            RC[$t,$n]+=" $(echo "$line" | "$VENV/bin/python" -c "import json,sys; print(json.load(sys.stdin)['gflops_per_cpu_s'])")"
-            read -r wall cpu <<< "$($PY -c "$NUMPY_GEMM" "$n" "$t")"
-            O[$t,$n]+=" $wall"
-            OC[$t,$n]+=" $cpu"
+            rigel_gemm() { line=$($RIGEL --threads "$t" bench gemm --size "$n" --json); }
+            numpy_gemm() { read -r wall cpu <<< "$($PY -c "$NUMPY_GEMM" "$n" "$t")"; }
+            if (( round % 2 )); then rigel_gemm; numpy_gemm; else numpy_gemm; rigel_gemm; fi
+            r=$(echo "$line" | "$VENV/bin/python" -c "import json,sys; print(json.load(sys.stdin)['gflops'])")
+            rc=$(echo "$line" | "$VENV/bin/python" -c "import json,sys; print(json.load(sys.stdin)['gflops_per_cpu_s'])")
+            R[$t,$n]+=" $r"; RC[$t,$n]+=" $rc"; O[$t,$n]+=" $wall"; OC[$t,$n]+=" $cpu"
+            RATIO[$t,$n]+=" $(echo "$r / $wall" | bc -l)"
+            RATIO_CPU[$t,$n]+=" $(echo "$rc / $cpu" | bc -l)"
         done
-        G[$t]+=" $(rigel_field gathered-gemm 20000x64 "$t" gflops)"
-        P[$t]+=" $(rigel_field gemm 20000x64x64 "$t" gflops)"
+        g=$(rigel_field gathered-gemm 20000x64 "$t" gflops)
+        p=$(rigel_field gemm 20000x64x64 "$t" gflops)
+        G[$t]+=" $g"; P[$t]+=" $p"; RATIO_G[$t]+=" $(echo "$g / $p" | bc -l)"
     done
 done
 
 echo
-echo "SGEMM (GFLOP/s, median of $ROUNDS rounds)"
+echo "SGEMM (GFLOP/s, median of $ROUNDS rounds; ratio: median of the per-round ratios, their range after it)"
 printf '%-8s %-6s %10s %10s %8s\n' threads n rigel openblas ratio
 for t in 1 2; do
     for n in 512 1024 2048; do
         r=$(echo "${R[$t,$n]}" | median); o=$(echo "${O[$t,$n]}" | median)
-        printf '%-8s %-6s %10.1f %10.1f %7.2fx\n' "$t" "$n" "$r" "$o" "$(echo "$r / $o" | bc -l)"
+        printf '%-8s %-6s %10.1f %10.1f %7.2fx  (%s)\n' "$t" "$n" "$r" "$o" "$(echo "${RATIO[$t,$n]}" | median)" \
+            "$(echo "${RATIO[$t,$n]}" | spread)"
     done
 done
 
@@ -103,14 +111,16 @@ echo "SGEMM, 1 thread, GFLOP per CPU-second (time the process actually held a co
 printf '%-6s %10s %10s %8s\n' n rigel openblas ratio
 for n in 512 1024 2048; do
     r=$(echo "${RC[1,$n]}" | median); o=$(echo "${OC[1,$n]}" | median)
-    printf '%-6s %10.1f %10.1f %7.2fx\n' "$n" "$r" "$o" "$(echo "$r / $o" | bc -l)"
+    printf '%-6s %10.1f %10.1f %7.2fx  (%s)\n' "$n" "$r" "$o" "$(echo "${RATIO_CPU[1,$n]}" | median)" \
+        "$(echo "${RATIO_CPU[1,$n]}" | spread)"
 done
 
 echo
 echo "gathered GEMM 20000 rows x 64 -> 64 vs plain SGEMM 20000x64x64 (GFLOP/s)"
 for t in 1 2; do
     g=$(echo "${G[$t]}" | median); p=$(echo "${P[$t]}" | median)
-    printf 'threads %s: gathered %.1f, plain %.1f, ratio %.2f\n' "$t" "$g" "$p" "$(echo "$g / $p" | bc -l)"
+    printf 'threads %s: gathered %.1f, plain %.1f, ratio %.2f (%s)\n' "$t" "$g" "$p" "$(echo "${RATIO_G[$t]}" | median)" \
+        "$(echo "${RATIO_G[$t]}" | spread)"
 done
 
 echo
@@ -125,18 +135,22 @@ fi
 if [ -n "$TORCH_PY" ]; then
     echo "torch $("$TORCH_PY" -c 'import torch; print(torch.__version__, "from", torch.__file__)')"
 fi
-declare -A A T
+declare -A A T SPEEDUP
 for round in $(seq 1 "$ROUNDS"); do
     for t in 1 2; do
-        A[$t]+=" $(rigel_field attention 4096 "$t" median_ms)"
-        if [ -n "$TORCH_PY" ]; then T[$t]+=" $("$TORCH_PY" -c "$TORCH_SDPA" "$t")"; fi
+        rigel_sdpa() { a=$(rigel_field attention 4096 "$t" median_ms); }
+        torch_sdpa() { if [ -n "$TORCH_PY" ]; then tm=$("$TORCH_PY" -c "$TORCH_SDPA" "$t"); fi; }
+        if (( round % 2 )); then rigel_sdpa; torch_sdpa; else torch_sdpa; rigel_sdpa; fi
+        A[$t]+=" $a"
+        if [ -n "$TORCH_PY" ]; then T[$t]+=" $tm"; SPEEDUP[$t]+=" $(echo "$tm / $a" | bc -l)"; fi
     done
 done
 for t in 1 2; do
     ms=$(echo "${A[$t]}" | median)
     if [ -n "$TORCH_PY" ]; then
         torch_ms=$(echo "${T[$t]}" | median)
-        printf 'threads %s: rigel %.1f ms, torch sdpa %.1f ms, speed-up %.2fx\n' "$t" "$ms" "$torch_ms" "$(echo "$torch_ms / $ms" | bc -l)"
+        printf 'threads %s: rigel %.1f ms, torch sdpa %.1f ms, speed-up %.2fx (%s)\n' "$t" "$ms" "$torch_ms" \
+            "$(echo "${SPEEDUP[$t]}" | median)" "$(echo "${SPEEDUP[$t]}" | spread)"
     else
         printf 'threads %s: rigel %.1f ms (torch not importable: SDPA comparison skipped)\n' "$t" "$ms"
     fi
