@@ -1,9 +1,10 @@
 //! `rigel bench <kernel>`: times one kernel on representative shapes and prints the median time and
-//! GFLOP/s (`--json`: one object per shape with `name`, `shape`, `threads`, `median_ms`, `gflops`, plus
-//! `cpu_ms` and `gflops_per_cpu_s` from the process CPU time, which a shared machine disturbs less).
+//! GFLOP/s, or its own work rate (render: megapixels per second) (`--json`: one object per shape with
+//! `name`, `shape`, `threads`, `median_ms`, `gflops` (giga work units per second), plus `cpu_ms` and
+//! `gflops_per_cpu_s` from the process CPU time, which a shared machine disturbs less).
 //!
-//! Kernels live in a small registry ([`KERNELS`]): each entry names itself, lists its default shapes
-//! and prepares inputs for a shape string. Adding a benchmark means adding one entry. Threads come from
+//! Kernels live in a small registry ([`KERNELS`]): each entry names itself, lists its default shapes,
+//! names its work rate and prepares inputs for a shape string. Adding a benchmark means adding one entry. Threads come from
 //! the global `--threads` option.
 
 use super::CliResult;
@@ -60,29 +61,58 @@ struct BenchKernel {
     name: &'static str,
     default_sizes: &'static [&'static str],
     prepare: fn(&str) -> Result<Prepared, String>,
+    /// How the text report names its work rate, and that rate per `gflops` unit (1 for arithmetic;
+    /// render's work unit is the output pixel, shown in megapixels).
+    rate: (&'static str, f64),
 }
+
+/// The text report's rate for kernels whose work unit is a floating-point operation.
+const GFLOPS: (&str, f64) = ("GFLOP/s", 1.0);
 
 const KERNELS: &[BenchKernel] = &[
     BenchKernel {
         name: "gemm",
         default_sizes: &["256", "512", "1024", "2048", "20000x64x64", "4096x1024x1024"],
         prepare: prepare_gemm,
+        rate: GFLOPS,
     },
-    BenchKernel { name: "attention", default_sizes: &["1024", "4096"], prepare: prepare_attention_forward },
+    BenchKernel {
+        name: "attention",
+        default_sizes: &["1024", "4096"],
+        prepare: prepare_attention_forward,
+        rate: GFLOPS,
+    },
     BenchKernel {
         name: "attention-backward",
         default_sizes: &["1024", "4096"],
         prepare: prepare_attention_backward,
+        rate: GFLOPS,
     },
-    BenchKernel { name: "gathered-gemm", default_sizes: &["20000x64"], prepare: prepare_gathered },
-    BenchKernel { name: "sparse-conv", default_sizes: &["32", "64"], prepare: prepare_sparse_conv },
-    BenchKernel { name: "conv3d", default_sizes: &["64x32"], prepare: prepare_conv3d },
+    BenchKernel {
+        name: "gathered-gemm",
+        default_sizes: &["20000x64"],
+        prepare: prepare_gathered,
+        rate: GFLOPS,
+    },
+    BenchKernel {
+        name: "sparse-conv",
+        default_sizes: &["32", "64"],
+        prepare: prepare_sparse_conv,
+        rate: GFLOPS,
+    },
+    BenchKernel { name: "conv3d", default_sizes: &["64x32"], prepare: prepare_conv3d, rate: GFLOPS },
     BenchKernel {
         name: "flexicubes",
         default_sizes: &["64", "128", "256", "sparse256"],
         prepare: prepare_flexicubes,
+        rate: GFLOPS,
     },
-    BenchKernel { name: "render", default_sizes: &["512", "sphere512"], prepare: prepare_render },
+    BenchKernel {
+        name: "render",
+        default_sizes: &["512", "sphere512"],
+        prepare: prepare_render,
+        rate: ("Mpixel/s", 1e3),
+    },
 ];
 
 /// Parses `AxBx...` into exactly one of the accepted arities, filling missing dimensions by `expand`.
@@ -609,10 +639,13 @@ pub fn run(args: Args) -> CliResult {
             println!("{report}");
         } else {
             let extra: Vec<String> = extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
-            let per_core = gflops_per_cpu_s.map_or(String::new(), |g| format!(" ({g:.1} per CPU-second)"));
+            let (unit, scale) = kernel.rate;
+            let per_core =
+                gflops_per_cpu_s.map_or(String::new(), |g| format!(" ({:.1} per CPU-second)", g * scale));
             println!(
-                "  {:<24} {median_ms:>10.3} ms {gflops:>9.1} GFLOP/s{per_core}  {}",
+                "  {:<24} {median_ms:>10.3} ms {:>9.1} {unit}{per_core}  {}",
                 p.shape,
+                gflops * scale,
                 extra.join(" ")
             );
         }
