@@ -4,8 +4,8 @@
 //! `gflops_per_cpu_s` from the process CPU time, which a shared machine disturbs less).
 //!
 //! Kernels live in a small registry ([`KERNELS`]): each entry names itself, lists its default shapes,
-//! names its work rate and prepares inputs for a shape string. Adding a benchmark means adding one entry. Threads come from
-//! the global `--threads` option.
+//! names its work rate and prepares inputs for a shape string. Adding a benchmark means adding one
+//! entry. Threads come from the global `--threads` option.
 
 use super::CliResult;
 use rigel_kernels::attention::{attention_backward, attention_forward, AttentionShape};
