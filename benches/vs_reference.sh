@@ -10,6 +10,9 @@
 # torch comes from RIGEL_TORCH_PYTHON (an interpreter that imports torch, e.g. /work/pyenv-torch/bin/python)
 # when set, else from the numpy venv or python3 if either imports it; without torch the SDPA column is skipped.
 # Attention is timed in ROUNDS interleaved rounds too; every ratio is the median of per-round paired ratios.
+# Each attention round also times `rigel bench fma-peak` (register-only FMA chains on every thread) per thread
+# count: the host's arithmetic ceiling then, which its slow phases (cache pressure from neighbours) leave
+# intact; attention's rates are then reported as fractions of it, with the fraction 1.5x torch would need.
 # Usage: [RIGEL_TORCH_PYTHON=...] [RIGEL_BIN=...] benches/vs_reference.sh [ROUNDS]   (default 3)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -135,14 +138,22 @@ fi
 if [ -n "$TORCH_PY" ]; then
     echo "torch $("$TORCH_PY" -c 'import torch; print(torch.__version__, "from", torch.__file__)')"
 fi
-declare -A A T SPEEDUP
+# Work of one forward: QK^T and PV, 2 L^2 D multiply-adds per head, in GFLOP.
+ATTENTION_GFLOP=$(echo "4 * 8 * 4096^2 * 64 / 10^9" | bc -l)
+declare -A A T SPEEDUP PEAK RIGEL_OF_PEAK TORCH_OF_PEAK NEEDED_OF_PEAK
 for round in $(seq 1 "$ROUNDS"); do
     for t in 1 2; do
         rigel_sdpa() { a=$(rigel_field attention 4096 "$t" median_ms); }
         torch_sdpa() { if [ -n "$TORCH_PY" ]; then tm=$("$TORCH_PY" -c "$TORCH_SDPA" "$t"); fi; }
+        peak=$(rigel_field fma-peak 20 "$t" gflops)
         if (( round % 2 )); then rigel_sdpa; torch_sdpa; else torch_sdpa; rigel_sdpa; fi
-        A[$t]+=" $a"
-        if [ -n "$TORCH_PY" ]; then T[$t]+=" $tm"; SPEEDUP[$t]+=" $(echo "$tm / $a" | bc -l)"; fi
+        A[$t]+=" $a"; PEAK[$t]+=" $peak"
+        RIGEL_OF_PEAK[$t]+=" $(echo "$ATTENTION_GFLOP / ($a / 1000) / $peak" | bc -l)"
+        if [ -n "$TORCH_PY" ]; then
+            T[$t]+=" $tm"; SPEEDUP[$t]+=" $(echo "$tm / $a" | bc -l)"
+            TORCH_OF_PEAK[$t]+=" $(echo "$ATTENTION_GFLOP / ($tm / 1000) / $peak" | bc -l)"
+            NEEDED_OF_PEAK[$t]+=" $(echo "1.5 * $ATTENTION_GFLOP / ($tm / 1000) / $peak" | bc -l)"
+        fi
     done
 done
 for t in 1 2; do
@@ -154,4 +165,21 @@ for t in 1 2; do
     else
         printf 'threads %s: rigel %.1f ms (torch not importable: SDPA comparison skipped)\n' "$t" "$ms"
     fi
+done
+
+echo
+echo "attention against the FMA ceiling (GFLOP/s, medians of $ROUNDS rounds; fractions of the ceiling: medians of"
+echo "the per-round fractions, their range after them; 'needs': the fraction a 1.5x speed-up over torch takes)"
+for t in 1 2; do
+    peak=$(echo "${PEAK[$t]}" | median); ms=$(echo "${A[$t]}" | median)
+    line=$(printf 'threads %s: ceiling %.1f, rigel %.1f = %.2f (%s)' "$t" "$peak" \
+        "$(echo "$ATTENTION_GFLOP * 1000 / $ms" | bc -l)" "$(echo "${RIGEL_OF_PEAK[$t]}" | median)" "$(echo "${RIGEL_OF_PEAK[$t]}" | spread)")
+    if [ -n "$TORCH_PY" ]; then
+        torch_ms=$(echo "${T[$t]}" | median)
+        line+=$(printf ', torch %.1f = %.2f (%s), 1.5x torch needs %.2f (%s)' \
+            "$(echo "$ATTENTION_GFLOP * 1000 / $torch_ms" | bc -l)" "$(echo "${TORCH_OF_PEAK[$t]}" | median)" \
+            "$(echo "${TORCH_OF_PEAK[$t]}" | spread)" "$(echo "${NEEDED_OF_PEAK[$t]}" | median)" \
+            "$(echo "${NEEDED_OF_PEAK[$t]}" | spread)")
+    fi
+    echo "$line"
 done

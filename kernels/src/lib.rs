@@ -11,6 +11,7 @@ pub mod gemm;
 pub mod isa;
 pub mod norm;
 pub mod par;
+pub mod peak;
 pub mod raster;
 pub mod shade;
 mod simd;

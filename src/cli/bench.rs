@@ -17,14 +17,14 @@ use std::time::{Duration, Instant};
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Kernel to run: gemm, attention, attention-backward, gathered-gemm, sparse-conv, conv3d, flexicubes,
-    /// render.
+    /// fma-peak, render.
     kernel: String,
     /// Shapes (repeatable or comma-separated); the kernel's representative shapes when absent.
     /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC;
     /// sparse-conv: C or ASSET_ID:C (a rigged asset voxelised at 64^3, C -> C, k = 3); conv3d: RxC;
-    /// flexicubes: N (dense N^3) or sparseN; render: PX (the largest rigged asset) or spherePX (a
-    /// 50k-triangle sphere), a PX x PX view, optionally :IMAGES, the images to fill joined by '+' (color,
-    /// normal, depth, mask, triangle, barycentric; all when absent).
+    /// flexicubes: N (dense N^3) or sparseN; fma-peak: M (millions of iterations); render: PX (the
+    /// largest rigged asset) or spherePX (a 50k-triangle sphere), a PX x PX view, optionally :IMAGES, the
+    /// images to fill joined by '+' (color, normal, depth, mask, triangle, barycentric; all when absent).
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -107,6 +107,7 @@ const KERNELS: &[BenchKernel] = &[
         prepare: prepare_flexicubes,
         rate: GFLOPS,
     },
+    BenchKernel { name: "fma-peak", default_sizes: &["20"], prepare: prepare_fma_peak, rate: GFLOPS },
     BenchKernel {
         name: "render",
         default_sizes: &["512", "sphere512"],
@@ -330,6 +331,23 @@ fn prepare_flexicubes(size: &str) -> Result<Prepared, String> {
         flops: 40.0 * mesh.l_dev.numel() as f64,
         run: Box::new(move || drop(extract())),
         extra,
+        companions: vec![],
+    })
+}
+
+/// The FMA ceiling ([`rigel_kernels::peak`]): `M` million iterations of the probe on every pool thread
+/// at once, so the rate is the ceiling of the whole thread count.
+fn prepare_fma_peak(size: &str) -> Result<Prepared, String> {
+    use rigel_kernels::peak::fma_peak;
+    let millions = dims(size, |d| (d.len() == 1).then(|| d.to_vec()))?[0];
+    let iterations =
+        millions.checked_mul(1_000_000).ok_or_else(|| format!("fma-peak size {size} is too large"))?;
+    let per_probe = 2.0 * fma_peak(0).len() as f64 * iterations as f64;
+    Ok(Prepared {
+        shape: format!("{millions}M"),
+        flops: per_probe * rayon::current_num_threads() as f64,
+        run: Box::new(move || drop(std::hint::black_box(rayon::broadcast(|_| fma_peak(iterations))))),
+        extra: vec![],
         companions: vec![],
     })
 }

@@ -6,6 +6,7 @@ mod attention;
 mod gathered;
 mod gemm;
 mod norm;
+mod peak;
 mod raster;
 mod shade;
 mod softmax;
