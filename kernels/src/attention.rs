@@ -10,7 +10,7 @@
 //! # Fast path (flash-style)
 //! The forward works transposed, so the softmax runs down columns with whole vectors: tasks are blocks of
 //! `FORWARD_BLOCK = 288` queries of one (segment, head), split into sub-tiles of `width` queries (a few
-//! vectors: 48 on AVX-512, 16 on AVX2, 2 scalar). Every key tile (`FORWARD_BC = 108` keys) is packed once
+//! vectors: 48 on AVX-512, 16 on AVX2, 2 scalar). Every key tile (`FORWARD_BC = 54` keys) is packed once
 //! up front, `K` in panels of `key_panel` keys and `V` in panels of `value_panel` value dims, shared by all
 //! tasks. A task walks the key tiles outermost and, for each sub-tile, runs one fused [`ForwardStep`]:
 //! `S^T = K Q^T` in `key_panel x width` register tiles (`Q^T` packed once per sub-tile, pre-scaled by
@@ -23,13 +23,19 @@
 //! Tile sizes, for D = 64 on a core with 32 KiB L1d and 1 MiB L2: the AVX-512 register tiles are 9 keys x
 //! 3 query vectors (27 accumulators; 12 loads per 27 FMAs) and 8 value dims x 3 query vectors (24; 11 per
 //! 24), lighter on the load ports and the front end than 2-vector tiles (measured 5 % faster); 8 divides
-//! the head dims 32, 64, 128, so those carry no padding. A sub-tile's `S^T`/`P^T` (108 x 48: 20 KiB) and
-//! `Q^T` (12 KiB) fit L1 while the K panels stream from L2 (84-180 keys measured within noise); one key
-//! tile's packed `K` and `V` (27 KiB each) plus the block's 6 sub-tiles' `Q^T` and `O^T` (12 KiB each) stay
-//! in L2, so each key tile comes from memory once per 288 queries (a head's K and V, 2 MiB at L = 4096, do
-//! not fit L2). 108 is a multiple of every key panel (9, 6, 4) and 288 of every width (48, 16, 2). Any
-//! head dim runs through the same kernels (padded to whole panels).
-//! The value product stays transposed: per value panel it reads a 3.4 KiB `V^T` panel and `P^T` from L1.
+//! the head dims 32, 64, 128, so those carry no padding. A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and
+//! `Q^T` (12 KiB) stay in L1 with room for the K and V panels streaming from L2; one key tile's packed `K`
+//! and `V` (13.5 KiB each) plus the block's 6 sub-tiles' `Q^T` and `O^T` (12 KiB each) stay in L2, so each
+//! key tile comes from memory once per 288 queries (a head's K and V, 2 MiB at L = 4096, do not fit L2).
+//! 54 keys (rather than 108, which filled L1 with `S^T` and `Q^T` alone) measured 6 % faster in the host's
+//! slow phase (median of 84 in-process pairs alternating 54 and 108; key tiles 36 and 72, blocks 144 and
+//! 576, width 32 with 12-key panels and a software prefetch of the next K panel measured within 1-3 % or
+//! slower). In that phase, a neighbour's load on the core, every L1 load costs about an FMA slot: an
+//! L1-resident 9 x 3 score tile drops from 107-113 to 67-75 GFLOP/s while a register-only FMA loop keeps
+//! 100-107, so loads per FMA, not cache sizes, bound these loops. 54 is a multiple of the AVX-512 and AVX2
+//! key panels (9, 6; the scalar path pads each tile by 2 keys) and 288 of every width (48, 16, 2). Any head
+//! dim runs through the same kernels (padded to whole panels).
+//! The value product stays transposed: per value panel it reads a 1.7 KiB `V^T` panel and `P^T` from L1.
 //! The other orientation, `O = c O + P V` with `O` row-major in 6 query x 4 vector register tiles (`V`
 //! rows loaded, `P` broadcast from `P^T`, no final transpose), measured slower: its value product took
 //! about 1.4x the time of this one at 108 keys per tile and still 1.1x at 54 (cpu-clock sample shares of
@@ -52,8 +58,8 @@ use rayon::prelude::*;
 
 /// Queries per forward task: its `FORWARD_BLOCK / width` sub-tiles share each key tile from L2.
 const FORWARD_BLOCK: usize = 288;
-/// Keys per streamed forward tile (a multiple of every `key_panel`: 9, 6, 4).
-const FORWARD_BC: usize = 108;
+/// Keys per streamed forward tile (a multiple of the AVX-512 and AVX2 `key_panel`s: 9, 6).
+const FORWARD_BC: usize = 54;
 /// Queries per backward tile (a multiple of every micro-kernel's MR). The backward's tiles hold
 /// `P`, `dS` (`84 x 128`, 42 KiB each) and the packed K/V tiles (32 KiB each) in L2.
 const BR: usize = 84;

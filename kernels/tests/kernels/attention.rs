@@ -250,8 +250,8 @@ fn kv_cache_shapes_and_tile_edges() {
         // Past the query tile (84) and key tile (128) in both directions.
         Problem::new(1, 64, 64, &[170], &[259], false, 7).check(isa);
         Problem::new(1, 128, 128, &[200], &[200], true, 8).check(isa);
-        // Forward: past a query block (288 = 6 sub-tiles of 48 on AVX-512) into a sub-tile tail, key tiles
-        // of 108 +-1, a value dim that is not a whole value panel.
+        // Forward: past a query block (288 = 6 sub-tiles of 48 on AVX-512) into a sub-tile tail, key tile
+        // edges of 54 +-1 (107 = 2 x 54 - 1, 217 = 4 x 54 + 1), a value dim that is not a whole value panel.
         Problem::new(1, 64, 64, &[300], &[337], true, 9).check(isa);
         Problem::new(1, 64, 64, &[288], &[107], false, 10).check(isa);
         Problem::new(1, 32, 20, &[290], &[217], false, 12).check(isa);
