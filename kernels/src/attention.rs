@@ -27,14 +27,15 @@
 //! `Q^T` (12 KiB) stay in L1 with room for the K and V panels streaming from L2; one key tile's packed `K`
 //! and `V` (13.5 KiB each) plus the block's 6 sub-tiles' `Q^T` and `O^T` (12 KiB each) stay in L2, so each
 //! key tile comes from memory once per 288 queries (a head's K and V, 2 MiB at L = 4096, do not fit L2).
-//! 54 keys (rather than 108, which filled L1 with `S^T` and `Q^T` alone) measured 6 % faster in the host's
-//! slow phase (median of 84 in-process pairs alternating 54 and 108; key tiles 36 and 72, blocks 144 and
-//! 576, width 32 with 12-key panels and a software prefetch of the next K panel measured within 1-3 % or
-//! slower). In that phase, a neighbour's load on the core, every L1 load costs about an FMA slot: an
-//! L1-resident 9 x 3 score tile drops from 107-113 to 67-75 GFLOP/s while a register-only FMA loop keeps
-//! 100-107, so loads per FMA, not cache sizes, bound these loops. 54 is a multiple of the AVX-512 and AVX2
-//! key panels (9, 6; the scalar path pads each tile by 2 keys) and 288 of every width (48, 16, 2). Any head
-//! dim runs through the same kernels (padded to whole panels).
+//! 54 keys (rather than 108, which filled L1 with `S^T` and `Q^T` alone) measured 4 % faster in the host's
+//! slow phase (median time ratio 0.957 over 191 in-process pairs alternating 54 and 108; 0.955 over the 10
+//! pairs wholly in its fast phase); key tiles 36 and 72, blocks 144 and 576, width 32 with 12-key panels
+//! and a software prefetch of the next K panel measured within 1-3 % or slower. In the slow phase (a
+//! neighbour's load on the core) every L1 load costs about an FMA slot: an L1-resident 9 x 3 score tile
+//! drops from 107-113 to 67-75 GFLOP/s while a register-only FMA loop keeps 100-107, so loads per FMA, not
+//! cache sizes, bound these loops there. 54 is a multiple of the AVX-512 and AVX2 key panels (9, 6; the
+//! scalar path pads each tile by 2 keys) and 288 of every width (48, 16, 2). Any head dim runs through the
+//! same kernels (padded to whole panels).
 //! The value product stays transposed: per value panel it reads a 1.7 KiB `V^T` panel and `P^T` from L1.
 //! The other orientation, `O = c O + P V` with `O` row-major in 6 query x 4 vector register tiles (`V`
 //! rows loaded, `P` broadcast from `P^T`, no final transpose), measured slower: its value product took
