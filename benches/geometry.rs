@@ -60,7 +60,7 @@ fn geometry(c: &mut Criterion) {
     });
     let bones = skeleton_bones(asset.skeleton.as_ref().unwrap());
     group.bench_function("rasterize_bones_64", |b| b.iter(|| rasterize_bones(&bones, 64).unwrap()));
-    let mesh = RenderMesh { positions, triangles, normals: None, colors: None };
+    let mesh = RenderMesh { positions, triangles, normals: None, colors: None }.prepare().unwrap();
     let cameras = hammersley_cameras(4, Vec2::new(0.3, 0.6), 512).unwrap();
     // Views rendered into reused buffers, as multiview feature lifting does.
     let mut renderer = Renderer::default();
@@ -73,7 +73,9 @@ fn geometry(c: &mut Criterion) {
     assert!(triangles.len() >= 50_000);
     let mut group = c.benchmark_group("sphere_50k_tris");
     let mesh =
-        RenderMesh { positions: &positions, triangles: &triangles, normals: Some(&positions), colors: None };
+        RenderMesh { positions: &positions, triangles: &triangles, normals: Some(&positions), colors: None }
+            .prepare()
+            .unwrap();
     group.bench_function("render_512", |b| {
         b.iter(|| renderer.render(&mesh, black_box(&cameras[2]), &RenderOptions::default()).unwrap().width)
     });

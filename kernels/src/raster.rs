@@ -79,6 +79,11 @@ impl BandBuffer {
         self.inv_depth[..used].fill(0.0);
         self.triangle[..used].fill(NO_TRIANGLE);
     }
+
+    /// Pixels per row.
+    pub fn width(&self) -> usize {
+        self.width
+    }
 }
 
 /// The triangles a band draws: `triangles[i]` for each `i` of `indices`, in that order, with the
@@ -154,7 +159,7 @@ struct Rasterize<'a> {
 }
 
 /// Pixel-centre offsets of the lanes.
-static LANE_CENTRES: [f32; 16] =
+pub(crate) static LANE_CENTRES: [f32; 16] =
     [0.5, 1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 7.5, 8.5, 9.5, 10.5, 11.5, 12.5, 13.5, 14.5, 15.5];
 
 impl SimdOp for Rasterize<'_> {
@@ -503,7 +508,7 @@ impl<F: FnMut(usize, &mut Vec<ScreenTriangle>)> SimdOp for SetupTriangles<'_, F>
 }
 
 /// 0, 1, 2, ...: each lane's triangle within a block.
-static LANE_INDICES: [u32; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
+pub(crate) static LANE_INDICES: [u32; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
 
 /// The four fields of the vertices whose indices `indices` holds (as bit patterns).
 #[inline(always)]

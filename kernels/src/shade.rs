@@ -1,6 +1,7 @@
 //! Deferred resolve of a rasterised band ([`resolve`]): from a [`BandBuffer`], each pixel's view depth,
 //! perspective-correct barycentrics, colour and world normal, written into whichever of those images
-//! the caller asks for, a vector of pixels at a time, with a plain one-pixel-at-a-time twin.
+//! the caller asks for, a vector of pixels at a time, with a plain one-pixel-at-a-time twin; and the
+//! per-triangle face normals it shades with ([`face_normals`], a vector of triangles at a time).
 //!
 //! A pixel's depth is `1 / inv_depth` (+inf on the background, whose inverse depth is 0); a visible
 //! pixel's barycentrics are its stored weights times that depth, and they blend its triangle's corners
@@ -8,46 +9,55 @@
 //! (`(p1 - p0) x (p2 - p0)` normalised, 0 when degenerate) when there are no vertex normals or the blend
 //! is zero or not finite. The colour is the base colour (blended vertex colours or a constant), when
 //! shaded times `ambient + (1 - ambient) |normal . light|` with `light` the normalised light direction
-//! (towards the eye when none is given), then clamped to [0, 1] with `max`/`min`, which turn a NaN into 0.
-//! Background pixels get the background colour, a zero normal and zero barycentrics.
+//! (towards the eye when none is given, from the pixel's position alone: [`EyeDirections`]), then
+//! clamped to [0, 1] with `max`/`min`, which turn a NaN into 0. Background pixels get the background
+//! colour, a zero normal and zero barycentrics. Face normals are computed once per view rather than per
+//! pixel, and the headlight needs no surface position, so a mesh without vertex attributes is shaded
+//! from its face normals alone.
 //!
-//! The fast path gathers each lane's triangle corners straight from the mesh (vector gathers), repeats
-//! the twin's arithmetic operation for operation (multiplies and adds, no FMA; IEEE division and square
-//! root), so every path gives the same bits, and stores the point images interleaved.
+//! The fast paths gather each lane's triangle (and, with vertex attributes, its corners) straight from
+//! the mesh (vector gathers), repeat the twin's arithmetic operation for operation (multiplies and
+//! adds, no FMA; IEEE division and square root), so every path gives the same bits, and store the
+//! point images interleaved.
 
 use crate::isa::{self, Isa};
-use crate::raster::{self, BandBuffer, NO_TRIANGLE, SLACK};
+use crate::raster::{self, BandBuffer, LANE_CENTRES, LANE_INDICES, NO_TRIANGLE, SLACK};
 use crate::simd::{dispatch, Simd, SimdOp};
 
 /// The mesh a band was drawn from, as shading reads it; indices checked once, on construction.
 #[derive(Clone, Copy, Debug)]
 pub struct ShadeMesh<'a> {
-    positions: &'a [[f32; 3]],
     triangles: &'a [[u32; 3]],
+    /// One per triangle ([`face_normals`]).
+    face_normals: &'a [[f32; 3]],
     normals: Option<&'a [[f32; 3]]>,
     colors: Option<&'a [[f32; 3]]>,
 }
 
 impl<'a> ShadeMesh<'a> {
-    /// Vertex normals and base colours, when given, have one entry per position.
+    /// Vertex normals and base colours, when both are given, have one entry per vertex each.
     ///
     /// # Panics
-    /// When a triangle indexes past `positions`, an attribute's length differs from it, or the mesh is
-    /// too large for the vector gathers' 32-bit offsets.
+    /// When the face normals are not one per triangle, the vertex attributes differ in length, a
+    /// triangle indexes past them, or the mesh is too large for the vector gathers' 32-bit offsets.
     pub fn new(
-        positions: &'a [[f32; 3]],
         triangles: &'a [[u32; 3]],
+        face_normals: &'a [[f32; 3]],
         normals: Option<&'a [[f32; 3]]>,
         colors: Option<&'a [[f32; 3]]>,
     ) -> Self {
         let limit = i32::MAX as usize / 3;
-        assert!(positions.len() <= limit && triangles.len() <= limit, "mesh too large to shade");
-        for (name, attribute) in [("normals", normals), ("colors", colors)] {
-            let len = attribute.map_or(positions.len(), <[_]>::len);
-            assert_eq!(len, positions.len(), "{name} do not match the positions");
+        assert!(triangles.len() <= limit, "mesh too large to shade");
+        assert_eq!(face_normals.len(), triangles.len(), "face normals do not match the triangles");
+        // Corners are gathered only for vertex attributes, so only then are the indices checked.
+        if let Some(vertices) = normals.or(colors).map(<[_]>::len) {
+            assert!(vertices <= limit, "mesh too large to shade");
+            for (name, attribute) in [("normals", normals), ("colors", colors)] {
+                assert_eq!(attribute.map_or(vertices, <[_]>::len), vertices, "{name} do not match");
+            }
+            assert!(raster::indices_below(triangles, vertices), "vertex index out of range");
         }
-        assert!(raster::indices_below(triangles, positions.len()), "vertex index out of range");
-        ShadeMesh { positions, triangles, normals, colors }
+        ShadeMesh { triangles, face_normals, normals, colors }
     }
 
     /// Triangle `t`'s corner values of `attribute`.
@@ -56,10 +66,94 @@ impl<'a> ShadeMesh<'a> {
     }
 }
 
+/// Writes each triangle's unit face normal, `(p1 - p0) x (p2 - p0)` normalised, or 0 where that is
+/// zero or not finite.
+///
+/// # Panics
+/// When `out` is not one per triangle, a triangle indexes past `positions`, or there are too many
+/// positions for the vector gathers' 32-bit offsets.
+pub fn face_normals(positions: &[[f32; 3]], triangles: &[[u32; 3]], out: &mut [[f32; 3]]) {
+    face_normals_with(isa::active(), positions, triangles, out)
+}
+
+/// [`face_normals`] on an explicit instruction set.
+pub fn face_normals_with(isa: Isa, positions: &[[f32; 3]], triangles: &[[u32; 3]], out: &mut [[f32; 3]]) {
+    assert_eq!(out.len(), triangles.len(), "one face normal per triangle");
+    assert!(positions.len() <= i32::MAX as usize / 3, "{} positions are too many", positions.len());
+    assert!(raster::indices_below(triangles, positions.len()), "vertex index out of range");
+    dispatch(isa, FaceNormals { positions, triangles, out })
+}
+
+/// The plain twin of [`face_normals`]: one triangle at a time.
+pub fn face_normals_reference(positions: &[[f32; 3]], triangles: &[[u32; 3]], out: &mut [[f32; 3]]) {
+    assert_eq!(out.len(), triangles.len(), "one face normal per triangle");
+    for (normal, &triangle) in out.iter_mut().zip(triangles) {
+        let [p0, p1, p2] = ShadeMesh::corners(positions, triangle);
+        let (e1, e2) = (sub(p1, p0), sub(p2, p0));
+        let cross =
+            [e1[1] * e2[2] - e2[1] * e1[2], e1[2] * e2[0] - e2[2] * e1[0], e1[0] * e2[1] - e2[0] * e1[1]];
+        *normal = normalize_or(cross, [0.0; 3]);
+    }
+}
+
+struct FaceNormals<'a> {
+    positions: &'a [[f32; 3]],
+    triangles: &'a [[u32; 3]],
+    out: &'a mut [[f32; 3]],
+}
+
+impl SimdOp for FaceNormals<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let zero = S::splat(0.0);
+        let out = self.out.as_mut_ptr().cast::<f32>();
+        for (block, tris) in self.triangles.chunks(S::LANES).enumerate() {
+            // Spare lanes repeat the block's first triangle (index 0) and are not stored.
+            let lane_triangle = S::load_n(LANE_INDICES.as_ptr().cast(), tris.len(), f32::from_bits(0));
+            let tri = tris.as_ptr().cast::<f32>();
+            let vertex = [
+                S::gather(tri, lane_triangle, 3),
+                S::gather(tri.add(1), lane_triangle, 3),
+                S::gather(tri.add(2), lane_triangle, 3),
+            ];
+            let [p0, p1, p2] = gather_corners::<S>(self.positions, vertex);
+            let (e1, e2) = (sub3::<S>(p1, p0), sub3::<S>(p2, p0));
+            let cross = [
+                S::sub(S::mul(e1[1], e2[2]), S::mul(e2[1], e1[2])),
+                S::sub(S::mul(e1[2], e2[0]), S::mul(e2[2], e1[0])),
+                S::sub(S::mul(e1[0], e2[1]), S::mul(e2[0], e1[1])),
+            ];
+            let normal = normalize_lanes_or::<S>(cross, [zero; 3]);
+            S::store3_n(out.add(3 * block * S::LANES), tris.len(), normal);
+        }
+    }
+}
+
+/// Directions from the surface seen through a pixel back to the eye, up to a positive factor: at pixel
+/// centre (x, y) (image coordinates, row 0 at the top), `(at_origin + y per_row) + x per_column`,
+/// component by component. Through a pinhole that direction depends on the pixel alone, affinely, not
+/// on the depth of what it sees.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EyeDirections {
+    pub at_origin: [f32; 3],
+    pub per_column: [f32; 3],
+    pub per_row: [f32; 3],
+}
+
+impl EyeDirections {
+    /// The part shared by a row of pixel centres at height `y`: `at_origin + y per_row`.
+    fn row(&self, y: f32) -> [f32; 3] {
+        [0, 1, 2].map(|a| self.at_origin[a] + y * self.per_row[a])
+    }
+}
+
 /// How pixels are shaded.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Lighting {
-    pub eye: [f32; 3],
+    /// Where the eye is seen from each pixel (the headlight's direction).
+    pub eye_directions: EyeDirections,
     /// Direction towards the light; `None` lights from the eye.
     pub light_direction: Option<[f32; 3]>,
     /// Fraction of the base colour shown on surfaces facing away from the light.
@@ -81,36 +175,40 @@ pub struct BandImages<'a> {
     pub barycentric: &'a mut [[f32; 3]],
 }
 
-/// Resolves the first `pixels` pixels of `buffer`, drawn from `mesh`, into `images`.
+/// Resolves the first `pixels` pixels of `buffer`, a band whose first row is image row `first_row`,
+/// drawn from `mesh`, into `images`.
 ///
 /// # Panics
 /// When a wanted image is shorter than `pixels`, or a pixel's triangle is not one of `mesh`'s.
 pub fn resolve(
     buffer: &BandBuffer,
+    first_row: usize,
     pixels: usize,
     mesh: &ShadeMesh,
     lighting: &Lighting,
     images: BandImages,
 ) {
-    resolve_with(isa::active(), buffer, pixels, mesh, lighting, images)
+    resolve_with(isa::active(), buffer, first_row, pixels, mesh, lighting, images)
 }
 
 /// [`resolve`] on an explicit instruction set.
 pub fn resolve_with(
     isa: Isa,
     buffer: &BandBuffer,
+    first_row: usize,
     pixels: usize,
     mesh: &ShadeMesh,
     lighting: &Lighting,
     images: BandImages,
 ) {
     check(buffer, pixels, &images);
-    dispatch(isa, Resolve { buffer, pixels, mesh, lighting, images })
+    dispatch(isa, Resolve { buffer, first_row, pixels, mesh, lighting, images })
 }
 
 /// The plain twin of [`resolve`]: one pixel at a time.
 pub fn resolve_reference(
     buffer: &BandBuffer,
+    first_row: usize,
     pixels: usize,
     mesh: &ShadeMesh,
     lighting: &Lighting,
@@ -118,6 +216,7 @@ pub fn resolve_reference(
 ) {
     check(buffer, pixels, &images);
     let shading = !(images.color.is_empty() && images.normal.is_empty());
+    let width = buffer.width();
     for k in 0..pixels {
         let t = buffer.triangle[k];
         let r = 1.0 / buffer.inv_depth[k];
@@ -127,10 +226,17 @@ pub fn resolve_reference(
         let (bary, color, normal) = if t == NO_TRIANGLE {
             ([0.0; 3], lighting.background, [0.0; 3])
         } else {
-            let triangle = *mesh.triangles.get(t as usize).expect("pixel of a triangle not in the mesh");
+            assert!((t as usize) < mesh.triangles.len(), "pixel of a triangle not in the mesh");
             let bary = [buffer.weights[0][k] * r, buffer.weights[1][k] * r, buffer.weights[2][k] * r];
-            let (color, normal) =
-                if shading { shade_pixel(mesh, triangle, bary, lighting) } else { ([0.0; 3], [0.0; 3]) };
+            let (color, normal) = if shading {
+                let (x, y) = ((k % width) as f32 + 0.5, (first_row + k / width) as f32 + 0.5);
+                let row = lighting.eye_directions.row(y);
+                let per_column = lighting.eye_directions.per_column;
+                let towards_eye = [0, 1, 2].map(|a| row[a] + x * per_column[a]);
+                shade_pixel(mesh, t as usize, bary, towards_eye, lighting)
+            } else {
+                ([0.0; 3], [0.0; 3])
+            };
             (bary, color, normal)
         };
         for (image, value) in
@@ -143,28 +249,23 @@ pub fn resolve_reference(
     }
 }
 
-/// The twin's colour and normal of a visible pixel.
+/// The twin's colour and normal of a visible pixel of triangle `t`, whose eye is towards `towards_eye`.
 fn shade_pixel(
     mesh: &ShadeMesh,
-    triangle: [u32; 3],
+    t: usize,
     bary: [f32; 3],
+    towards_eye: [f32; 3],
     lighting: &Lighting,
 ) -> ([f32; 3], [f32; 3]) {
-    let blend =
-        |v: [[f32; 3]; 3]| [0, 1, 2].map(|a| (bary[0] * v[0][a] + bary[1] * v[1][a]) + bary[2] * v[2][a]);
-    let positions = ShadeMesh::corners(mesh.positions, triangle);
-    let [p0, p1, p2] = positions;
-    let (e1, e2) = (sub(p1, p0), sub(p2, p0));
-    let cross = [e1[1] * e2[2] - e2[1] * e1[2], e1[2] * e2[0] - e2[2] * e1[0], e1[0] * e2[1] - e2[0] * e1[1]];
-    let face_normal = normalize_or(cross, [0.0; 3]);
-    let normal = match mesh.normals {
-        Some(normals) => normalize_or(blend(ShadeMesh::corners(normals, triangle)), face_normal),
-        None => face_normal,
+    let blend = |attribute: &[[f32; 3]]| {
+        let v = ShadeMesh::corners(attribute, mesh.triangles[t]);
+        [0, 1, 2].map(|a| (bary[0] * v[0][a] + bary[1] * v[1][a]) + bary[2] * v[2][a])
     };
-    let base = mesh.colors.map_or(lighting.base_color, |colors| blend(ShadeMesh::corners(colors, triangle)));
+    let face_normal = mesh.face_normals[t];
+    let normal = mesh.normals.map_or(face_normal, |normals| normalize_or(blend(normals), face_normal));
+    let base = mesh.colors.map_or(lighting.base_color, blend);
     let color = if lighting.shaded {
-        let light =
-            normalize_or(lighting.light_direction.unwrap_or(sub(lighting.eye, blend(positions))), [0.0; 3]);
+        let light = normalize_or(lighting.light_direction.unwrap_or(towards_eye), [0.0; 3]);
         let dot = (normal[0] * light[0] + normal[1] * light[1]) + normal[2] * light[2];
         let factor = lighting.ambient + (1.0 - lighting.ambient) * dot.abs();
         base.map(|b| b * factor)
@@ -207,6 +308,7 @@ fn check(buffer: &BandBuffer, pixels: usize, images: &BandImages) {
 
 struct Resolve<'a> {
     buffer: &'a BandBuffer,
+    first_row: usize,
     pixels: usize,
     mesh: &'a ShadeMesh<'a>,
     lighting: &'a Lighting,
@@ -227,107 +329,119 @@ impl SimdOp for Resolve<'_> {
         let background = splat3::<S>(lighting.background);
         let base_color = splat3::<S>(lighting.base_color);
         let (ambient, diffuse) = (S::splat(lighting.ambient), S::splat(1.0 - lighting.ambient));
-        let eye = splat3::<S>(lighting.eye);
+        let per_column = splat3::<S>(lighting.eye_directions.per_column);
+        let centres = S::load(LANE_CENTRES.as_ptr());
         let triangle_count = mesh.triangles.len() as u32;
         // Triangle ids travel through float lanes as bit patterns (only compared and gathered with).
         let triangle_plane = buffer.triangle.as_ptr().cast::<f32>();
         let [w0, w1, w2] = &buffer.weights;
-        let mut k = 0;
-        while k < self.pixels {
-            let count = S::LANES.min(self.pixels - k);
-            // Branch-free over a whole vector of lanes (the plane has slack past the band), so it
-            // compiles to vector compares; lanes past `count` are ignored.
-            let (mut any_visible, mut in_mesh) = (false, true);
-            for (lane, &t) in buffer.triangle[k..k + S::LANES].iter().enumerate() {
-                let visible = (lane < count) & (t != NO_TRIANGLE);
-                any_visible |= visible;
-                in_mesh &= !visible | (t < triangle_count);
-            }
-            assert!(in_mesh, "pixel of a triangle not in the mesh");
-            // The planes hold a vector of slack past the band, so full loads stay in bounds.
-            let r = S::div(one, S::load(buffer.inv_depth.as_ptr().add(k)));
-            if !images.depth.is_empty() {
-                S::store_n(images.depth.as_mut_ptr().add(k), count, r);
-            }
-            let color_out = images.color.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
-            let normal_out = images.normal.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
-            let bary_out = images.barycentric.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
-            // Most vectors of a view are wholly background.
-            if !any_visible {
-                store3_if::<S>(!images.color.is_empty(), color_out, count, background);
-                store3_if::<S>(!images.normal.is_empty(), normal_out, count, [zero; 3]);
-                store3_if::<S>(!images.barycentric.is_empty(), bary_out, count, [zero; 3]);
-                k += S::LANES;
-                continue;
-            }
-            let ids = S::load_n(triangle_plane.add(k), count, f32::from_bits(NO_TRIANGLE));
-            let background_lanes = S::eq_bits(ids, background_id);
-            let bary = [
-                S::mul(S::load(w0.as_ptr().add(k)), r),
-                S::mul(S::load(w1.as_ptr().add(k)), r),
-                S::mul(S::load(w2.as_ptr().add(k)), r),
-            ];
-            if !images.barycentric.is_empty() {
-                let shown_bary = [
-                    S::select(background_lanes, zero, bary[0]),
-                    S::select(background_lanes, zero, bary[1]),
-                    S::select(background_lanes, zero, bary[2]),
+        let width = buffer.width();
+        // Row by row, so each vector's pixel centres are known; a row's last vector may be partial.
+        let (mut row_start, mut y) = (0, self.first_row);
+        while row_start < self.pixels {
+            let row_pixels = width.min(self.pixels - row_start);
+            let row_eye = splat3::<S>(lighting.eye_directions.row(y as f32 + 0.5));
+            let mut x = 0;
+            while x < row_pixels {
+                let k = row_start + x;
+                let count = S::LANES.min(row_pixels - x);
+                // Branch-free over a whole vector of lanes (the plane has slack past the band), so it
+                // compiles to vector compares; lanes past `count` are ignored.
+                let (mut any_visible, mut in_mesh) = (false, true);
+                for (lane, &t) in buffer.triangle[k..k + S::LANES].iter().enumerate() {
+                    let visible = (lane < count) & (t != NO_TRIANGLE);
+                    any_visible |= visible;
+                    in_mesh &= !visible | (t < triangle_count);
+                }
+                assert!(in_mesh, "pixel of a triangle not in the mesh");
+                // The planes hold a vector of slack past the band, so full loads stay in bounds.
+                let r = S::div(one, S::load(buffer.inv_depth.as_ptr().add(k)));
+                if !images.depth.is_empty() {
+                    S::store_n(images.depth.as_mut_ptr().add(k), count, r);
+                }
+                let color_out = images.color.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
+                let normal_out = images.normal.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
+                let bary_out = images.barycentric.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
+                x += S::LANES;
+                // Most vectors of a view are wholly background.
+                if !any_visible {
+                    store3_if::<S>(!images.color.is_empty(), color_out, count, background);
+                    store3_if::<S>(!images.normal.is_empty(), normal_out, count, [zero; 3]);
+                    store3_if::<S>(!images.barycentric.is_empty(), bary_out, count, [zero; 3]);
+                    continue;
+                }
+                let ids = S::load_n(triangle_plane.add(k), count, f32::from_bits(NO_TRIANGLE));
+                let background_lanes = S::eq_bits(ids, background_id);
+                let bary = [
+                    S::mul(S::load(w0.as_ptr().add(k)), r),
+                    S::mul(S::load(w1.as_ptr().add(k)), r),
+                    S::mul(S::load(w2.as_ptr().add(k)), r),
                 ];
-                S::store3_n(bary_out, count, shown_bary);
-            }
-            if !shading {
-                k += S::LANES;
-                continue;
-            }
-            // Background lanes shade triangle 0 (the mesh has one: a lane is visible) and are replaced.
-            let ids = S::select(background_lanes, zero, ids);
-            let tri = mesh.triangles.as_ptr().cast::<f32>();
-            let vertex =
-                [S::gather(tri, ids, 3), S::gather(tri.add(1), ids, 3), S::gather(tri.add(2), ids, 3)];
-            let positions = gather_corners::<S>(mesh.positions, vertex);
-            let [p0, p1, p2] = positions;
-            let (e1, e2) = (sub3::<S>(p1, p0), sub3::<S>(p2, p0));
-            let cross = [
-                S::sub(S::mul(e1[1], e2[2]), S::mul(e2[1], e1[2])),
-                S::sub(S::mul(e1[2], e2[0]), S::mul(e2[2], e1[0])),
-                S::sub(S::mul(e1[0], e2[1]), S::mul(e2[0], e1[1])),
-            ];
-            let face_normal = normalize_lanes_or::<S>(cross, [zero; 3]);
-            let normal = match mesh.normals {
-                Some(normals) => normalize_lanes_or::<S>(
-                    blend::<S>(gather_corners::<S>(normals, vertex), bary),
-                    face_normal,
-                ),
-                None => face_normal,
-            };
-            let base = match mesh.colors {
-                Some(colors) => blend::<S>(gather_corners::<S>(colors, vertex), bary),
-                None => base_color,
-            };
-            let mut color = base;
-            if lighting.shaded {
-                let towards = match lighting.light_direction {
-                    Some(d) => splat3::<S>(d),
-                    None => sub3::<S>(eye, blend::<S>(positions, bary)),
+                if !images.barycentric.is_empty() {
+                    let shown_bary = [
+                        S::select(background_lanes, zero, bary[0]),
+                        S::select(background_lanes, zero, bary[1]),
+                        S::select(background_lanes, zero, bary[2]),
+                    ];
+                    S::store3_n(bary_out, count, shown_bary);
+                }
+                if !shading {
+                    continue;
+                }
+                // Background lanes shade triangle 0 (the mesh has one: a lane is visible) and are
+                // replaced.
+                let ids = S::select(background_lanes, zero, ids);
+                let face_normal = gather_rows::<S>(mesh.face_normals, ids);
+                // Corners are gathered only for vertex attributes.
+                let vertex = if mesh.normals.is_some() || mesh.colors.is_some() {
+                    let tri = mesh.triangles.as_ptr().cast::<f32>();
+                    [S::gather(tri, ids, 3), S::gather(tri.add(1), ids, 3), S::gather(tri.add(2), ids, 3)]
+                } else {
+                    [zero; 3]
                 };
-                let light = normalize_lanes_or::<S>(towards, [zero; 3]);
-                let dot = S::add(
-                    S::add(S::mul(normal[0], light[0]), S::mul(normal[1], light[1])),
-                    S::mul(normal[2], light[2]),
-                );
-                let factor = S::add(ambient, S::mul(diffuse, S::abs(dot)));
-                color = [S::mul(base[0], factor), S::mul(base[1], factor), S::mul(base[2], factor)];
+                let normal = match mesh.normals {
+                    Some(normals) => normalize_lanes_or::<S>(
+                        blend::<S>(gather_corners::<S>(normals, vertex), bary),
+                        face_normal,
+                    ),
+                    None => face_normal,
+                };
+                let base = match mesh.colors {
+                    Some(colors) => blend::<S>(gather_corners::<S>(colors, vertex), bary),
+                    None => base_color,
+                };
+                let mut color = base;
+                if lighting.shaded {
+                    let towards = match lighting.light_direction {
+                        Some(d) => splat3::<S>(d),
+                        None => {
+                            let px = S::add(S::splat((k - row_start) as f32), centres);
+                            [
+                                S::add(row_eye[0], S::mul(px, per_column[0])),
+                                S::add(row_eye[1], S::mul(px, per_column[1])),
+                                S::add(row_eye[2], S::mul(px, per_column[2])),
+                            ]
+                        }
+                    };
+                    let light = normalize_lanes_or::<S>(towards, [zero; 3]);
+                    let dot = S::add(
+                        S::add(S::mul(normal[0], light[0]), S::mul(normal[1], light[1])),
+                        S::mul(normal[2], light[2]),
+                    );
+                    let factor = S::add(ambient, S::mul(diffuse, S::abs(dot)));
+                    color = [S::mul(base[0], factor), S::mul(base[1], factor), S::mul(base[2], factor)];
+                }
+                let mut shown_color = [zero; 3];
+                let mut shown_normal = [zero; 3];
+                for axis in 0..3 {
+                    let clamped = S::min(S::max(color[axis], zero), one);
+                    shown_color[axis] = S::select(background_lanes, background[axis], clamped);
+                    shown_normal[axis] = S::select(background_lanes, zero, normal[axis]);
+                }
+                store3_if::<S>(!images.color.is_empty(), color_out, count, shown_color);
+                store3_if::<S>(!images.normal.is_empty(), normal_out, count, shown_normal);
             }
-            let mut shown_color = [zero; 3];
-            let mut shown_normal = [zero; 3];
-            for axis in 0..3 {
-                let clamped = S::min(S::max(color[axis], zero), one);
-                shown_color[axis] = S::select(background_lanes, background[axis], clamped);
-                shown_normal[axis] = S::select(background_lanes, zero, normal[axis]);
-            }
-            store3_if::<S>(!images.color.is_empty(), color_out, count, shown_color);
-            store3_if::<S>(!images.normal.is_empty(), normal_out, count, shown_normal);
-            k += S::LANES;
+            (row_start, y) = (row_start + width, y + 1);
         }
     }
 }
@@ -340,17 +454,21 @@ unsafe fn store3_if<S: Simd>(wanted: bool, ptr: *mut f32, count: usize, v: [S::V
     }
 }
 
+/// The `rows` entries that `indices` holds (as bit patterns), in lanes.
+#[inline(always)]
+unsafe fn gather_rows<S: Simd>(rows: &[[f32; 3]], indices: S::V) -> [S::V; 3] {
+    let base = rows.as_ptr().cast::<f32>();
+    [S::gather(base, indices, 3), S::gather(base.add(1), indices, 3), S::gather(base.add(2), indices, 3)]
+}
+
 /// Each corner's `attribute` value in lanes: `vertex[c]` holds the lanes' corner-c vertex indices.
 #[inline(always)]
 unsafe fn gather_corners<S: Simd>(attribute: &[[f32; 3]], vertex: [S::V; 3]) -> [[S::V; 3]; 3] {
-    let base = attribute.as_ptr().cast::<f32>();
-    let mut out = [[S::splat(0.0); 3]; 3];
-    for (corner, &indices) in out.iter_mut().zip(&vertex) {
-        for (axis, value) in corner.iter_mut().enumerate() {
-            *value = S::gather(base.add(axis), indices, 3);
-        }
-    }
-    out
+    [
+        gather_rows::<S>(attribute, vertex[0]),
+        gather_rows::<S>(attribute, vertex[1]),
+        gather_rows::<S>(attribute, vertex[2]),
+    ]
 }
 
 #[inline(always)]

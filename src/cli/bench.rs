@@ -373,21 +373,28 @@ fn prepare_render(size: &str) -> Result<Prepared, String> {
     let triangle_count = triangles.len();
     let camera = hammersley_cameras(4, glam::Vec2::new(0.3, 0.6), px).map_err(|e| e.to_string())?.remove(1);
     let options = RenderOptions { images, ..RenderOptions::default() };
+    // The mesh lives as long as the process, so the timed closures can share it and its prepared form.
+    let mesh =
+        RenderMesh { positions: positions.leak(), triangles: triangles.leak(), normals: None, colors: None };
+    let prepared = mesh.prepare().map_err(|e| e.to_string())?;
     let mut renderer = Renderer::default();
-    let mesh = RenderMesh { positions: &positions, triangles: &triangles, normals: None, colors: None };
-    let covered = renderer.render(&mesh, &camera, &options).map_err(|e| e.to_string())?.coverage();
-    let draw = move |renderer: &mut Renderer| {
-        let mesh = RenderMesh { positions: &positions, triangles: &triangles, normals: None, colors: None };
-        renderer.render(&mesh, &camera, &options).map(|_| ())
-    };
+    let covered = renderer.render(&prepared, &camera, &options).map_err(|e| e.to_string())?.coverage();
     let extra = vec![("triangles", triangle_count.into()), ("covered", covered.into())];
+    // A view's cost is the timed run; the once-per-mesh preparation is timed beside it (`prepare_ms`).
+    let prepare = Companion {
+        name: "prepare",
+        flops: 0.0,
+        run: Box::new(move || drop(mesh.prepare().expect("benchmark meshes are valid"))),
+    };
     Ok(Prepared {
         shape: format!("{label}:{px}x{px}"),
         flops: px as f64 * px as f64,
         // The timed run renders only (counting coverage is not part of a view's cost).
-        run: Box::new(move || draw(&mut renderer).expect("benchmark meshes render")),
+        run: Box::new(move || {
+            renderer.render(&prepared, &camera, &options).expect("benchmark meshes render");
+        }),
         extra,
-        companions: vec![],
+        companions: vec![prepare],
     })
 }
 

@@ -7,7 +7,8 @@
 //! (r cosφ cosθ, r sinθ, -r sinφ cosθ) with +Y up: the same views of the same object.
 
 use super::RenderError;
-use glam::{Mat4, Vec2, Vec3, Vec4};
+use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
+use rigel_kernels::shade::EyeDirections;
 
 /// Largest image side accepted.
 pub const MAX_IMAGE_SIDE: u32 = 16384;
@@ -84,6 +85,23 @@ impl Camera {
         let c = self.world_to_camera.transform_point3(p);
         let depth = -c.z;
         (depth > self.near).then(|| (self.pixel_of(c), depth))
+    }
+
+    /// The directions from what each pixel sees back to the eye (the headlight's): pixel centre
+    /// (x, y) looks along the camera-space ray `((x - w/2) / f, -(y - h/2) / f, -1)`, so its reverse in
+    /// world space is `back + x * (-right / f) + y * (up / f) + (right w/2 - up h/2) / f`.
+    pub(crate) fn eye_directions(&self) -> EyeDirections {
+        // The view matrix's rotation is orthonormal: its transpose's columns are the camera's axes.
+        let axes = Mat3::from_mat4(self.world_to_camera).transpose();
+        let (right, up, back) = (axes.x_axis, axes.y_axis, axes.z_axis);
+        let per_column = -right / self.focal;
+        let per_row = up / self.focal;
+        let at_origin = back - per_column * (0.5 * self.width as f32) - per_row * (0.5 * self.height as f32);
+        EyeDirections {
+            at_origin: at_origin.to_array(),
+            per_column: per_column.to_array(),
+            per_row: per_row.to_array(),
+        }
     }
 
     /// Pixel position of a camera-space point in front of the camera.

@@ -7,7 +7,8 @@
 //! `camera_angle_x` for its square renders). Pixel (x, y) has its centre at (x + 0.5, y + 0.5), row 0
 //! at the top; images are row-major, `width * height` entries.
 //!
-//! Pipeline: vertices to camera space and projected, once per vertex; triangles set up (a vector of
+//! Pipeline: once per mesh, [`RenderMesh::prepare`] checks it and computes its face normals; then per
+//! view, vertices to camera space and projected, once per vertex; triangles set up (a vector of
 //! triangles at a time, clipped against the near plane only when they cross it) and binned into bands
 //! of `BAND_ROWS` rows, in parallel over fixed chunks of triangles, each chunk keeping its own bins; each
 //! band rasterised independently (rayon) into a band-sized structure-of-arrays z-buffer (inverse view
@@ -15,17 +16,17 @@
 //! order, then resolved: depth and perspective-correct barycentrics recovered with one division per
 //! pixel, visible pixels shaded once (deferred), the rest set to background, and only the requested
 //! images written, while the band is in cache. Setup and scan conversion are the SIMD kernels of
-//! `rigel_kernels::raster`; the resolve (depth, barycentrics, colour and normal, corners gathered
-//! straight from the mesh) is that of `rigel_kernels::shade`. Both faces are drawn. Ties keep the
-//! lower triangle index (a band sees its triangles in index order and replaces only on strictly nearer
-//! depth), so images are identical for any thread count. A `Renderer` keeps the images, projected
-//! vertices, screen triangles, bins and one band z-buffer per worker thread across views; only the list
-//! of band slices is allocated per view.
+//! `rigel_kernels::raster`; the resolve (depth, barycentrics, colour and normal from the face normals,
+//! or from vertex attributes gathered straight from the mesh) and the face normals are those of
+//! `rigel_kernels::shade`. Both faces are drawn. Ties keep the lower triangle index (a band sees its
+//! triangles in index order and replaces only on strictly nearer depth), so images are identical for
+//! any thread count. A `Renderer` keeps the images, projected vertices, screen triangles, bins and one
+//! band z-buffer per worker thread across views; only the list of band slices is allocated per view.
 
 pub mod camera;
 pub mod preview;
 
-pub use camera::{hammersley_cameras, Camera};
+pub use camera::{hammersley_cameras, Camera, MAX_IMAGE_SIDE};
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -63,6 +64,37 @@ pub struct RenderMesh<'a> {
     pub normals: Option<&'a [Vec3]>,
     /// Base colours (RGB in [0, 1]); `RenderOptions::base_color` when absent.
     pub colors: Option<&'a [Vec3]>,
+}
+
+impl<'a> RenderMesh<'a> {
+    /// Checks the mesh (finite positions, vertex indices in range, attributes one per vertex) and
+    /// computes its face normals: the per-mesh work of every view, done once however many views follow.
+    pub fn prepare(&self) -> Result<PreparedMesh<'a>, RenderError> {
+        crate::geometry::validate_mesh(self.positions, self.triangles)?;
+        let vertices = self.positions.len();
+        for (attribute, len) in
+            [("normals", self.normals.map(<[_]>::len)), ("colors", self.colors.map(<[_]>::len))]
+        {
+            if let Some(got) = len.filter(|&n| n != vertices) {
+                return Err(RenderError::AttributeSize { attribute, got, vertices });
+            }
+        }
+        let mut face_normals = vec![[0.0; 3]; self.triangles.len()];
+        let positions = bytemuck::cast_slice(self.positions);
+        face_normals
+            .par_chunks_mut(SETUP_CHUNK)
+            .zip(self.triangles.par_chunks(SETUP_CHUNK))
+            .for_each(|(normals, triangles)| shade::face_normals(positions, triangles, normals));
+        Ok(PreparedMesh { mesh: *self, face_normals })
+    }
+}
+
+/// A mesh checked for rendering, with its unit face normals (0 for degenerate triangles): make it once
+/// ([`RenderMesh::prepare`]) and render it from any number of cameras.
+#[derive(Clone, Debug)]
+pub struct PreparedMesh<'a> {
+    mesh: RenderMesh<'a>,
+    face_normals: Vec<[f32; 3]>,
 }
 
 /// Which images a render fills; the others are left empty (length 0).
@@ -222,27 +254,28 @@ impl Clone for WorkerBandBuffers {
 /// Renders one view of `mesh`.
 pub fn render(mesh: &RenderMesh, camera: &Camera, options: &RenderOptions) -> Result<Images, RenderError> {
     let mut renderer = Renderer::default();
-    renderer.render(mesh, camera, options)?;
+    renderer.render(&mesh.prepare()?, camera, options)?;
     Ok(renderer.images)
 }
 
 impl Renderer {
-    /// Renders one view of `mesh`; the images stay valid until the next call.
+    /// Renders one view of `prepared`; the images stay valid until the next call.
     pub fn render(
         &mut self,
-        mesh: &RenderMesh,
+        prepared: &PreparedMesh,
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<&Images, RenderError> {
-        crate::geometry::validate_mesh(mesh.positions, mesh.triangles)?;
-        let vertices = mesh.positions.len();
-        for (attribute, len) in
-            [("normals", mesh.normals.map(<[_]>::len)), ("colors", mesh.colors.map(<[_]>::len))]
-        {
-            if let Some(got) = len.filter(|&n| n != vertices) {
-                return Err(RenderError::AttributeSize { attribute, got, vertices });
-            }
+        // Camera fields are public: sizes from anywhere but `Camera::look_at` are checked here.
+        if !(1..=MAX_IMAGE_SIDE).contains(&camera.width) || !(1..=MAX_IMAGE_SIDE).contains(&camera.height) {
+            return Err(RenderError::BadSize {
+                width: camera.width,
+                height: camera.height,
+                max: MAX_IMAGE_SIDE,
+            });
         }
+        let mesh = &prepared.mesh;
+        let vertices = mesh.positions.len();
         let (width, height) = (camera.width as usize, camera.height as usize);
         let bands = height.div_ceil(BAND_ROWS);
         self.camera_space.resize(vertices, Vec3::ZERO);
@@ -301,13 +334,13 @@ impl Renderer {
             })
             .collect();
         let shade_mesh = ShadeMesh::new(
-            bytemuck::cast_slice(mesh.positions),
             mesh.triangles,
+            &prepared.face_normals,
             mesh.normals.map(bytemuck::cast_slice),
             mesh.colors.map(bytemuck::cast_slice),
         );
         let lighting = Lighting {
-            eye: camera.eye.to_array(),
+            eye_directions: camera.eye_directions(),
             light_direction: options.light_direction.map(|d| d.to_array()),
             ambient: options.ambient,
             shaded: options.shaded,
@@ -327,7 +360,7 @@ impl Renderer {
             for chunk in chunks {
                 raster::rasterize(&mut zbuffer, y0, rows, chunk.bin_of(band));
             }
-            resolve(&zbuffer, out, rows * width, &shade_mesh, &lighting);
+            resolve(&zbuffer, out, y0, rows * width, &shade_mesh, &lighting);
         });
         Ok(&self.images)
     }
@@ -394,10 +427,17 @@ struct BandOutputs<'a> {
     triangle: &'a mut [u32],
 }
 
-/// Writes a band z-buffer's first `pixels` pixels into the requested images: visible ones shaded once,
-/// the rest background.
-fn resolve(zbuffer: &BandBuffer, out: BandOutputs, pixels: usize, mesh: &ShadeMesh, lighting: &Lighting) {
-    shade::resolve(zbuffer, pixels, mesh, lighting, out.resolved);
+/// Writes the first `pixels` pixels of a band z-buffer whose first row is image row `first_row` into
+/// the requested images: visible ones shaded once, the rest background.
+fn resolve(
+    zbuffer: &BandBuffer,
+    out: BandOutputs,
+    first_row: usize,
+    pixels: usize,
+    mesh: &ShadeMesh,
+    lighting: &Lighting,
+) {
+    shade::resolve(zbuffer, first_row, pixels, mesh, lighting, out.resolved);
     let triangle = &zbuffer.triangle[..pixels];
     for (m, &t) in out.mask.iter_mut().zip(triangle) {
         *m = t != NO_TRIANGLE;

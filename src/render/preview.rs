@@ -76,7 +76,8 @@ pub fn preview_image(asset: &RiggedAsset, size: u32, names: bool) -> Result<Rgba
         triangles: &normalized.mesh.triangles,
         normals: None,
         colors: Some(&colors),
-    };
+    }
+    .prepare()?;
     // The colour image alone; without a mask its alpha is opaque everywhere.
     let options = RenderOptions {
         images: ImageSet { color: true, ..ImageSet::NONE },

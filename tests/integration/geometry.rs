@@ -485,7 +485,7 @@ mod rendering {
         let mut renderer = Renderer::default();
         for set in sets {
             let options = RenderOptions { images: set, ..RenderOptions::default() };
-            let got = renderer.render(&m, &camera, &options).unwrap();
+            let got = renderer.render(&m.prepare().unwrap(), &camera, &options).unwrap();
             let expected = Images {
                 width: 64,
                 height: 64,
@@ -518,7 +518,8 @@ mod rendering {
         let mut renderer = Renderer::default();
         for (m, camera) in &views {
             let fresh = render(m, camera, &RenderOptions::default()).unwrap();
-            assert_eq!(*renderer.render(m, camera, &RenderOptions::default()).unwrap(), fresh);
+            let prepared = m.prepare().unwrap();
+            assert_eq!(*renderer.render(&prepared, camera, &RenderOptions::default()).unwrap(), fresh);
         }
     }
 

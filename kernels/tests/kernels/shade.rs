@@ -1,7 +1,7 @@
-//! Band resolve: every ISA against the one-pixel-at-a-time reference, bit for bit, with and without
-//! vertex normals and colours, lit from the eye or a fixed direction, for several sets of wanted images,
-//! on runs of one triangle, background, degenerate triangles, zero and non-finite normals and
-//! out-of-range or NaN colours.
+//! Band resolve and face normals: every ISA against the one-at-a-time reference, bit for bit; the
+//! resolve with and without vertex normals and colours, lit from the eye or a fixed direction, for
+//! several sets of wanted images, on runs of one triangle, background, degenerate triangles, zero and
+//! non-finite normals and out-of-range or NaN colours, in bands whose rows end mid-vector.
 
 use crate::support::values;
 use rigel_kernels::isa;
@@ -98,9 +98,23 @@ fn resolved(pixels: usize, wanted: [bool; 4], run: impl FnOnce(BandImages)) -> R
     }
 }
 
+/// The mesh's face normals, from the reference.
+fn face_normals_of(m: &Mesh) -> Vec<[f32; 3]> {
+    let mut normals = vec![[0.0; 3]; m.triangles.len()];
+    face_normals_reference(&m.positions, &m.triangles, &mut normals);
+    normals
+}
+
+/// Eye directions of a camera some way off the band, looking roughly down -z.
+const EYE_DIRECTIONS: EyeDirections = EyeDirections {
+    at_origin: [-0.4, 0.35, 1.0],
+    per_column: [0.011, 0.0, 0.002],
+    per_row: [0.0, -0.012, 0.001],
+};
+
 fn lighting(variant: u32) -> Lighting {
     Lighting {
-        eye: [0.5, 3.0, 4.0],
+        eye_directions: EYE_DIRECTIONS,
         light_direction: (variant & 1 != 0).then_some([0.3, -1.0, 0.2]),
         ambient: 0.3,
         shaded: variant & 2 == 0,
@@ -112,12 +126,15 @@ fn lighting(variant: u32) -> Lighting {
 #[test]
 fn every_isa_matches_reference_bit_for_bit() {
     let m = mesh(3);
-    for (width, rows, pixels) in [(64, 16, 64 * 16), (37, 5, 37 * 5), (37, 5, 37 * 3 + 7)] {
+    let face_normals = face_normals_of(&m);
+    for (width, rows, pixels, first_row) in
+        [(64, 16, 64 * 16, 0), (37, 5, 37 * 5, 11), (37, 5, 37 * 3 + 7, 2), (21, 3, 21 * 3, 40)]
+    {
         let buffer = band(width as u64, width, rows);
         for attributes in 0..4u32 {
             let shade_mesh = ShadeMesh::new(
-                &m.positions,
                 &m.triangles,
+                &face_normals,
                 (attributes & 1 != 0).then_some(&m.normals[..]),
                 (attributes & 2 != 0).then_some(&m.colors[..]),
             );
@@ -126,7 +143,7 @@ fn every_isa_matches_reference_bit_for_bit() {
                 for wanted in [[true; 4], [false, false, true, true], [true, false, false, false], [false; 4]]
                 {
                     let want = resolved(pixels, wanted, |images| {
-                        resolve_reference(&buffer, pixels, &shade_mesh, &lighting, images)
+                        resolve_reference(&buffer, first_row, pixels, &shade_mesh, &lighting, images)
                     });
                     let written = |image: &[u32]| image.iter().all(|&b| !f32::from_bits(b).is_nan());
                     assert!(want.color.iter().all(|c| c.iter().all(|&c| f32::from_bits(c) <= 1.0)));
@@ -134,7 +151,7 @@ fn every_isa_matches_reference_bit_for_bit() {
                     assert!(want.barycentric.iter().all(|b| written(b)));
                     for isa in isa::supported() {
                         let got = resolved(pixels, wanted, |images| {
-                            resolve_with(isa, &buffer, pixels, &shade_mesh, &lighting, images)
+                            resolve_with(isa, &buffer, first_row, pixels, &shade_mesh, &lighting, images)
                         });
                         assert_eq!(
                             got, want,
@@ -152,9 +169,10 @@ fn every_isa_matches_reference_bit_for_bit() {
 fn colours_are_clamped_and_never_nan() {
     let m = mesh(5);
     let buffer = band(9, 40, 4);
-    let shade_mesh = ShadeMesh::new(&m.positions, &m.triangles, Some(&m.normals), Some(&m.colors));
-    let lighting = Lighting { eye: [0.0, 0.0, 5.0], light_direction: None, ..lighting(0) };
-    let images = resolved(160, [true; 4], |images| resolve(&buffer, 160, &shade_mesh, &lighting, images));
+    let face_normals = face_normals_of(&m);
+    let shade_mesh = ShadeMesh::new(&m.triangles, &face_normals, Some(&m.normals), Some(&m.colors));
+    let lighting = Lighting { light_direction: None, ..lighting(0) };
+    let images = resolved(160, [true; 4], |images| resolve(&buffer, 0, 160, &shade_mesh, &lighting, images));
     for (color, normal) in images.color.iter().zip(&images.normal) {
         assert!(color.iter().all(|&c| (0.0..=1.0).contains(&f32::from_bits(c))), "colour {color:?}");
         assert!(normal.iter().all(|&n| f32::from_bits(n).is_finite()), "normal {normal:?}");
@@ -167,8 +185,39 @@ fn a_pixel_of_a_foreign_triangle_is_refused() {
     let m = mesh(7);
     let mut buffer = band(4, 16, 2);
     buffer.triangle[5] = TRIANGLES as u32;
-    let shade_mesh = ShadeMesh::new(&m.positions, &m.triangles, None, None);
+    let face_normals = face_normals_of(&m);
+    let shade_mesh = ShadeMesh::new(&m.triangles, &face_normals, None, None);
     resolved(32, [false, false, true, false], |images| {
-        resolve(&buffer, 32, &shade_mesh, &lighting(0), images)
+        resolve(&buffer, 0, 32, &shade_mesh, &lighting(0), images)
     });
+}
+
+#[test]
+fn face_normals_match_reference_on_every_isa() {
+    let m = mesh(11);
+    let want = face_normals_of(&m);
+    // Unit length where the triangle is not degenerate, 0 on the degenerate ones (every ninth from 1).
+    for (t, n) in want.iter().enumerate() {
+        let length = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        let expected = if t % 9 == 1 { 0.0 } else { 1.0 };
+        assert!((length - expected).abs() < 1e-5, "triangle {t}: {n:?}");
+    }
+    let bits = |v: &[[f32; 3]]| v.iter().map(|n| n.map(f32::to_bits)).collect::<Vec<_>>();
+    for isa in isa::supported() {
+        // Every length, for tails of each vector width.
+        for len in [0, 1, 7, 8, 9, 15, 16, 17, 33, TRIANGLES] {
+            let mut got = vec![[f32::NAN; 3]; len];
+            face_normals_with(isa, &m.positions, &m.triangles[..len], &mut got);
+            assert_eq!(bits(&got), bits(&want[..len]), "{isa:?}, {len} triangles");
+        }
+    }
+}
+
+#[test]
+#[should_panic(expected = "vertex index out of range")]
+fn face_normals_refuse_a_foreign_vertex() {
+    let m = mesh(2);
+    let mut triangles = m.triangles.clone();
+    triangles[3][1] = m.positions.len() as u32;
+    face_normals(&m.positions, &triangles, &mut vec![[0.0; 3]; triangles.len()]);
 }
