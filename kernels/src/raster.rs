@@ -29,7 +29,7 @@ pub const NOT_CLIPPED: u32 = u32::MAX;
 #[repr(C, align(64))]
 pub struct ScreenTriangle {
     /// Edge functions scaled to barycentrics: corner i's screen weight at pixel centre (x, y) is
-    /// `(edges[i][0] * x + edges[i][1] * y) + edges[i][2]`.
+    /// `edges[i][0] * x + (edges[i][1] * y + edges[i][2])` (the bracket is shared by a row).
     pub edges: [[f32; 3]; 3],
     /// 1 / view depth at each corner.
     pub inv_depth: [f32; 3],
@@ -115,10 +115,10 @@ pub fn rasterize_reference(buffer: &mut BandBuffer, y0: usize, band_rows: usize,
         let corners = bin.clipped_corners.get(t.clipped as usize);
         let (y_first, y_last) = band_rows_of(t, y0, band_rows);
         for y in y_first..=y_last {
-            let py = y as f32 + 0.5;
+            let row = t.edges.map(|[_, ny, offset]| ny * (y as f32 + 0.5) + offset);
             for x in t.x_first as usize..=t.x_last as usize {
                 let px = x as f32 + 0.5;
-                let w = t.edges.map(|[nx, ny, offset]| (nx * px + ny * py) + offset);
+                let w = [0, 1, 2].map(|i| t.edges[i][0] * px + row[i]);
                 if w.iter().any(|&v| v < 0.0) {
                     continue;
                 }
@@ -176,6 +176,7 @@ impl SimdOp for Rasterize<'_> {
         let [w0, w1, w2] = &mut self.buffer.weights;
         let weight_planes = [w0.as_mut_ptr(), w1.as_mut_ptr(), w2.as_mut_ptr()];
         let centres = S::load(LANE_CENTRES.as_ptr());
+        let lane_count = S::splat(S::LANES as f32);
         let zero = S::splat(0.0);
         for &index in self.bin.indices {
             let t = &self.bin.triangles[index as usize];
@@ -185,7 +186,6 @@ impl SimdOp for Rasterize<'_> {
             let (y_first, y_last) = band_rows_of(t, self.y0, self.band_rows);
             let [e0, e1, e2] = t.edges;
             let (nx0, nx1, nx2) = (S::splat(e0[0]), S::splat(e1[0]), S::splat(e2[0]));
-            let (offset0, offset1, offset2) = (S::splat(e0[2]), S::splat(e1[2]), S::splat(e2[2]));
             let [d0, d1, d2] = t.inv_depth;
             let (corner_inv0, corner_inv1, corner_inv2) = (S::splat(d0), S::splat(d1), S::splat(d2));
             let id = S::splat(f32::from_bits(t.triangle));
@@ -193,16 +193,17 @@ impl SimdOp for Rasterize<'_> {
             // Vectors start on multiples of LANES: a triangle's vector then covers exactly the pixels
             // its neighbour's did, so the stored values forward to the next load instead of stalling it.
             let (x_first, x_last) = (t.x_first as usize & !(S::LANES - 1), t.x_last as usize);
+            let first_centres = S::add(S::splat(x_first as f32), centres);
             for y in y_first..=y_last {
                 let py = y as f32 + 0.5;
-                let (ny0, ny1, ny2) = (S::splat(e0[1] * py), S::splat(e1[1] * py), S::splat(e2[1] * py));
+                let (row0, row1, row2) =
+                    (S::splat(e0[1] * py + e0[2]), S::splat(e1[1] * py + e1[2]), S::splat(e2[1] * py + e2[2]));
                 let row = (y - self.y0) * width;
-                let mut x = x_first;
+                let (mut x, mut px) = (x_first, first_centres);
                 while x <= x_last {
-                    let px = S::add(S::splat(x as f32), centres);
-                    let w0 = S::add(S::add(S::mul(nx0, px), ny0), offset0);
-                    let w1 = S::add(S::add(S::mul(nx1, px), ny1), offset1);
-                    let w2 = S::add(S::add(S::mul(nx2, px), ny2), offset2);
+                    let w0 = S::add(S::mul(nx0, px), row0);
+                    let w1 = S::add(S::mul(nx1, px), row1);
+                    let w2 = S::add(S::mul(nx2, px), row2);
                     let weighted =
                         [S::mul(w0, corner_inv0), S::mul(w1, corner_inv1), S::mul(w2, corner_inv2)];
                     let inv_depth = S::add(S::add(weighted[0], weighted[1]), weighted[2]);
@@ -230,7 +231,8 @@ impl SimdOp for Rasterize<'_> {
                     blend_store::<S>(weight_planes[0].add(k), nearer, weights[0]);
                     blend_store::<S>(weight_planes[1].add(k), nearer, weights[1]);
                     blend_store::<S>(weight_planes[2].add(k), nearer, weights[2]);
-                    x += S::LANES;
+                    // Whole numbers plus a half, far below 2^23: the sum is exact.
+                    (x, px) = (x + S::LANES, S::add(px, lane_count));
                 }
             }
         }
