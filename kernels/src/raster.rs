@@ -189,11 +189,17 @@ impl SimdOp for Rasterize<'_> {
             let [d0, d1, d2] = t.inv_depth;
             let (corner_inv0, corner_inv1, corner_inv2) = (S::splat(d0), S::splat(d1), S::splat(d2));
             let id = S::splat(f32::from_bits(t.triangle));
-            let (x_start, x_end) = (S::splat(t.x_first as f32 + 0.5), S::splat(t.x_last as f32 + 1.0));
+            // A lane is in the triangle's columns when its centre is within `reach` of the columns' middle
+            // (centres and bounds are halves, so `<` a quarter past the half-width is exact).
+            let middle = S::splat((t.x_first as f32 + t.x_last as f32) * 0.5 + 0.5);
+            let reach = S::splat((t.x_last - t.x_first) as f32 * 0.5 + 0.25);
             // Vectors start on multiples of LANES: a triangle's vector then covers exactly the pixels
             // its neighbour's did, so the stored values forward to the next load instead of stalling it.
             let (x_first, x_last) = (t.x_first as usize & !(S::LANES - 1), t.x_last as usize);
             let first_centres = S::add(S::splat(x_first as f32), centres);
+            // Most triangles span one vector per row: their column mask is the same on every row.
+            let one_vector = x_first + S::LANES > x_last;
+            let first_columns = S::lt(S::abs(S::sub(first_centres, middle)), reach);
             for y in y_first..=y_last {
                 let py = y as f32 + 0.5;
                 let (row0, row1, row2) =
@@ -211,8 +217,9 @@ impl SimdOp for Rasterize<'_> {
                     // test. A NaN weight makes the inverse depth NaN, which never passes it either.
                     let outside = S::min(S::min(w0, w1), w2);
                     let candidate = S::select(S::lt(outside, zero), zero, inv_depth);
-                    let candidate = S::select(S::lt(px, x_end), candidate, zero);
-                    let candidate = S::select(S::lt(px, x_start), zero, candidate);
+                    let columns =
+                        if one_vector { first_columns } else { S::lt(S::abs(S::sub(px, middle)), reach) };
+                    let candidate = S::select(columns, candidate, zero);
                     let k = row + x;
                     let stored = S::load(inv_depth_plane.add(k));
                     let nearer = S::lt(stored, candidate);
