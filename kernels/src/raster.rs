@@ -10,8 +10,11 @@
 //! A fragment replaces the stored one only when strictly nearer (larger inverse depth), so drawing
 //! triangles in index order keeps ties on the lower index.
 //!
-//! The fast scan conversion evaluates `LANES` pixels of a row at once: the three edge functions,
-//! coverage, the inverse depth, a compare against the stored ones and blended stores. Both fast paths
+//! Setup scales each corner's edge function by that corner's inverse depth, so the edge functions give
+//! the depth-weighted weights directly, their sum is the inverse depth, and, inverse depths being
+//! positive, their signs still tell coverage. The fast scan conversion evaluates `LANES` pixels of a row
+//! at once: the three weights, coverage, the inverse depth, a compare against the stored ones and
+//! blended stores. Both fast paths
 //! repeat their twin's arithmetic operation for operation (multiplies and adds, no FMA; IEEE division,
 //! floor), so every path gives the same bits.
 
@@ -28,11 +31,10 @@ pub const NOT_CLIPPED: u32 = u32::MAX;
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[repr(C, align(64))]
 pub struct ScreenTriangle {
-    /// Edge functions scaled to barycentrics: corner i's screen weight at pixel centre (x, y) is
-    /// `edges[i][0] * x + (edges[i][1] * y + edges[i][2])` (the bracket is shared by a row).
+    /// Edge functions scaled to barycentrics times the corners' inverse view depths: corner i's screen
+    /// weight times its inverse depth at pixel centre (x, y) is `edges[i][0] * x + (edges[i][1] * y +
+    /// edges[i][2])` (the bracket is shared by a row).
     pub edges: [[f32; 3]; 3],
-    /// 1 / view depth at each corner.
-    pub inv_depth: [f32; 3],
     /// The source triangle's index, stored in `BandBuffer::triangle`.
     pub triangle: u32,
     /// Index into the clipped-corner list when clipped, [`NOT_CLIPPED`] otherwise.
@@ -118,11 +120,10 @@ pub fn rasterize_reference(buffer: &mut BandBuffer, y0: usize, band_rows: usize,
             let row = t.edges.map(|[_, ny, offset]| ny * (y as f32 + 0.5) + offset);
             for x in t.x_first as usize..=t.x_last as usize {
                 let px = x as f32 + 0.5;
-                let w = [0, 1, 2].map(|i| t.edges[i][0] * px + row[i]);
-                if w.iter().any(|&v| v < 0.0) {
+                let weighted = [0, 1, 2].map(|i| t.edges[i][0] * px + row[i]);
+                if weighted.iter().any(|&v| v < 0.0) {
                     continue;
                 }
-                let weighted = [w[0] * t.inv_depth[0], w[1] * t.inv_depth[1], w[2] * t.inv_depth[2]];
                 let inv_depth = (weighted[0] + weighted[1]) + weighted[2];
                 let k = (y - y0) * width + x;
                 if inv_depth > buffer.inv_depth[k] {
@@ -186,8 +187,6 @@ impl SimdOp for Rasterize<'_> {
             let (y_first, y_last) = band_rows_of(t, self.y0, self.band_rows);
             let [e0, e1, e2] = t.edges;
             let (nx0, nx1, nx2) = (S::splat(e0[0]), S::splat(e1[0]), S::splat(e2[0]));
-            let [d0, d1, d2] = t.inv_depth;
-            let (corner_inv0, corner_inv1, corner_inv2) = (S::splat(d0), S::splat(d1), S::splat(d2));
             let id = S::splat(f32::from_bits(t.triangle));
             // A lane is in the triangle's columns when its centre is within `reach` of the columns' middle
             // (centres and bounds are halves, so `<` a quarter past the half-width is exact).
@@ -202,17 +201,19 @@ impl SimdOp for Rasterize<'_> {
             let first_columns = S::lt(S::abs(S::sub(first_centres, middle)), reach);
             for y in y_first..=y_last {
                 let py = y as f32 + 0.5;
-                let (row0, row1, row2) =
-                    (S::splat(e0[1] * py + e0[2]), S::splat(e1[1] * py + e1[2]), S::splat(e2[1] * py + e2[2]));
+                let (row0, row1, row2) = (
+                    S::splat(e0[1] * py + e0[2]),
+                    S::splat(e1[1] * py + e1[2]),
+                    S::splat(e2[1] * py + e2[2]),
+                );
                 let row = (y - self.y0) * width;
                 let (mut x, mut px) = (x_first, first_centres);
                 while x <= x_last {
                     let w0 = S::add(S::mul(nx0, px), row0);
                     let w1 = S::add(S::mul(nx1, px), row1);
                     let w2 = S::add(S::mul(nx2, px), row2);
-                    let weighted =
-                        [S::mul(w0, corner_inv0), S::mul(w1, corner_inv1), S::mul(w2, corner_inv2)];
-                    let inv_depth = S::add(S::add(weighted[0], weighted[1]), weighted[2]);
+                    let weighted = [w0, w1, w2];
+                    let inv_depth = S::add(S::add(w0, w1), w2);
                     // Lanes outside the triangle or its columns get 0, which never passes the strict
                     // test. A NaN weight makes the inverse depth NaN, which never passes it either.
                     let outside = S::min(S::min(w0, w1), w2);
@@ -385,15 +386,15 @@ pub fn screen_triangle(
         return None;
     }
     let inv_area = 1.0 / area;
-    // w_i(p) = ((p - q) x (r - q)) / area for the edge q -> r opposite corner i.
-    let edge = |q: [f32; 2], r: [f32; 2]| {
+    // w_i(p) = ((p - q) x (r - q)) / area for the edge q -> r opposite corner i, times corner i's
+    // inverse depth `d`.
+    let edge = |q: [f32; 2], r: [f32; 2], d: f32| {
         let (dx, dy) = ((r[0] - q[0]) * inv_area, (r[1] - q[1]) * inv_area);
-        [-dy, dx, dy * q[0] - dx * q[1]]
+        [-dy, dx, dy * q[0] - dx * q[1]].map(|e| e * d)
     };
     // Bounds are inside the image, whose sides fit in u16.
     Some(ScreenTriangle {
-        edges: [edge(b, c), edge(c, a), edge(a, b)],
-        inv_depth: v.map(|v| v[2]),
+        edges: [edge(b, c, v[0][2]), edge(c, a, v[1][2]), edge(a, b, v[2][2])],
         triangle,
         clipped: NOT_CLIPPED,
         x_first: x_first as u16,
@@ -418,7 +419,6 @@ struct SetupTriangles<'a, F> {
 struct Lanes {
     /// `edges[i][j]`: lane values of `ScreenTriangle::edges[i][j]`.
     edges: [[[f32; 16]; 3]; 3],
-    inv_depth: [[f32; 16]; 3],
     /// Pixel bounds x_first, x_last, y_first, y_last.
     bounds: [[f32; 16]; 4],
     /// 0 hidden, 1 visible, 2 crossing.
@@ -432,12 +432,7 @@ impl<F: FnMut(usize, &mut Vec<ScreenTriangle>)> SimdOp for SetupTriangles<'_, F>
     unsafe fn run<S: Simd>(mut self) {
         let (w, h) = (self.width as f32, self.height as f32);
         let (zero, half, one, two) = (S::splat(0.0), S::splat(0.5), S::splat(1.0), S::splat(2.0));
-        let mut lanes = Lanes {
-            edges: [[[0.0; 16]; 3]; 3],
-            inv_depth: [[0.0; 16]; 3],
-            bounds: [[0.0; 16]; 4],
-            status: [0.0; 16],
-        };
+        let mut lanes = Lanes { edges: [[[0.0; 16]; 3]; 3], bounds: [[0.0; 16]; 4], status: [0.0; 16] };
         let vertices = self.vertices.as_ptr().cast::<f32>();
         for (block, tris) in self.sources.chunks(S::LANES).enumerate() {
             // Gather the corners into lanes (spare lanes repeat the block's first triangle, index 0,
@@ -480,10 +475,9 @@ impl<F: FnMut(usize, &mut Vec<ScreenTriangle>)> SimdOp for SetupTriangles<'_, F>
             hidden = S::select(S::lt(zero, S::abs(area)), hidden, one);
             hidden = S::select(is_finite::<S>(area), hidden, one);
             let inv_area = S::div(one, area);
-            store_fields::<S, 3>(&mut lanes.edges[0], edge::<S>(&b, &c, inv_area));
-            store_fields::<S, 3>(&mut lanes.edges[1], edge::<S>(&c, &a, inv_area));
-            store_fields::<S, 3>(&mut lanes.edges[2], edge::<S>(&a, &b, inv_area));
-            store_fields::<S, 3>(&mut lanes.inv_depth, [a[2], b[2], c[2]]);
+            store_fields::<S, 3>(&mut lanes.edges[0], edge::<S>(&b, &c, inv_area, a[2]));
+            store_fields::<S, 3>(&mut lanes.edges[1], edge::<S>(&c, &a, inv_area, b[2]));
+            store_fields::<S, 3>(&mut lanes.edges[2], edge::<S>(&a, &b, inv_area, c[2]));
             store_fields::<S, 4>(&mut lanes.bounds, bounds);
             // Visible when all three corners are in front and nothing hid it; crossing with 1 or 2.
             let partly = S::select(S::lt(front_count, half), zero, two);
@@ -500,7 +494,6 @@ impl<F: FnMut(usize, &mut Vec<ScreenTriangle>)> SimdOp for SetupTriangles<'_, F>
                             lane_of(&lanes.edges[1], lane),
                             lane_of(&lanes.edges[2], lane),
                         ],
-                        inv_depth: lane_of(&lanes.inv_depth, lane),
                         triangle: self.first_id + k as u32,
                         clipped: NOT_CLIPPED,
                         x_first: lanes.bounds[0][lane].to_int_unchecked(),
@@ -575,11 +568,13 @@ unsafe fn last_pixel<S: Simd>(v: S::V, side: f32) -> S::V {
     S::min(S::floor(S::sub(v, S::splat(0.5))), S::splat(side - 1.0))
 }
 
-/// `screen_triangle`'s edge function for the edge q -> r: `[-dy, dx, dy q.x - dx q.y]`, `d = (r - q) / area`.
+/// `screen_triangle`'s edge function for the edge q -> r times the inverse depth `d`:
+/// `[-dy, dx, dy q.x - dx q.y] * d` with `(dx, dy) = (r - q) / area`.
 #[inline(always)]
-unsafe fn edge<S: Simd>(q: &[S::V; 4], r: &[S::V; 4], inv_area: S::V) -> [S::V; 3] {
+unsafe fn edge<S: Simd>(q: &[S::V; 4], r: &[S::V; 4], inv_area: S::V, d: S::V) -> [S::V; 3] {
     let dx = S::mul(S::sub(r[0], q[0]), inv_area);
     let dy = S::mul(S::sub(r[1], q[1]), inv_area);
     // Negation as `* -1`, which flips the sign of a zero as `-` does.
-    [S::mul(dy, S::splat(-1.0)), dx, S::sub(S::mul(dy, q[0]), S::mul(dx, q[1]))]
+    let e = [S::mul(dy, S::splat(-1.0)), dx, S::sub(S::mul(dy, q[0]), S::mul(dx, q[1]))];
+    [S::mul(e[0], d), S::mul(e[1], d), S::mul(e[2], d)]
 }

@@ -125,12 +125,12 @@ fn every_isa_matches_reference_bit_for_bit() {
 enum SetupBits {
     /// Source triangle k crossing the near plane, met after this many screen triangles.
     Crossing(usize, usize),
-    /// Edge and inverse-depth bits, triangle, pixel bounds.
+    /// Edge bits, triangle, pixel bounds.
     Visible(Vec<u32>, u32, [u16; 4]),
 }
 
 fn visible_bits(t: &ScreenTriangle) -> SetupBits {
-    let floats = t.edges.iter().flatten().chain(&t.inv_depth).map(|v| v.to_bits()).collect();
+    let floats = t.edges.iter().flatten().map(|v| v.to_bits()).collect();
     assert_eq!(t.clipped, NOT_CLIPPED);
     SetupBits::Visible(floats, t.triangle, [t.x_first, t.x_last, t.y_first, t.y_last])
 }
