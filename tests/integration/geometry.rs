@@ -375,6 +375,27 @@ mod rendering {
     }
 
     #[test]
+    fn bad_meshes_and_cameras_are_refused_with_errors() {
+        let (mut positions, triangles) = uv_sphere(Vec3::ZERO, 0.4, 8, 16);
+        let colors = vec![Vec3::ONE; positions.len() - 1];
+        let short = RenderMesh { colors: Some(&colors), ..mesh(&positions, &triangles) };
+        let err = short.prepare().unwrap_err();
+        assert_eq!(
+            err,
+            RenderError::AttributeSize { attribute: "colors", got: colors.len(), vertices: positions.len() }
+        );
+        // A camera built by hand, past `Camera::look_at`'s checks.
+        let mut camera = hammersley_cameras(1, Vec2::ZERO, 32).unwrap()[0];
+        camera.width = 0;
+        let prepared = mesh(&positions, &triangles).prepare().unwrap();
+        let err = Renderer::default().render(&prepared, &camera, &RenderOptions::default()).unwrap_err();
+        assert_eq!(err, RenderError::BadSize { width: 0, height: 32, max: MAX_IMAGE_SIDE });
+        positions[3].y = f32::NAN;
+        let err = mesh(&positions, &triangles).prepare().unwrap_err();
+        assert_eq!(err, RenderError::Geometry(rigel::geometry::GeometryError::NonFinitePosition(3)));
+    }
+
+    #[test]
     fn sphere_mask_matches_its_projected_disc() {
         let (positions, triangles) = uv_sphere(Vec3::ZERO, 0.4, 96, 192);
         let size = 256;
