@@ -14,9 +14,8 @@
 //! the depth-weighted weights directly, their sum is the inverse depth, and, inverse depths being
 //! positive, their signs still tell coverage. The fast scan conversion evaluates `LANES` pixels of a row
 //! at once: the three weights, coverage, the inverse depth, a compare against the stored ones and
-//! blended stores. Both fast paths
-//! repeat their twin's arithmetic operation for operation (multiplies and adds, no FMA; IEEE division,
-//! floor), so every path gives the same bits.
+//! blended stores. Both fast paths repeat their twin's arithmetic operation for operation (multiplies
+//! and adds, no FMA; IEEE division, floor), so every path gives the same bits.
 
 use crate::isa::{self, Isa};
 use crate::simd::{dispatch, Simd, SimdOp};

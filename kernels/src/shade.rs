@@ -11,7 +11,7 @@
 //! shaded times `ambient + (1 - ambient) |normal . light|` with `light` the normalised light direction
 //! (towards the eye when none is given, from the pixel's position alone: [`EyeDirections`]), then
 //! clamped to [0, 1] with `max`/`min`, which turn a NaN into 0. Background pixels get the background
-//! colour, a zero normal and zero barycentrics. Face normals are computed once per view rather than per
+//! colour, a zero normal and zero barycentrics. Face normals are computed once per mesh rather than per
 //! pixel, and the headlight needs no surface position, so a mesh without vertex attributes is shaded
 //! from its face normals alone.
 //!
@@ -112,12 +112,7 @@ impl SimdOp for FaceNormals<'_> {
         for (block, tris) in self.triangles.chunks(S::LANES).enumerate() {
             // Spare lanes repeat the block's first triangle (index 0) and are not stored.
             let lane_triangle = S::load_n(LANE_INDICES.as_ptr().cast(), tris.len(), f32::from_bits(0));
-            let tri = tris.as_ptr().cast::<f32>();
-            let vertex = [
-                S::gather(tri, lane_triangle, 3),
-                S::gather(tri.add(1), lane_triangle, 3),
-                S::gather(tri.add(2), lane_triangle, 3),
-            ];
+            let vertex = gather_rows::<S, u32>(tris, lane_triangle);
             let [p0, p1, p2] = gather_corners::<S>(self.positions, vertex);
             let (e1, e2) = (sub3::<S>(p1, p0), sub3::<S>(p2, p0));
             let cross = [
@@ -391,11 +386,10 @@ impl SimdOp for Resolve<'_> {
                 // Background lanes shade triangle 0 (the mesh has one: a lane is visible) and are
                 // replaced.
                 let ids = S::select(background_lanes, zero, ids);
-                let face_normal = gather_rows::<S>(mesh.face_normals, ids);
+                let face_normal = gather_rows::<S, f32>(mesh.face_normals, ids);
                 // Corners are gathered only for vertex attributes.
                 let vertex = if mesh.normals.is_some() || mesh.colors.is_some() {
-                    let tri = mesh.triangles.as_ptr().cast::<f32>();
-                    [S::gather(tri, ids, 3), S::gather(tri.add(1), ids, 3), S::gather(tri.add(2), ids, 3)]
+                    gather_rows::<S, u32>(mesh.triangles, ids)
                 } else {
                     [zero; 3]
                 };
@@ -454,9 +448,11 @@ unsafe fn store3_if<S: Simd>(wanted: bool, ptr: *mut f32, count: usize, v: [S::V
     }
 }
 
-/// The `rows` entries that `indices` holds (as bit patterns), in lanes.
+/// The rows of `rows` that `indices` picks (indices as bit patterns), in lanes; rows of `u32` (vertex
+/// indices) come back as bit patterns in float lanes.
 #[inline(always)]
-unsafe fn gather_rows<S: Simd>(rows: &[[f32; 3]], indices: S::V) -> [S::V; 3] {
+unsafe fn gather_rows<S: Simd, T>(rows: &[[T; 3]], indices: S::V) -> [S::V; 3] {
+    const { assert!(size_of::<T>() == size_of::<f32>()) };
     let base = rows.as_ptr().cast::<f32>();
     [S::gather(base, indices, 3), S::gather(base.add(1), indices, 3), S::gather(base.add(2), indices, 3)]
 }
@@ -465,9 +461,9 @@ unsafe fn gather_rows<S: Simd>(rows: &[[f32; 3]], indices: S::V) -> [S::V; 3] {
 #[inline(always)]
 unsafe fn gather_corners<S: Simd>(attribute: &[[f32; 3]], vertex: [S::V; 3]) -> [[S::V; 3]; 3] {
     [
-        gather_rows::<S>(attribute, vertex[0]),
-        gather_rows::<S>(attribute, vertex[1]),
-        gather_rows::<S>(attribute, vertex[2]),
+        gather_rows::<S, f32>(attribute, vertex[0]),
+        gather_rows::<S, f32>(attribute, vertex[1]),
+        gather_rows::<S, f32>(attribute, vertex[2]),
     ]
 }
 

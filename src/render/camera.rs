@@ -43,9 +43,7 @@ impl Camera {
         width: u32,
         height: u32,
     ) -> Result<Camera, RenderError> {
-        if width == 0 || height == 0 || width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
-            return Err(RenderError::BadSize { width, height, max: MAX_IMAGE_SIDE });
-        }
+        check_image_size(width, height)?;
         if !(eye.is_finite() && target.is_finite() && up.is_finite()) {
             return Err(RenderError::BadCamera("eye, target and up must be finite"));
         }
@@ -111,6 +109,16 @@ impl Camera {
             0.5 * self.width as f32 + self.focal * c.x / depth,
             0.5 * self.height as f32 - self.focal * c.y / depth,
         )
+    }
+}
+
+/// Image sides must be 1 to [`MAX_IMAGE_SIDE`] pixels.
+pub(crate) fn check_image_size(width: u32, height: u32) -> Result<(), RenderError> {
+    let side = 1..=MAX_IMAGE_SIDE;
+    if side.contains(&width) && side.contains(&height) {
+        Ok(())
+    } else {
+        Err(RenderError::BadSize { width, height, max: MAX_IMAGE_SIDE })
     }
 }
 

@@ -266,14 +266,8 @@ impl Renderer {
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<&Images, RenderError> {
-        // Camera fields are public: sizes from anywhere but `Camera::look_at` are checked here.
-        if !(1..=MAX_IMAGE_SIDE).contains(&camera.width) || !(1..=MAX_IMAGE_SIDE).contains(&camera.height) {
-            return Err(RenderError::BadSize {
-                width: camera.width,
-                height: camera.height,
-                max: MAX_IMAGE_SIDE,
-            });
-        }
+        // Camera fields are public: a camera not made by `Camera::look_at` may have any size.
+        camera::check_image_size(camera.width, camera.height)?;
         let mesh = &prepared.mesh;
         let vertices = mesh.positions.len();
         let (width, height) = (camera.width as usize, camera.height as usize);
