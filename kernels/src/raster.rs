@@ -434,16 +434,12 @@ impl<F: FnMut(usize, &mut Vec<ScreenTriangle>)> SimdOp for SetupTriangles<'_, F>
         let mut lanes = Lanes { edges: [[[0.0; 16]; 3]; 3], bounds: [[0.0; 16]; 4], status: [0.0; 16] };
         let vertices = self.vertices.as_ptr().cast::<f32>();
         for (block, tris) in self.sources.chunks(S::LANES).enumerate() {
-            // Gather the corners into lanes (spare lanes repeat the block's first triangle, index 0,
-            // and are ignored). Vertex indices travel through float lanes as bit patterns.
-            let lane_triangle = S::load_n(LANE_INDICES.as_ptr().cast(), tris.len(), f32::from_bits(0));
-            let corner_vertex = |corner: usize| tris.as_ptr().cast::<f32>().add(corner);
-            let a_vertex = S::gather(corner_vertex(0), lane_triangle, 3);
-            let b_vertex = S::gather(corner_vertex(1), lane_triangle, 3);
-            let c_vertex = S::gather(corner_vertex(2), lane_triangle, 3);
-            let a = gather_vertex::<S>(vertices, a_vertex);
-            let b = gather_vertex::<S>(vertices, b_vertex);
-            let c = gather_vertex::<S>(vertices, c_vertex);
+            // Gather the corners into lanes (spare lanes repeat the block's first triangle and are
+            // ignored). Vertex indices travel through float lanes as bit patterns.
+            let [a_vertex, b_vertex, c_vertex] = S::load3_n(tris.as_ptr().cast(), tris.len());
+            let a = S::gather4(vertices, a_vertex);
+            let b = S::gather4(vertices, b_vertex);
+            let c = S::gather4(vertices, c_vertex);
             let front_count = S::add(
                 S::add(in_front::<S>(a[3], self.near), in_front::<S>(b[3], self.near)),
                 in_front::<S>(c[3], self.near),
@@ -477,48 +473,52 @@ impl<F: FnMut(usize, &mut Vec<ScreenTriangle>)> SimdOp for SetupTriangles<'_, F>
             store_fields::<S, 3>(&mut lanes.edges[0], edge::<S>(&b, &c, inv_area, a[2]));
             store_fields::<S, 3>(&mut lanes.edges[1], edge::<S>(&c, &a, inv_area, b[2]));
             store_fields::<S, 3>(&mut lanes.edges[2], edge::<S>(&a, &b, inv_area, c[2]));
-            store_fields::<S, 4>(&mut lanes.bounds, bounds);
             // Visible when all three corners are in front and nothing hid it; crossing with 1 or 2.
             let partly = S::select(S::lt(front_count, half), zero, two);
             let status = S::select(S::lt(S::splat(2.5), front_count), S::sub(one, hidden), partly);
+            // Every lane's bounds are converted below: those of lanes not drawn (perhaps not finite)
+            // become 0.
+            let visible = S::eq_bits(status, one);
+            let drawn_bounds = [
+                S::select(visible, bounds[0], zero),
+                S::select(visible, bounds[1], zero),
+                S::select(visible, bounds[2], zero),
+                S::select(visible, bounds[3], zero),
+            ];
+            store_fields::<S, 4>(&mut lanes.bounds, drawn_bounds);
             S::store(lanes.status.as_mut_ptr(), status);
+            // Every lane's triangle is written past the end and kept only when visible: how many are
+            // hidden follows the mesh, not a pattern a branch predictor could learn.
             self.out.reserve(S::LANES);
+            let mut len = self.out.len();
             for lane in 0..tris.len() {
                 let k = block * S::LANES + lane;
                 // Statuses and bounds are small whole numbers, so the unchecked conversions are exact.
-                match lanes.status[lane].to_int_unchecked::<u8>() {
-                    1 => self.out.push(ScreenTriangle {
-                        edges: [
-                            lane_of(&lanes.edges[0], lane),
-                            lane_of(&lanes.edges[1], lane),
-                            lane_of(&lanes.edges[2], lane),
-                        ],
-                        triangle: self.first_id + k as u32,
-                        clipped: NOT_CLIPPED,
-                        x_first: lanes.bounds[0][lane].to_int_unchecked(),
-                        x_last: lanes.bounds[1][lane].to_int_unchecked(),
-                        y_first: lanes.bounds[2][lane].to_int_unchecked(),
-                        y_last: lanes.bounds[3][lane].to_int_unchecked(),
-                    }),
-                    2 => (self.crossing)(k, self.out),
-                    _ => {}
+                let status = lanes.status[lane].to_int_unchecked::<u8>();
+                self.out.as_mut_ptr().add(len).write(ScreenTriangle {
+                    edges: [
+                        lane_of(&lanes.edges[0], lane),
+                        lane_of(&lanes.edges[1], lane),
+                        lane_of(&lanes.edges[2], lane),
+                    ],
+                    triangle: self.first_id + k as u32,
+                    clipped: NOT_CLIPPED,
+                    x_first: lanes.bounds[0][lane].to_int_unchecked(),
+                    x_last: lanes.bounds[1][lane].to_int_unchecked(),
+                    y_first: lanes.bounds[2][lane].to_int_unchecked(),
+                    y_last: lanes.bounds[3][lane].to_int_unchecked(),
+                });
+                len += (status == 1) as usize;
+                if status == 2 {
+                    self.out.set_len(len);
+                    (self.crossing)(k, self.out);
+                    self.out.reserve(S::LANES);
+                    len = self.out.len();
                 }
             }
+            self.out.set_len(len);
         }
     }
-}
-
-/// 0, 1, 2, ...: each lane's triangle within a block.
-pub(crate) static LANE_INDICES: [u32; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
-
-/// The four fields of the vertices whose indices `indices` holds (as bit patterns).
-#[inline(always)]
-unsafe fn gather_vertex<S: Simd>(vertices: *const f32, indices: S::V) -> [S::V; 4] {
-    let mut out = [S::splat(0.0); 4];
-    for (field, value) in out.iter_mut().enumerate() {
-        *value = S::gather(vertices.add(field), indices, 4);
-    }
-    out
 }
 
 /// One lane of each field (a plain loop: `array::map` here was left as a call).

@@ -21,7 +21,7 @@
 //! point images interleaved.
 
 use crate::isa::{self, Isa};
-use crate::raster::{self, BandBuffer, LANE_CENTRES, LANE_INDICES, NO_TRIANGLE, SLACK};
+use crate::raster::{self, BandBuffer, LANE_CENTRES, NO_TRIANGLE, SLACK};
 use crate::simd::{dispatch, Simd, SimdOp};
 
 /// The mesh a band was drawn from, as shading reads it; indices checked once, on construction.
@@ -110,9 +110,8 @@ impl SimdOp for FaceNormals<'_> {
         let zero = S::splat(0.0);
         let out = self.out.as_mut_ptr().cast::<f32>();
         for (block, tris) in self.triangles.chunks(S::LANES).enumerate() {
-            // Spare lanes repeat the block's first triangle (index 0) and are not stored.
-            let lane_triangle = S::load_n(LANE_INDICES.as_ptr().cast(), tris.len(), f32::from_bits(0));
-            let vertex = gather_rows::<S, u32>(tris, lane_triangle);
+            // Spare lanes repeat the block's first triangle and are not stored.
+            let vertex = S::load3_n(tris.as_ptr().cast(), tris.len());
             let [p0, p1, p2] = gather_corners::<S>(self.positions, vertex);
             let (e1, e2) = (sub3::<S>(p1, p0), sub3::<S>(p2, p0));
             let cross = [

@@ -120,7 +120,36 @@ pub(crate) trait Simd: Copy {
             }
         }
     }
+
+    /// The first `n <= LANES` of the triples at `ptr` split by position, [`Simd::store3`]'s inverse:
+    /// lane i of `out[j]` is `ptr[3 i + j]`; lanes from `n` on repeat the first triple.
+    #[inline(always)]
+    unsafe fn load3_n(ptr: *const f32, n: usize) -> [Self::V; 3] {
+        load3_by_gather::<Self>(ptr, n)
+    }
+
+    /// Rows of four floats: lane i of `out[f]` is `*base.add(4 index_i + f)` ([`Simd::gather`]'s
+    /// conditions, with stride 4).
+    #[inline(always)]
+    unsafe fn gather4(base: *const f32, indices: Self::V) -> [Self::V; 4] {
+        [
+            Self::gather(base, indices, 4),
+            Self::gather(base.add(1), indices, 4),
+            Self::gather(base.add(2), indices, 4),
+            Self::gather(base.add(3), indices, 4),
+        ]
+    }
 }
+
+/// [`Simd::load3_n`] as three stride-3 gathers.
+#[inline(always)]
+unsafe fn load3_by_gather<S: Simd>(ptr: *const f32, n: usize) -> [S::V; 3] {
+    let lane = S::load_n(LANE_INDICES.as_ptr().cast(), n, f32::from_bits(0));
+    [S::gather(ptr, lane, 3), S::gather(ptr.add(1), lane, 3), S::gather(ptr.add(2), lane, 3)]
+}
+
+/// 0, 1, 2, ...: each lane's index.
+pub(crate) static LANE_INDICES: [u32; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
 
 /// A kernel body generic over the vector type.
 pub(crate) trait SimdOp {
@@ -405,6 +434,41 @@ const fn store3_permutes() -> [[[i32; 16]; 2]; 3] {
     out
 }
 
+/// `Avx512::load3_n`'s permutes: for field j, the indices taking its elements below 32 from (in0, in1),
+/// then those keeping them and taking the rest from (that, in2).
+#[cfg(target_arch = "x86_64")]
+static LOAD3_PERMUTES: [[[i32; 16]; 2]; 3] = load3_permutes();
+
+#[cfg(target_arch = "x86_64")]
+const fn load3_permutes() -> [[[i32; 16]; 2]; 3] {
+    let mut out = [[[0; 16]; 2]; 3];
+    let mut field = 0;
+    while field < 3 {
+        let mut lane = 0;
+        while lane < 16 {
+            let element = (3 * lane + field) as i32;
+            out[field][0][lane] = if element < 32 { element } else { 0 };
+            out[field][1][lane] = if element < 32 { lane as i32 } else { 16 + element - 32 };
+            lane += 1;
+        }
+        field += 1;
+    }
+    out
+}
+
+/// `Avx512::gather4`'s picks of the even and odd floats of two vectors of pairs.
+#[cfg(target_arch = "x86_64")]
+static EVEN_ODD: [[i32; 16]; 2] = {
+    let mut out = [[0; 16]; 2];
+    let mut lane = 0;
+    while lane < 16 {
+        out[0][lane] = 2 * lane as i32;
+        out[1][lane] = 2 * lane as i32 + 1;
+        lane += 1;
+    }
+    out
+};
+
 /// Sixteen lanes of AVX-512 F.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
@@ -503,6 +567,41 @@ impl Simd for Avx512 {
     unsafe fn gather(base: *const f32, indices: __m512, stride: u32) -> __m512 {
         let offsets = _mm512_mullo_epi32(_mm512_castps_si512(indices), _mm512_set1_epi32(stride as i32));
         _mm512_i32gather_ps::<4>(offsets, base.cast())
+    }
+    #[inline(always)]
+    unsafe fn load3_n(ptr: *const f32, n: usize) -> [__m512; 3] {
+        if n < 16 {
+            return load3_by_gather::<Self>(ptr, n);
+        }
+        // Three loads and two two-source permutes per field instead of three 16-lane gathers.
+        let input = [_mm512_loadu_ps(ptr), _mm512_loadu_ps(ptr.add(16)), _mm512_loadu_ps(ptr.add(32))];
+        let mut out = [_mm512_setzero_ps(); 3];
+        for (field, [pick01, pick2]) in out.iter_mut().zip(&LOAD3_PERMUTES) {
+            let first =
+                _mm512_permutex2var_ps(input[0], _mm512_loadu_si512(pick01.as_ptr().cast()), input[1]);
+            *field = _mm512_permutex2var_ps(first, _mm512_loadu_si512(pick2.as_ptr().cast()), input[2]);
+        }
+        out
+    }
+    #[inline(always)]
+    unsafe fn gather4(base: *const f32, indices: __m512) -> [__m512; 4] {
+        // Each row's two halves as 64-bit gathers (half the loads of four 32-bit ones), then each half
+        // split into its even and odd floats. Offsets count 8-byte pairs: two per row.
+        let pairs = _mm512_slli_epi32::<1>(_mm512_castps_si512(indices));
+        let (low, high) = (_mm512_castsi512_si256(pairs), _mm512_extracti64x4_epi64::<1>(pairs));
+        let (even, odd) = (
+            _mm512_loadu_si512(EVEN_ODD[0].as_ptr().cast()),
+            _mm512_loadu_si512(EVEN_ODD[1].as_ptr().cast()),
+        );
+        let mut out = [_mm512_setzero_ps(); 4];
+        for (half, fields) in out.chunks_exact_mut(2).enumerate() {
+            let half_base = base.add(2 * half).cast::<f64>();
+            let first = _mm512_castpd_ps(_mm512_i32gather_pd::<8>(low, half_base.cast()));
+            let second = _mm512_castpd_ps(_mm512_i32gather_pd::<8>(high, half_base.cast()));
+            fields[0] = _mm512_permutex2var_ps(first, even, second);
+            fields[1] = _mm512_permutex2var_ps(first, odd, second);
+        }
+        out
     }
     #[inline(always)]
     unsafe fn store3(ptr: *mut f32, v: [__m512; 3]) {

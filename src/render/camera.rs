@@ -8,6 +8,7 @@
 
 use super::RenderError;
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
+use rigel_kernels::raster::ProjectedVertex;
 use rigel_kernels::shade::EyeDirections;
 
 /// Largest image side accepted.
@@ -103,12 +104,18 @@ impl Camera {
     }
 
     /// Pixel position of a camera-space point in front of the camera.
-    pub(crate) fn pixel_of(&self, c: Vec3) -> Vec2 {
+    fn pixel_of(&self, c: Vec3) -> Vec2 {
+        let [x, y, ..] = self.projected_vertex(c);
+        Vec2::new(x, y)
+    }
+
+    /// A camera-space point in front of the camera as the rasteriser's setup reads it: pixel position,
+    /// 1 / view depth and view depth (one division).
+    pub(crate) fn projected_vertex(&self, c: Vec3) -> ProjectedVertex {
         let depth = -c.z;
-        Vec2::new(
-            0.5 * self.width as f32 + self.focal * c.x / depth,
-            0.5 * self.height as f32 - self.focal * c.y / depth,
-        )
+        let inv_depth = 1.0 / depth;
+        let scale = self.focal * inv_depth;
+        [0.5 * self.width as f32 + scale * c.x, 0.5 * self.height as f32 - scale * c.y, inv_depth, depth]
     }
 }
 

@@ -183,19 +183,32 @@ struct SetupChunk {
 
 impl SetupChunk {
     /// Bins the triangles into `bands` bands (a counting sort, stable in triangle order).
+    ///
+    /// Neighbouring triangles mostly touch the same bands, so both passes keep the current run's count
+    /// or fill position in a register and go through memory only when the band changes (a counter
+    /// updated in memory for every triangle would make each update wait on the last one's store).
     fn bin(&mut self, bands: usize) {
         let bands_of =
             |t: &ScreenTriangle| (t.y_first as usize / BAND_ROWS, t.y_last as usize / BAND_ROWS + 1);
-        // A triangle covers one run of bands: count them with a difference array (+1 at its first
-        // band, -1 past its last, wrapping), whose running sum is the per-band count.
+        // A triangle covers one run of bands: count them with a difference array (+count at a run's
+        // first band, -count past its last, wrapping), whose running sum is the per-band count.
         let starts = &mut self.bin_starts;
         starts.clear();
         starts.resize(bands + 1, 0);
+        let mut add_run = |(first, end): (usize, usize), count: usize| {
+            starts[first] = starts[first].wrapping_add(count);
+            starts[end] = starts[end].wrapping_sub(count);
+        };
+        let (mut run, mut run_count) = ((0, 0), 0);
         for t in &self.triangles {
-            let (first, end) = bands_of(t);
-            starts[first] = starts[first].wrapping_add(1);
-            starts[end] = starts[end].wrapping_sub(1);
+            let span = bands_of(t);
+            if span != run {
+                add_run(run, run_count);
+                (run, run_count) = (span, 0);
+            }
+            run_count += 1;
         }
+        add_run(run, run_count);
         // Running sums twice: counts, then (shifted by one band) where each band's run starts.
         let (mut count, mut start) = (0usize, 0usize);
         for slot in starts.iter_mut() {
@@ -204,16 +217,23 @@ impl SetupChunk {
             start += count;
         }
         self.binned.resize(starts[bands], 0);
-        // Fill each band from its start on, then shift the starts back. (Plain slices: the compiler
-        // then keeps their bounds in registers.)
+        // Fill each band from its start on (`cursor` is band `cursor_band`'s next slot, written back when
+        // another band is filled), then shift the starts back. (Plain slices: the compiler then keeps
+        // their bounds in registers.)
         let (binned, starts_of_bands) = (&mut self.binned[..], &mut starts[..]);
+        let (mut cursor_band, mut cursor) = (0, starts_of_bands[0]);
         for (index, t) in self.triangles.iter().enumerate() {
             let (first, end) = bands_of(t);
             for band in first..end {
-                binned[starts_of_bands[band]] = index as u32;
-                starts_of_bands[band] += 1;
+                if band != cursor_band {
+                    starts_of_bands[cursor_band] = cursor;
+                    (cursor_band, cursor) = (band, starts_of_bands[band]);
+                }
+                binned[cursor] = index as u32;
+                cursor += 1;
             }
         }
+        starts_of_bands[cursor_band] = cursor;
         starts.copy_within(..bands, 1);
         starts[0] = 0;
     }
@@ -233,7 +253,6 @@ impl SetupChunk {
 #[derive(Clone, Debug, Default)]
 pub struct Renderer {
     images: Images,
-    camera_space: Vec<Vec3>,
     projected: Vec<ProjectedVertex>,
     chunks: Vec<SetupChunk>,
     band_buffers: WorkerBandBuffers,
@@ -272,22 +291,16 @@ impl Renderer {
         let vertices = mesh.positions.len();
         let (width, height) = (camera.width as usize, camera.height as usize);
         let bands = height.div_ceil(BAND_ROWS);
-        self.camera_space.resize(vertices, Vec3::ZERO);
         self.projected.resize(vertices, [0.0; 4]);
-        let projections =
-            self.camera_space.par_chunks_mut(SETUP_CHUNK).zip(self.projected.par_chunks_mut(SETUP_CHUNK));
-        projections.zip(mesh.positions.par_chunks(SETUP_CHUNK)).for_each(
-            |((camera_space, projected), positions)| {
-                for ((c, v), &p) in camera_space.iter_mut().zip(projected).zip(positions) {
-                    *c = camera.world_to_camera.transform_point3(p);
-                    let depth = -c.z;
-                    let xy = camera.pixel_of(*c);
-                    *v = [xy.x, xy.y, 1.0 / depth, depth];
+        self.projected.par_chunks_mut(SETUP_CHUNK).zip(mesh.positions.par_chunks(SETUP_CHUNK)).for_each(
+            |(projected, positions)| {
+                for (v, &p) in projected.iter_mut().zip(positions) {
+                    *v = camera.projected_vertex(camera.world_to_camera.transform_point3(p));
                 }
             },
         );
         self.chunks.resize_with(mesh.triangles.len().div_ceil(SETUP_CHUNK), SetupChunk::default);
-        let (camera_space, projected) = (&self.camera_space, &self.projected);
+        let projected = &self.projected;
         self.chunks.par_iter_mut().zip(mesh.triangles.par_chunks(SETUP_CHUNK)).enumerate().for_each(
             |(chunk_index, (chunk, sources))| {
                 chunk.triangles.clear();
@@ -299,7 +312,7 @@ impl Renderer {
                 let batch = SetupBatch { vertices: projected, triangles: sources, first_id };
                 let clipped_corners = &mut chunk.clipped_corners;
                 raster::setup_triangles(batch, viewport, &mut chunk.triangles, |k, triangles| {
-                    let clip = Clip { camera, viewport, camera_space };
+                    let clip = Clip { camera, viewport, positions: mesh.positions };
                     clip.triangle(sources[k], first_id + k as u32, triangles, clipped_corners)
                 });
                 chunk.bin(bands);
@@ -364,7 +377,7 @@ impl Renderer {
 struct Clip<'a> {
     camera: &'a Camera,
     viewport: Viewport,
-    camera_space: &'a [Vec3],
+    positions: &'a [Vec3],
 }
 
 impl Clip<'_> {
@@ -380,7 +393,9 @@ impl Clip<'_> {
     ) {
         let (camera, viewport) = (self.camera, self.viewport);
         let near = viewport.near;
-        let corners = tri.map(|i| self.camera_space[i as usize]);
+        // Few triangles cross the near plane: their corners are moved to camera space again here
+        // rather than kept for every vertex.
+        let corners = tri.map(|i| camera.world_to_camera.transform_point3(self.positions[i as usize]));
         let in_front = corners.map(|c| -c.z >= near);
         // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
         // At most 4 corners survive clipping a triangle against one plane.
@@ -401,10 +416,7 @@ impl Clip<'_> {
         }
         for k in 1..corners_kept - 1 {
             let v = [polygon[0], polygon[k], polygon[k + 1]];
-            let projected = v.map(|(c, _)| {
-                let xy = camera.pixel_of(c);
-                [xy.x, xy.y, 1.0 / -c.z, -c.z]
-            });
+            let projected = v.map(|(c, _)| camera.projected_vertex(c));
             if let Some(t) = raster::screen_triangle(projected, id, (viewport.width, viewport.height)) {
                 triangles.push(ScreenTriangle { clipped: clipped_corners.len() as u32, ..t });
                 clipped_corners.push(v.map(|(_, b)| b.to_array()));
