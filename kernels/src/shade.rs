@@ -167,6 +167,10 @@ pub struct BandImages<'a> {
     pub normal: &'a mut [[f32; 3]],
     pub depth: &'a mut [f32],
     pub barycentric: &'a mut [[f32; 3]],
+    /// Whether the pixel shows the mesh.
+    pub mask: &'a mut [bool],
+    /// The visible triangle, [`NO_TRIANGLE`] on background.
+    pub triangle: &'a mut [u32],
 }
 
 /// Resolves the first `pixels` pixels of `buffer`, a band whose first row is image row `first_row`,
@@ -216,6 +220,12 @@ pub fn resolve_reference(
         let r = 1.0 / buffer.inv_depth[k];
         if let Some(depth) = images.depth.get_mut(k) {
             *depth = r;
+        }
+        if let Some(mask) = images.mask.get_mut(k) {
+            *mask = t != NO_TRIANGLE;
+        }
+        if let Some(triangle) = images.triangle.get_mut(k) {
+            *triangle = t;
         }
         let (bary, color, normal) = if t == NO_TRIANGLE {
             ([0.0; 3], lighting.background, [0.0; 3])
@@ -296,7 +306,14 @@ fn check(buffer: &BandBuffer, pixels: usize, images: &BandImages) {
     let planes = [&buffer.inv_depth, &buffer.weights[0], &buffer.weights[1], &buffer.weights[2]];
     let shortest = planes.iter().map(|p| p.len()).min().unwrap_or(0).min(buffer.triangle.len());
     assert!(pixels + SLACK <= shortest, "{pixels} pixels in a band of {shortest}");
-    let lengths = [images.color.len(), images.normal.len(), images.depth.len(), images.barycentric.len()];
+    let lengths = [
+        images.color.len(),
+        images.normal.len(),
+        images.depth.len(),
+        images.barycentric.len(),
+        images.mask.len(),
+        images.triangle.len(),
+    ];
     assert!(lengths.iter().all(|&len| len == 0 || len >= pixels), "image shorter than {pixels} pixels");
 }
 
@@ -356,16 +373,30 @@ impl SimdOp for Resolve<'_> {
                 let color_out = images.color.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
                 let normal_out = images.normal.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
                 let bary_out = images.barycentric.as_mut_ptr().cast::<f32>().wrapping_add(3 * k);
+                let mask_out = images.mask.as_mut_ptr().wrapping_add(k);
+                let triangle_out = images.triangle.as_mut_ptr().cast::<f32>().wrapping_add(k);
                 x += S::LANES;
                 // Most vectors of a view are wholly background.
                 if !any_visible {
                     store3_if::<S>(!images.color.is_empty(), color_out, count, background);
                     store3_if::<S>(!images.normal.is_empty(), normal_out, count, [zero; 3]);
                     store3_if::<S>(!images.barycentric.is_empty(), bary_out, count, [zero; 3]);
+                    if !images.mask.is_empty() {
+                        S::store_bools(mask_out, count, S::lt(zero, zero));
+                    }
+                    if !images.triangle.is_empty() {
+                        S::store_n(triangle_out, count, background_id);
+                    }
                     continue;
                 }
                 let ids = S::load_n(triangle_plane.add(k), count, f32::from_bits(NO_TRIANGLE));
                 let background_lanes = S::eq_bits(ids, background_id);
+                if !images.mask.is_empty() {
+                    S::store_bools(mask_out, count, S::eq_bits(S::select(background_lanes, zero, one), one));
+                }
+                if !images.triangle.is_empty() {
+                    S::store_n(triangle_out, count, ids);
+                }
                 let bary = [
                     S::mul(S::load(w0.as_ptr().add(k)), r),
                     S::mul(S::load(w1.as_ptr().add(k)), r),

@@ -121,6 +121,16 @@ pub(crate) trait Simd: Copy {
         }
     }
 
+    /// Stores the first `n <= LANES` lanes of `mask` as bools.
+    #[inline(always)]
+    unsafe fn store_bools(ptr: *mut bool, n: usize, mask: Self::M) {
+        let mut lanes = [0.0f32; 16];
+        Self::store(lanes.as_mut_ptr(), Self::select(mask, Self::splat(1.0), Self::splat(0.0)));
+        for (i, &lane) in lanes.iter().enumerate().take(n) {
+            *ptr.add(i) = lane != 0.0;
+        }
+    }
+
     /// The first `n <= LANES` of the triples at `ptr` split by position, [`Simd::store3`]'s inverse:
     /// lane i of `out[j]` is `ptr[3 i + j]`; lanes from `n` on repeat the first triple.
     #[inline(always)]
@@ -567,6 +577,12 @@ impl Simd for Avx512 {
     unsafe fn gather(base: *const f32, indices: __m512, stride: u32) -> __m512 {
         let offsets = _mm512_mullo_epi32(_mm512_castps_si512(indices), _mm512_set1_epi32(stride as i32));
         _mm512_i32gather_ps::<4>(offsets, base.cast())
+    }
+    #[inline(always)]
+    unsafe fn store_bools(ptr: *mut bool, n: usize, mask: __mmask16) {
+        // Lanes of 1 or 0 narrowed to bytes, the first n stored.
+        let ones = _mm512_maskz_mov_epi32(mask, _mm512_set1_epi32(1));
+        _mm512_mask_cvtepi32_storeu_epi8(ptr.cast(), ((1u32 << n) - 1) as __mmask16, ones);
     }
     #[inline(always)]
     unsafe fn load3_n(ptr: *const f32, n: usize) -> [__m512; 3] {

@@ -328,14 +328,12 @@ impl Renderer {
         let mut triangle = images.triangle.chunks_mut(band_pixels);
         let mut barycentric = images.barycentric.chunks_mut(band_pixels);
         // Unrequested images have no chunks: their bands get empty slices.
-        let outputs: Vec<BandOutputs> = (0..bands)
-            .map(|_| BandOutputs {
-                resolved: shade::BandImages {
-                    color: bytemuck::cast_slice_mut(color.next().unwrap_or_default()),
-                    normal: bytemuck::cast_slice_mut(normal.next().unwrap_or_default()),
-                    depth: depth.next().unwrap_or_default(),
-                    barycentric: bytemuck::cast_slice_mut(barycentric.next().unwrap_or_default()),
-                },
+        let outputs: Vec<shade::BandImages> = (0..bands)
+            .map(|_| shade::BandImages {
+                color: bytemuck::cast_slice_mut(color.next().unwrap_or_default()),
+                normal: bytemuck::cast_slice_mut(normal.next().unwrap_or_default()),
+                depth: depth.next().unwrap_or_default(),
+                barycentric: bytemuck::cast_slice_mut(barycentric.next().unwrap_or_default()),
                 mask: mask.next().unwrap_or_default(),
                 triangle: triangle.next().unwrap_or_default(),
             })
@@ -367,7 +365,7 @@ impl Renderer {
             for chunk in chunks {
                 raster::rasterize(&mut zbuffer, y0, rows, chunk.bin_of(band));
             }
-            resolve(&zbuffer, out, y0, rows * width, &shade_mesh, &lighting);
+            shade::resolve(&zbuffer, y0, rows * width, &shade_mesh, &lighting, out);
         });
         Ok(&self.images)
     }
@@ -423,32 +421,6 @@ impl Clip<'_> {
             }
         }
     }
-}
-
-/// One band's slices of the output images (empty for the images not requested): those the shade
-/// kernel resolves, and the two copied from the band z-buffer's triangle plane.
-struct BandOutputs<'a> {
-    resolved: shade::BandImages<'a>,
-    mask: &'a mut [bool],
-    triangle: &'a mut [u32],
-}
-
-/// Writes the first `pixels` pixels of a band z-buffer whose first row is image row `first_row` into
-/// the requested images: visible ones shaded once, the rest background.
-fn resolve(
-    zbuffer: &BandBuffer,
-    out: BandOutputs,
-    first_row: usize,
-    pixels: usize,
-    mesh: &ShadeMesh,
-    lighting: &Lighting,
-) {
-    shade::resolve(zbuffer, first_row, pixels, mesh, lighting, out.resolved);
-    let triangle = &zbuffer.triangle[..pixels];
-    for (m, &t) in out.mask.iter_mut().zip(triangle) {
-        *m = t != NO_TRIANGLE;
-    }
-    out.triangle.copy_from_slice(&triangle[..out.triangle.len()]);
 }
 
 impl Images {

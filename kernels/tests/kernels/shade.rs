@@ -68,26 +68,34 @@ fn band(seed: u64, width: usize, rows: usize) -> BandBuffer {
     buffer
 }
 
-/// The four images of a band, as bits.
+/// The six images of a band, floats as bits.
 #[derive(Debug, PartialEq)]
 struct Resolved {
     color: Vec<[u32; 3]>,
     normal: Vec<[u32; 3]>,
     depth: Vec<u32>,
     barycentric: Vec<[u32; 3]>,
+    mask: Vec<bool>,
+    triangle: Vec<u32>,
 }
 
-/// Resolves `pixels` pixels with `run` into the images `wanted` (color, normal, depth, barycentric)
-/// asks for, starting from NaN-filled images so that unwritten pixels show.
-fn resolved(pixels: usize, wanted: [bool; 4], run: impl FnOnce(BandImages)) -> Resolved {
+/// Which images a resolve fills: color, normal, depth, barycentric, mask, triangle.
+type Wanted = [bool; 6];
+
+/// Resolves `pixels` pixels with `run` into the images `wanted` asks for, starting from images filled
+/// with what no pixel resolves to (NaN, a mask of true, triangle 7777) so that unwritten pixels show.
+fn resolved(pixels: usize, wanted: Wanted, run: impl FnOnce(BandImages)) -> Resolved {
     let size = |i: usize| if wanted[i] { pixels } else { 0 };
     let (mut color, mut normal) = (vec![[f32::NAN; 3]; size(0)], vec![[f32::NAN; 3]; size(1)]);
     let (mut depth, mut barycentric) = (vec![f32::NAN; size(2)], vec![[f32::NAN; 3]; size(3)]);
+    let (mut mask, mut triangle) = (vec![true; size(4)], vec![7777; size(5)]);
     run(BandImages {
         color: &mut color,
         normal: &mut normal,
         depth: &mut depth,
         barycentric: &mut barycentric,
+        mask: &mut mask,
+        triangle: &mut triangle,
     });
     let points = |v: Vec<[f32; 3]>| v.into_iter().map(|p| p.map(f32::to_bits)).collect();
     Resolved {
@@ -95,6 +103,8 @@ fn resolved(pixels: usize, wanted: [bool; 4], run: impl FnOnce(BandImages)) -> R
         normal: points(normal),
         depth: depth.into_iter().map(f32::to_bits).collect(),
         barycentric: points(barycentric),
+        mask,
+        triangle,
     }
 }
 
@@ -140,11 +150,17 @@ fn every_isa_matches_reference_bit_for_bit() {
             );
             for variant in 0..4 {
                 let lighting = lighting(variant);
-                for wanted in [[true; 4], [false, false, true, true], [true, false, false, false], [false; 4]]
-                {
+                let (all, none) = ([true; 6], [false; 6]);
+                let some = [[false, false, true, true, false, true], [true, false, false, false, true, false]];
+                for wanted in [all, some[0], some[1], none] {
                     let want = resolved(pixels, wanted, |images| {
                         resolve_reference(&buffer, first_row, pixels, &shade_mesh, &lighting, images)
                     });
+                    if wanted[4] && wanted[5] {
+                        let shown = want.triangle.iter().map(|&t| t != NO_TRIANGLE);
+                        assert!(shown.eq(want.mask.iter().copied()), "mask and triangle disagree");
+                    }
+                    assert!(!want.triangle.contains(&7777), "a triangle pixel was not written");
                     let written = |image: &[u32]| image.iter().all(|&b| !f32::from_bits(b).is_nan());
                     assert!(want.color.iter().all(|c| c.iter().all(|&c| f32::from_bits(c) <= 1.0)));
                     assert!(want.color.iter().all(|c| written(c)) && written(&want.depth));
@@ -172,7 +188,7 @@ fn colours_are_clamped_and_never_nan() {
     let face_normals = face_normals_of(&m);
     let shade_mesh = ShadeMesh::new(&m.triangles, &face_normals, Some(&m.normals), Some(&m.colors));
     let lighting = Lighting { light_direction: None, ..lighting(0) };
-    let images = resolved(160, [true; 4], |images| resolve(&buffer, 0, 160, &shade_mesh, &lighting, images));
+    let images = resolved(160, [true; 6], |images| resolve(&buffer, 0, 160, &shade_mesh, &lighting, images));
     for (color, normal) in images.color.iter().zip(&images.normal) {
         assert!(color.iter().all(|&c| (0.0..=1.0).contains(&f32::from_bits(c))), "colour {color:?}");
         assert!(normal.iter().all(|&n| f32::from_bits(n).is_finite()), "normal {normal:?}");
@@ -187,7 +203,7 @@ fn a_pixel_of_a_foreign_triangle_is_refused() {
     buffer.triangle[5] = TRIANGLES as u32;
     let face_normals = face_normals_of(&m);
     let shade_mesh = ShadeMesh::new(&m.triangles, &face_normals, None, None);
-    resolved(32, [false, false, true, false], |images| {
+    resolved(32, [false, false, true, false, false, false], |images| {
         resolve(&buffer, 0, 32, &shade_mesh, &lighting(0), images)
     });
 }
