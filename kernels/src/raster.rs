@@ -1,6 +1,8 @@
-//! The software rasteriser's two hot loops: triangle setup (projected corners to edge functions and
-//! pixel bounds, [`setup_triangles`], a vector of triangles at a time) and scan conversion into a band
-//! z-buffer ([`rasterize`], a vector of pixels at a time). Each has a plain one-at-a-time twin.
+//! The software rasteriser's hot loops: vertex projection ([`project`], world positions to
+//! [`ProjectedVertex`], a vector of vertices at a time), triangle setup (projected corners to edge
+//! functions and pixel bounds, [`setup_triangles`], a vector of triangles at a time) and scan conversion
+//! into a band z-buffer ([`rasterize`], a vector of pixels at a time). Each has a plain one-at-a-time
+//! twin.
 //!
 //! A band is `rows` image rows of `width` pixels starting at image row `y0`; its [`BandBuffer`] keeps,
 //! per pixel in row-major order, the nearest fragment's inverse view depth, its triangle and its three
@@ -262,6 +264,93 @@ unsafe fn mix_corners<S: Simd>(weighted: [S::V; 3], c: &ClippedCorners, j: usize
 /// A vertex as setup reads it: pixel position (meaningful only in front of the near plane), 1 / view
 /// depth and view depth.
 pub type ProjectedVertex = [f32; 4];
+
+/// A pinhole camera as projection reads it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Projection {
+    /// The view matrix's first three rows: camera coordinate i of world point p is
+    /// `((rows[i][0] p.x + rows[i][1] p.y) + rows[i][2] p.z) + rows[i][3]`.
+    pub rows: [[f32; 4]; 3],
+    /// Focal length in pixels.
+    pub focal: f32,
+    /// The image centre in pixels (x right, y down).
+    pub centre: [f32; 2],
+}
+
+impl Projection {
+    /// Camera coordinates of world point `p` (the camera looks down its -z, +y up).
+    pub fn to_camera(&self, p: [f32; 3]) -> [f32; 3] {
+        self.rows.map(|r| ((r[0] * p[0] + r[1] * p[1]) + r[2] * p[2]) + r[3])
+    }
+
+    /// A camera-space point as setup reads it: with view depth `d = -c.z` and `s = focal (1 / d)`,
+    /// `[centre.x + s c.x, centre.y - s c.y, 1 / d, d]`.
+    pub fn camera_point(&self, c: [f32; 3]) -> ProjectedVertex {
+        // Negation as `* -1`, as the fast path does it (the two differ on a NaN's sign).
+        let depth = c[2] * -1.0;
+        let inv_depth = 1.0 / depth;
+        let scale = self.focal * inv_depth;
+        [self.centre[0] + scale * c[0], self.centre[1] - scale * c[1], inv_depth, depth]
+    }
+}
+
+/// Projects world `positions` into `out` (the same length): `out[i]` is
+/// `projection.camera_point(projection.to_camera(positions[i]))`.
+pub fn project(projection: &Projection, positions: &[[f32; 3]], out: &mut [ProjectedVertex]) {
+    project_with(isa::active(), projection, positions, out)
+}
+
+/// [`project`] on an explicit instruction set.
+pub fn project_with(isa: Isa, projection: &Projection, positions: &[[f32; 3]], out: &mut [ProjectedVertex]) {
+    assert_eq!(positions.len(), out.len(), "one projected vertex per position");
+    dispatch(isa, Project { projection, positions, out })
+}
+
+/// The plain twin of [`project`]: one vertex at a time.
+pub fn project_reference(projection: &Projection, positions: &[[f32; 3]], out: &mut [ProjectedVertex]) {
+    assert_eq!(positions.len(), out.len(), "one projected vertex per position");
+    for (v, &p) in out.iter_mut().zip(positions) {
+        *v = projection.camera_point(projection.to_camera(p));
+    }
+}
+
+#[inline(always)]
+unsafe fn splat4<S: Simd>(v: [f32; 4]) -> [S::V; 4] {
+    [S::splat(v[0]), S::splat(v[1]), S::splat(v[2]), S::splat(v[3])]
+}
+
+struct Project<'a> {
+    projection: &'a Projection,
+    positions: &'a [[f32; 3]],
+    out: &'a mut [ProjectedVertex],
+}
+
+impl SimdOp for Project<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let Projection { rows, focal, centre } = *self.projection;
+        let rows = [splat4::<S>(rows[0]), splat4::<S>(rows[1]), splat4::<S>(rows[2])];
+        let (focal, centre_x, centre_y) = (S::splat(focal), S::splat(centre[0]), S::splat(centre[1]));
+        let (one, minus_one) = (S::splat(1.0), S::splat(-1.0));
+        let out = self.out.as_mut_ptr().cast::<f32>();
+        for (block, points) in self.positions.chunks(S::LANES).enumerate() {
+            let p = S::load3_n(points.as_ptr().cast(), points.len());
+            let mut c = [one; 3];
+            for (c, r) in c.iter_mut().zip(&rows) {
+                let xy = S::add(S::mul(r[0], p[0]), S::mul(r[1], p[1]));
+                *c = S::add(S::add(xy, S::mul(r[2], p[2])), r[3]);
+            }
+            let depth = S::mul(c[2], minus_one);
+            let inv_depth = S::div(one, depth);
+            let scale = S::mul(focal, inv_depth);
+            let x = S::add(centre_x, S::mul(scale, c[0]));
+            let y = S::sub(centre_y, S::mul(scale, c[1]));
+            S::store4_n(out.add(4 * block * S::LANES), points.len(), [x, y, inv_depth, depth]);
+        }
+    }
+}
 
 /// Source triangles for setup: vertex indices into `vertices`, their source indices from `first_id` on.
 #[derive(Clone, Copy, Debug)]

@@ -121,6 +121,20 @@ pub(crate) trait Simd: Copy {
         }
     }
 
+    /// Stores the first `n <= LANES` lanes of `v` interleaved, as quadruples `[v0_i, v1_i, v2_i, v3_i]`.
+    #[inline(always)]
+    unsafe fn store4_n(ptr: *mut f32, n: usize, v: [Self::V; 4]) {
+        let mut lanes = [[0.0f32; 16]; 4];
+        for (lane, v) in lanes.iter_mut().zip(v) {
+            Self::store(lane.as_mut_ptr(), v);
+        }
+        for i in 0..n {
+            for (field, lane) in lanes.iter().enumerate() {
+                *ptr.add(4 * i + field) = lane[i];
+            }
+        }
+    }
+
     /// Stores the first `n <= LANES` lanes of `mask` as bools.
     #[inline(always)]
     unsafe fn store_bools(ptr: *mut bool, n: usize, mask: Self::M) {

@@ -8,7 +8,7 @@
 
 use super::RenderError;
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
-use rigel_kernels::raster::ProjectedVertex;
+use rigel_kernels::raster::Projection;
 use rigel_kernels::shade::EyeDirections;
 
 /// Largest image side accepted.
@@ -81,9 +81,9 @@ impl Camera {
 
     /// Pixel position (x right, y down, continuous) and view depth of a world point; `None` behind the camera.
     pub fn project(&self, p: Vec3) -> Option<(Vec2, f32)> {
-        let c = self.world_to_camera.transform_point3(p);
-        let depth = -c.z;
-        (depth > self.near).then(|| (self.pixel_of(c), depth))
+        let projection = self.projection();
+        let [x, y, _, depth] = projection.camera_point(projection.to_camera(p.to_array()));
+        (depth > self.near).then(|| (Vec2::new(x, y), depth))
     }
 
     /// The directions from what each pixel sees back to the eye (the headlight's): pixel centre
@@ -103,19 +103,14 @@ impl Camera {
         }
     }
 
-    /// Pixel position of a camera-space point in front of the camera.
-    fn pixel_of(&self, c: Vec3) -> Vec2 {
-        let [x, y, ..] = self.projected_vertex(c);
-        Vec2::new(x, y)
-    }
-
-    /// A camera-space point in front of the camera as the rasteriser's setup reads it: pixel position,
-    /// 1 / view depth and view depth (one division).
-    pub(crate) fn projected_vertex(&self, c: Vec3) -> ProjectedVertex {
-        let depth = -c.z;
-        let inv_depth = 1.0 / depth;
-        let scale = self.focal * inv_depth;
-        [0.5 * self.width as f32 + scale * c.x, 0.5 * self.height as f32 - scale * c.y, inv_depth, depth]
+    /// The camera as the rasteriser's projection reads it (the same arithmetic as [`Camera::project`]).
+    pub(crate) fn projection(&self) -> Projection {
+        let m = self.world_to_camera.transpose();
+        Projection {
+            rows: [m.x_axis.to_array(), m.y_axis.to_array(), m.z_axis.to_array()],
+            focal: self.focal,
+            centre: [0.5 * self.width as f32, 0.5 * self.height as f32],
+        }
     }
 }
 

@@ -31,7 +31,7 @@ pub use camera::{hammersley_cameras, Camera, MAX_IMAGE_SIDE};
 use glam::Vec3;
 use rayon::prelude::*;
 use rigel_kernels::raster::{
-    self, BandBuffer, ClippedCorners, ProjectedVertex, ScreenTriangle, SetupBatch, Viewport,
+    self, BandBuffer, ClippedCorners, ProjectedVertex, Projection, ScreenTriangle, SetupBatch, Viewport,
 };
 use rigel_kernels::shade::{self, Lighting, ShadeMesh};
 use std::sync::Mutex;
@@ -291,14 +291,13 @@ impl Renderer {
         let vertices = mesh.positions.len();
         let (width, height) = (camera.width as usize, camera.height as usize);
         let bands = height.div_ceil(BAND_ROWS);
+        let projection = camera.projection();
         self.projected.resize(vertices, [0.0; 4]);
-        self.projected.par_chunks_mut(SETUP_CHUNK).zip(mesh.positions.par_chunks(SETUP_CHUNK)).for_each(
-            |(projected, positions)| {
-                for (v, &p) in projected.iter_mut().zip(positions) {
-                    *v = camera.projected_vertex(camera.world_to_camera.transform_point3(p));
-                }
-            },
-        );
+        let positions: &[[f32; 3]] = bytemuck::cast_slice(mesh.positions);
+        self.projected
+            .par_chunks_mut(SETUP_CHUNK)
+            .zip(positions.par_chunks(SETUP_CHUNK))
+            .for_each(|(projected, positions)| raster::project(&projection, positions, projected));
         self.chunks.resize_with(mesh.triangles.len().div_ceil(SETUP_CHUNK), SetupChunk::default);
         let projected = &self.projected;
         self.chunks.par_iter_mut().zip(mesh.triangles.par_chunks(SETUP_CHUNK)).enumerate().for_each(
@@ -312,7 +311,7 @@ impl Renderer {
                 let batch = SetupBatch { vertices: projected, triangles: sources, first_id };
                 let clipped_corners = &mut chunk.clipped_corners;
                 raster::setup_triangles(batch, viewport, &mut chunk.triangles, |k, triangles| {
-                    let clip = Clip { camera, viewport, positions: mesh.positions };
+                    let clip = Clip { projection, viewport, positions };
                     clip.triangle(sources[k], first_id + k as u32, triangles, clipped_corners)
                 });
                 chunk.bin(bands);
@@ -373,9 +372,9 @@ impl Renderer {
 
 /// The near-plane clipper of one view.
 struct Clip<'a> {
-    camera: &'a Camera,
+    projection: Projection,
     viewport: Viewport,
-    positions: &'a [Vec3],
+    positions: &'a [[f32; 3]],
 }
 
 impl Clip<'_> {
@@ -389,12 +388,13 @@ impl Clip<'_> {
         triangles: &mut Vec<ScreenTriangle>,
         clipped_corners: &mut Vec<ClippedCorners>,
     ) {
-        let (camera, viewport) = (self.camera, self.viewport);
+        let (projection, viewport) = (&self.projection, self.viewport);
         let near = viewport.near;
         // Few triangles cross the near plane: their corners are moved to camera space again here
-        // rather than kept for every vertex.
-        let corners = tri.map(|i| camera.world_to_camera.transform_point3(self.positions[i as usize]));
-        let in_front = corners.map(|c| -c.z >= near);
+        // rather than kept for every vertex (by the same arithmetic, so they are classified as setup
+        // classified them).
+        let corners = tri.map(|i| Vec3::from(projection.to_camera(self.positions[i as usize])));
+        let in_front = corners.map(|c| c.z * -1.0 >= near);
         // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
         // At most 4 corners survive clipping a triangle against one plane.
         let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
@@ -414,7 +414,7 @@ impl Clip<'_> {
         }
         for k in 1..corners_kept - 1 {
             let v = [polygon[0], polygon[k], polygon[k + 1]];
-            let projected = v.map(|(c, _)| camera.projected_vertex(c));
+            let projected = v.map(|(c, _)| projection.camera_point(c.to_array()));
             if let Some(t) = raster::screen_triangle(projected, id, (viewport.width, viewport.height)) {
                 triangles.push(ScreenTriangle { clipped: clipped_corners.len() as u32, ..t });
                 clipped_corners.push(v.map(|(_, b)| b.to_array()));

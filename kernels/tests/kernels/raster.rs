@@ -1,5 +1,6 @@
 //! Band rasteriser: every ISA against the one-pixel-at-a-time reference, bit for bit, on overlapping,
-//! tied, clipped, sliver, wide and non-finite triangles.
+//! tied, clipped, sliver, wide and non-finite triangles; vertex projection likewise, on points in
+//! front of, on and behind the camera plane, for every tail length.
 
 use crate::support::values;
 use rigel_kernels::isa;
@@ -193,6 +194,35 @@ fn setup_every_isa_matches_reference_bit_for_bit() {
         for isa in isa::supported() {
             let got = setup_events(|out, crossing| setup_triangles_with(isa, batch, viewport, out, crossing));
             assert_eq!(got, want, "{isa:?}, {len} triangles");
+        }
+    }
+}
+
+#[test]
+fn projection_every_isa_matches_reference_bit_for_bit() {
+    // Camera z is world z - 2, so world z = 2 lies on the camera plane and z = 3.5 behind the camera.
+    let projection = Projection {
+        rows: [[0.8, 0.0, -0.6, 0.1], [-0.36, 0.8, -0.48, -0.2], [0.0, 0.0, 1.0, -2.0]],
+        focal: 700.0,
+        centre: [256.0, 200.0],
+    };
+    for len in (0..40).chain([4096 + 5]) {
+        let v = values(len as u64, len * 3);
+        let mut positions: Vec<[f32; 3]> =
+            v.chunks(3).map(|p| [2.0 * p[0], 2.0 * p[1], 2.0 * p[2]]).collect();
+        if len > 7 {
+            (positions[3][2], positions[7][2]) = (2.0, 3.5);
+        }
+        let mut want = vec![[0.0; 4]; len];
+        project_reference(&projection, &positions, &mut want);
+        if len > 7 {
+            assert_eq!((want[3][2], want[7][3]), (f32::NEG_INFINITY, -1.5), "on and behind the camera");
+        }
+        let bits = |v: &[ProjectedVertex]| v.iter().map(|p| p.map(f32::to_bits)).collect::<Vec<_>>();
+        for isa in isa::supported() {
+            let mut got = vec![[f32::NAN; 4]; len];
+            project_with(isa, &projection, &positions, &mut got);
+            assert_eq!(bits(&got), bits(&want), "{isa:?}, {len} vertices");
         }
     }
 }

@@ -151,7 +151,8 @@ fn every_isa_matches_reference_bit_for_bit() {
             for variant in 0..4 {
                 let lighting = lighting(variant);
                 let (all, none) = ([true; 6], [false; 6]);
-                let some = [[false, false, true, true, false, true], [true, false, false, false, true, false]];
+                let some =
+                    [[false, false, true, true, false, true], [true, false, false, false, true, false]];
                 for wanted in [all, some[0], some[1], none] {
                     let want = resolved(pixels, wanted, |images| {
                         resolve_reference(&buffer, first_row, pixels, &shade_mesh, &lighting, images)
