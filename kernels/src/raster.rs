@@ -285,8 +285,9 @@ impl Projection {
 
     /// A camera-space point as setup reads it: with view depth `d = -c.z` and `s = focal (1 / d)`,
     /// `[centre.x + s c.x, centre.y - s c.y, 1 / d, d]`.
+    // Negation as `* -1`, as the fast path does it (the two differ on a NaN's sign).
+    #[allow(clippy::neg_multiply)]
     pub fn camera_point(&self, c: [f32; 3]) -> ProjectedVertex {
-        // Negation as `* -1`, as the fast path does it (the two differ on a NaN's sign).
         let depth = c[2] * -1.0;
         let inv_depth = 1.0 / depth;
         let scale = self.focal * inv_depth;

@@ -394,7 +394,7 @@ impl Clip<'_> {
         // rather than kept for every vertex (by the same arithmetic, so they are classified as setup
         // classified them).
         let corners = tri.map(|i| Vec3::from(projection.to_camera(self.positions[i as usize])));
-        let in_front = corners.map(|c| c.z * -1.0 >= near);
+        let in_front = corners.map(|c| -c.z >= near);
         // Sutherland-Hodgman against -z >= near, carrying barycentrics of the source triangle.
         // At most 4 corners survive clipping a triangle against one plane.
         let mut polygon = [(Vec3::ZERO, Vec3::ZERO); 4];
