@@ -110,29 +110,13 @@ pub(crate) trait Simd: Copy {
     /// The first `n <= LANES` triples of [`Simd::store3`], through lane arrays.
     #[inline(always)]
     unsafe fn store3_partial(ptr: *mut f32, n: usize, v: [Self::V; 3]) {
-        let mut lanes = [[0.0f32; 16]; 3];
-        for (lane, v) in lanes.iter_mut().zip(v) {
-            Self::store(lane.as_mut_ptr(), v);
-        }
-        for i in 0..n {
-            for (axis, lane) in lanes.iter().enumerate() {
-                *ptr.add(3 * i + axis) = lane[i];
-            }
-        }
+        store_interleaved::<Self, 3>(ptr, n, v)
     }
 
     /// Stores the first `n <= LANES` lanes of `v` interleaved, as quadruples `[v0_i, v1_i, v2_i, v3_i]`.
     #[inline(always)]
     unsafe fn store4_n(ptr: *mut f32, n: usize, v: [Self::V; 4]) {
-        let mut lanes = [[0.0f32; 16]; 4];
-        for (lane, v) in lanes.iter_mut().zip(v) {
-            Self::store(lane.as_mut_ptr(), v);
-        }
-        for i in 0..n {
-            for (field, lane) in lanes.iter().enumerate() {
-                *ptr.add(4 * i + field) = lane[i];
-            }
-        }
+        store_interleaved::<Self, 4>(ptr, n, v)
     }
 
     /// Stores the first `n <= LANES` lanes of `mask` as bools.
@@ -162,6 +146,21 @@ pub(crate) trait Simd: Copy {
             Self::gather(base.add(2), indices, 4),
             Self::gather(base.add(3), indices, 4),
         ]
+    }
+}
+
+/// The first `n <= LANES` lanes of the `N` vectors `v` stored interleaved (`ptr[N i + j]` is lane i of
+/// `v[j]`), through lane arrays.
+#[inline(always)]
+unsafe fn store_interleaved<S: Simd, const N: usize>(ptr: *mut f32, n: usize, v: [S::V; N]) {
+    let mut lanes = [[0.0f32; 16]; N];
+    for (lane, v) in lanes.iter_mut().zip(v) {
+        S::store(lane.as_mut_ptr(), v);
+    }
+    for i in 0..n {
+        for (field, lane) in lanes.iter().enumerate() {
+            *ptr.add(N * i + field) = lane[i];
+        }
     }
 }
 
