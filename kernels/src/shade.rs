@@ -1,6 +1,6 @@
 //! Deferred resolve of a rasterised band ([`resolve`]): from a [`BandBuffer`], each pixel's view depth,
-//! perspective-correct barycentrics, colour and world normal, written into whichever of those images
-//! the caller asks for, a vector of pixels at a time, with a plain one-pixel-at-a-time twin; and the
+//! perspective-correct barycentrics, coverage mask, triangle, colour and world normal, written into
+//! whichever of those images the caller asks for, a vector of pixels at a time, with a plain one-pixel-at-a-time twin; and the
 //! per-triangle face normals it shades with ([`face_normals`], a vector of triangles at a time).
 //!
 //! A pixel's depth is `1 / inv_depth` (+inf on the background, whose inverse depth is 0); a visible

@@ -8,16 +8,17 @@
 //! at the top; images are row-major, `width * height` entries.
 //!
 //! Pipeline: once per mesh, [`RenderMesh::prepare`] checks it and computes its face normals; then per
-//! view, vertices to camera space and projected, once per vertex; triangles set up (a vector of
+//! view, vertices projected, a vector of vertices at a time; triangles set up (a vector of
 //! triangles at a time, clipped against the near plane only when they cross it) and binned into bands
 //! of `BAND_ROWS` rows, in parallel over fixed chunks of triangles, each chunk keeping its own bins; each
 //! band rasterised independently (rayon) into a band-sized structure-of-arrays z-buffer (inverse view
 //! depth, triangle, depth-weighted screen weights), a vector of pixels at a time, visiting the chunks in
 //! order, then resolved: depth and perspective-correct barycentrics recovered with one division per
 //! pixel, visible pixels shaded once (deferred), the rest set to background, and only the requested
-//! images written, while the band is in cache. Setup and scan conversion are the SIMD kernels of
-//! `rigel_kernels::raster`; the resolve (depth, barycentrics, colour and normal from the face normals,
-//! or from vertex attributes gathered straight from the mesh) and the face normals are those of
+//! images written, while the band is in cache. Projection, setup and scan conversion are the SIMD
+//! kernels of `rigel_kernels::raster`; the resolve (depth, barycentrics, mask, triangle, colour and
+//! normal from the face normals, or from vertex attributes gathered straight from the mesh) and the
+//! face normals are those of
 //! `rigel_kernels::shade`. Both faces are drawn. Ties keep the lower triangle index (a band sees its
 //! triangles in index order and replaces only on strictly nearer depth), so images are identical for
 //! any thread count. A `Renderer` keeps the images, projected vertices, screen triangles, bins and one
