@@ -104,7 +104,7 @@ impl Camera {
     }
 
     /// The camera as the rasteriser's projection reads it (the same arithmetic as [`Camera::project`]).
-    pub(crate) fn projection(&self) -> Projection {
+    pub fn projection(&self) -> Projection {
         let m = self.world_to_camera.transpose();
         Projection {
             rows: [m.x_axis.to_array(), m.y_axis.to_array(), m.z_axis.to_array()],

@@ -180,36 +180,43 @@ struct SetupChunk {
     /// `binned[bin_starts[b]..bin_starts[b + 1]]`.
     binned: Vec<u32>,
     bin_starts: Vec<usize>,
+    /// Scratch of `bin`: the triangles as runs of neighbours touching the same bands.
+    runs: Vec<BandRun>,
+}
+
+/// Consecutive screen triangles touching the same bands, `first..end`.
+#[derive(Clone, Copy, Debug)]
+struct BandRun {
+    first: usize,
+    end: usize,
+    triangles: usize,
 }
 
 impl SetupChunk {
     /// Bins the triangles into `bands` bands (a counting sort, stable in triangle order).
     ///
-    /// Neighbouring triangles mostly touch the same bands, so both passes keep the current run's count
-    /// or fill position in a register and go through memory only when the band changes (a counter
-    /// updated in memory for every triangle would make each update wait on the last one's store).
+    /// Neighbouring triangles mostly touch the same bands: one pass over the triangles groups them into
+    /// runs touching the same bands, and the counts and the fill then go run by run (each band gets a
+    /// run's consecutive indices at once), so the triangles are read once and no counter in memory is
+    /// updated per triangle (each such update would wait on the last one's store).
     fn bin(&mut self, bands: usize) {
-        let bands_of =
-            |t: &ScreenTriangle| (t.y_first as usize / BAND_ROWS, t.y_last as usize / BAND_ROWS + 1);
-        // A triangle covers one run of bands: count them with a difference array (+count at a run's
-        // first band, -count past its last, wrapping), whose running sum is the per-band count.
+        self.runs.clear();
+        for t in &self.triangles {
+            let (first, end) = (t.y_first as usize / BAND_ROWS, t.y_last as usize / BAND_ROWS + 1);
+            match self.runs.last_mut() {
+                Some(run) if (run.first, run.end) == (first, end) => run.triangles += 1,
+                _ => self.runs.push(BandRun { first, end, triangles: 1 }),
+            }
+        }
+        // A run covers consecutive bands: count them with a difference array (+triangles at its first
+        // band, -triangles past its last, wrapping), whose running sum is the per-band count.
         let starts = &mut self.bin_starts;
         starts.clear();
         starts.resize(bands + 1, 0);
-        let mut add_run = |(first, end): (usize, usize), count: usize| {
-            starts[first] = starts[first].wrapping_add(count);
-            starts[end] = starts[end].wrapping_sub(count);
-        };
-        let (mut run, mut run_count) = ((0, 0), 0);
-        for t in &self.triangles {
-            let span = bands_of(t);
-            if span != run {
-                add_run(run, run_count);
-                (run, run_count) = (span, 0);
-            }
-            run_count += 1;
+        for run in &self.runs {
+            starts[run.first] = starts[run.first].wrapping_add(run.triangles);
+            starts[run.end] = starts[run.end].wrapping_sub(run.triangles);
         }
-        add_run(run, run_count);
         // Running sums twice: counts, then (shifted by one band) where each band's run starts.
         let (mut count, mut start) = (0usize, 0usize);
         for slot in starts.iter_mut() {
@@ -218,23 +225,18 @@ impl SetupChunk {
             start += count;
         }
         self.binned.resize(starts[bands], 0);
-        // Fill each band from its start on (`cursor` is band `cursor_band`'s next slot, written back when
-        // another band is filled), then shift the starts back. (Plain slices: the compiler then keeps
-        // their bounds in registers.)
-        let (binned, starts_of_bands) = (&mut self.binned[..], &mut starts[..]);
-        let (mut cursor_band, mut cursor) = (0, starts_of_bands[0]);
-        for (index, t) in self.triangles.iter().enumerate() {
-            let (first, end) = bands_of(t);
-            for band in first..end {
-                if band != cursor_band {
-                    starts_of_bands[cursor_band] = cursor;
-                    (cursor_band, cursor) = (band, starts_of_bands[band]);
+        // Fill each band from its start on, then shift the starts back.
+        let mut first_index = 0;
+        for run in &self.runs {
+            for band_start in &mut starts[run.first..run.end] {
+                let slots = &mut self.binned[*band_start..][..run.triangles];
+                for (slot, index) in slots.iter_mut().zip(first_index as u32..) {
+                    *slot = index;
                 }
-                binned[cursor] = index as u32;
-                cursor += 1;
+                *band_start += run.triangles;
             }
+            first_index += run.triangles;
         }
-        starts_of_bands[cursor_band] = cursor;
         starts.copy_within(..bands, 1);
         starts[0] = 0;
     }

@@ -467,6 +467,40 @@ mod rendering {
     }
 
     #[test]
+    fn banded_render_matches_drawing_every_triangle_over_the_whole_image() {
+        use rigel_kernels::raster::{self, BandBuffer, Bin, SetupBatch, Viewport};
+        // Many triangles per band and many spanning several bands (the sphere's rows are 1-6 px tall).
+        let (positions, triangles) = uv_sphere(Vec3::new(0.05, -0.02, 0.0), 0.45, 48, 96);
+        let (width, height) = (120, 88);
+        let camera =
+            Camera::look_at(Vec3::new(0.4, 0.5, 1.6), Vec3::ZERO, Vec3::Y, 40.0, width, height).unwrap();
+        let options = RenderOptions {
+            images: ImageSet { depth: true, triangle: true, ..ImageSet::NONE },
+            ..RenderOptions::default()
+        };
+        let images = render(&mesh(&positions, &triangles), &camera, &options).unwrap();
+        // The reference: the kernels' twins, every triangle drawn into one band as tall as the image.
+        let projection = camera.projection();
+        let mut projected = vec![[0.0; 4]; positions.len()];
+        raster::project_reference(&projection, bytemuck::cast_slice(&positions), &mut projected);
+        let mut screen = Vec::new();
+        let batch = SetupBatch { vertices: &projected, triangles: &triangles, first_id: 0 };
+        let viewport = Viewport { width: width as u16, height: height as u16, near: camera.near };
+        raster::setup_triangles_reference(batch, viewport, &mut screen, |_, _| panic!("nothing is clipped"));
+        let everything: Vec<u32> = (0..screen.len() as u32).collect();
+        let (rows, pixels) = (height as usize, (width * height) as usize);
+        let mut buffer = BandBuffer::default();
+        buffer.clear(width as usize, rows, rows);
+        let bin = Bin { triangles: &screen, indices: &everything, clipped_corners: &[] };
+        raster::rasterize_reference(&mut buffer, 0, rows, bin);
+        assert_eq!(images.triangle, buffer.triangle[..pixels]);
+        let depth_bits = |d: &[f32]| d.iter().map(|d| d.to_bits()).collect::<Vec<_>>();
+        let reference_depth: Vec<f32> = buffer.inv_depth[..pixels].iter().map(|d| 1.0 / d).collect();
+        assert_eq!(depth_bits(&images.depth), depth_bits(&reference_depth));
+        assert!(images.triangle.iter().filter(|&&t| t != NO_TRIANGLE).count() > pixels / 4);
+    }
+
+    #[test]
     fn rendering_is_thread_count_independent() {
         let (positions, triangles) = uv_sphere(Vec3::new(0.1, 0.0, 0.0), 0.45, 40, 80);
         let colors: Vec<Vec3> = positions.iter().map(|p| *p + 0.5).collect();
