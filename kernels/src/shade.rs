@@ -1,7 +1,8 @@
 //! Deferred resolve of a rasterised band ([`resolve`]): from a [`BandBuffer`], each pixel's view depth,
 //! perspective-correct barycentrics, coverage mask, triangle, colour and world normal, written into
-//! whichever of those images the caller asks for, a vector of pixels at a time, with a plain one-pixel-at-a-time twin; and the
-//! per-triangle face normals it shades with ([`face_normals`], a vector of triangles at a time).
+//! whichever of those images the caller asks for, a vector of pixels at a time, with a plain
+//! one-pixel-at-a-time twin; and the per-triangle face normals it shades with ([`face_normals`], a
+//! vector of triangles at a time).
 //!
 //! A pixel's depth is `1 / inv_depth` (+inf on the background, whose inverse depth is 0); a visible
 //! pixel's barycentrics are its stored weights times that depth, and they blend its triangle's corners
@@ -483,8 +484,7 @@ unsafe fn store3_if<S: Simd>(wanted: bool, ptr: *mut f32, count: usize, v: [S::V
 #[inline(always)]
 unsafe fn gather_rows<S: Simd, T>(rows: &[[T; 3]], indices: S::V) -> [S::V; 3] {
     const { assert!(size_of::<T>() == size_of::<f32>()) };
-    let base = rows.as_ptr().cast::<f32>();
-    [S::gather(base, indices, 3), S::gather(base.add(1), indices, 3), S::gather(base.add(2), indices, 3)]
+    S::gather3(rows.as_ptr().cast(), indices)
 }
 
 /// Each corner's `attribute` value in lanes: `vertex[c]` holds the lanes' corner-c vertex indices.

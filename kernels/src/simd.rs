@@ -136,6 +136,17 @@ pub(crate) trait Simd: Copy {
         load3_by_gather::<Self>(ptr, n)
     }
 
+    /// Rows of three floats: lane i of `out[f]` is `*base.add(3 index_i + f)` ([`Simd::gather`]'s
+    /// conditions, with stride 3).
+    #[inline(always)]
+    unsafe fn gather3(base: *const f32, indices: Self::V) -> [Self::V; 3] {
+        [
+            Self::gather(base, indices, 3),
+            Self::gather(base.add(1), indices, 3),
+            Self::gather(base.add(2), indices, 3),
+        ]
+    }
+
     /// Rows of four floats: lane i of `out[f]` is `*base.add(4 index_i + f)` ([`Simd::gather`]'s
     /// conditions, with stride 4).
     #[inline(always)]
@@ -167,8 +178,7 @@ unsafe fn store_interleaved<S: Simd, const N: usize>(ptr: *mut f32, n: usize, v:
 /// [`Simd::load3_n`] as three stride-3 gathers.
 #[inline(always)]
 unsafe fn load3_by_gather<S: Simd>(ptr: *const f32, n: usize) -> [S::V; 3] {
-    let lane = S::load_n(LANE_INDICES.as_ptr().cast(), n, f32::from_bits(0));
-    [S::gather(ptr, lane, 3), S::gather(ptr.add(1), lane, 3), S::gather(ptr.add(2), lane, 3)]
+    S::gather3(ptr, S::load_n(LANE_INDICES.as_ptr().cast(), n, f32::from_bits(0)))
 }
 
 /// 0, 1, 2, ...: each lane's index.
@@ -624,9 +634,9 @@ impl Simd for Avx512 {
         );
         let mut out = [_mm512_setzero_ps(); 4];
         for (half, fields) in out.chunks_exact_mut(2).enumerate() {
-            let half_base = base.add(2 * half).cast::<f64>();
-            let first = _mm512_castpd_ps(_mm512_i32gather_pd::<8>(low, half_base.cast()));
-            let second = _mm512_castpd_ps(_mm512_i32gather_pd::<8>(high, half_base.cast()));
+            let half_base = base.add(2 * half).cast();
+            let first = _mm512_castpd_ps(_mm512_i32gather_pd::<8>(low, half_base));
+            let second = _mm512_castpd_ps(_mm512_i32gather_pd::<8>(high, half_base));
             fields[0] = _mm512_permutex2var_ps(first, even, second);
             fields[1] = _mm512_permutex2var_ps(first, odd, second);
         }

@@ -8,8 +8,8 @@
 //! at the top; images are row-major, `width * height` entries.
 //!
 //! Pipeline: once per mesh, [`RenderMesh::prepare`] checks it and computes its face normals; then per
-//! view, vertices projected, a vector of vertices at a time; triangles set up (a vector of
-//! triangles at a time, clipped against the near plane only when they cross it) and binned into bands
+//! view, vertices projected, a vector of vertices at a time; triangles set up (a vector of triangles
+//! at a time, clipped against the near plane only when they cross it) and binned into bands
 //! of `BAND_ROWS` rows, in parallel over fixed chunks of triangles, each chunk keeping its own bins; each
 //! band rasterised independently (rayon) into a band-sized structure-of-arrays z-buffer (inverse view
 //! depth, triangle, depth-weighted screen weights), a vector of pixels at a time, visiting the chunks in
@@ -18,11 +18,11 @@
 //! images written, while the band is in cache. Projection, setup and scan conversion are the SIMD
 //! kernels of `rigel_kernels::raster`; the resolve (depth, barycentrics, mask, triangle, colour and
 //! normal from the face normals, or from vertex attributes gathered straight from the mesh) and the
-//! face normals are those of
-//! `rigel_kernels::shade`. Both faces are drawn. Ties keep the lower triangle index (a band sees its
-//! triangles in index order and replaces only on strictly nearer depth), so images are identical for
-//! any thread count. A `Renderer` keeps the images, projected vertices, screen triangles, bins and one
-//! band z-buffer per worker thread across views; only the list of band slices is allocated per view.
+//! face normals are those of `rigel_kernels::shade`. Both faces are drawn. Ties keep the lower triangle
+//! index (a band sees its triangles in index order and replaces only on strictly nearer depth), so
+//! images are identical for any thread count. A `Renderer` keeps the images, projected vertices, screen
+//! triangles, bins and one band z-buffer per worker thread across views; only the list of band slices
+//! is allocated per view.
 
 pub mod camera;
 pub mod preview;
