@@ -18,13 +18,24 @@
 //! registers, the online-softmax update with the queries across vector lanes (running max `m` and sum `l`
 //! are vectors too, so no horizontal reductions), `P^T` written over `S^T`, then `O^T = c O^T + V^T P^T`
 //! in `value_panel x width` register tiles with the rescale `c` folded into loading `O^T`. The forward
-//! saves `lse = m ln 2 + ln l`; `O^T` is normalised by `1 / l` while it is transposed into `out`, once at
-//! the end.
+//! saves `lse = m ln 2 + ln l`; `O^T` is normalised by `1 / l` in place, then transposed into `out` a
+//! vector-square block at a time, once at the end.
 //! Tile sizes, for D = 64 on a core with 32 KiB L1d and 1 MiB L2: the AVX-512 register tiles are 9 keys x
-//! 3 query vectors (27 accumulators; 12 loads per 27 FMAs) and 8 value dims x 3 query vectors (24; 11 per
-//! 24), lighter on the load ports and the front end than 2-vector tiles (measured 5 % faster); 8 divides
-//! the head dims 32, 64, 128, so those carry no padding. A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and
-//! `Q^T` (12 KiB) stay in L1 with room for the K and V panels streaming from L2; one key tile's packed `K`
+//! 3 query vectors (27 accumulators) and 8 value dims x 3 query vectors (24), lighter on the load ports
+//! and the front end than 2-vector tiles (measured 5 % faster); 8 divides the head dims 32, 64, 128, so
+//! those carry no padding. Both run as [`Simd::outer_products`], which on AVX-512 is hand-scheduled
+//! assembly: per step 3 `Q^T` (or `P^T`) vector loads, rows 0-2 of the tile as embedded-broadcast FMAs
+//! and the other rows through one broadcast register, two steps per loop pass. Against LLVM's loop (a
+//! broadcast per row, one step per pass) that measured 0.907 of the time in the host's slow phase and
+//! 0.997 in its fast phase (median ratios of in-process alternating pairs); embedding 2 or 4 rows, 4 steps
+//! per pass, or a single step measured the same or slower, and embedding 6 of 9 and 5 of 8 rows (fewest
+//! uops, most loads) 1.15x slower in the fast phase, where the load ports then saturate. Every buffer a
+//! kernel reads whole vectors from starts on a cache line ([`AlignedFloats`]): with the allocator's 16-byte
+//! alignment each vector load straddled two lines (aligning measured 0.950 of the time). `K`, `V` and
+//! `Q^T` are packed from whole token rows, all heads of a tile at once ([`TokenTiles`]): one head's rows
+//! lie `heads * dim` floats apart, where no hardware prefetcher follows, and packing them head by head
+//! waited on memory row after row (5-6 % of the run time with prefetches, before).
+//! A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and `Q^T` (12 KiB) stay in L1 with room for the K and V panels streaming from L2; one key tile's packed `K`
 //! and `V` (13.5 KiB each) plus the block's 6 sub-tiles' `Q^T` and `O^T` (12 KiB each) stay in L2, so each
 //! key tile comes from memory once per 288 queries (a head's K and V, 2 MiB at L = 4096, do not fit L2).
 //! 54 keys (rather than 108, which filled L1 with `S^T` and `Q^T` alone) measured 4 % faster in the host's
@@ -53,9 +64,10 @@
 use crate::gemm::{sgemm_packed, sgemm_with, Accum, MatMut, MatRef, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
-use crate::simd::{dispatch, Simd, SimdOp};
-use crate::vecmath::{exp2_v, exp_v};
+use crate::simd::{dispatch, AlignedFloats, Simd, SimdOp};
+use crate::vecmath::{exp2_capped_v, exp_v};
 use rayon::prelude::*;
+use std::cell::Cell;
 
 /// Queries per forward task: its `FORWARD_BLOCK / width` sub-tiles share each key tile from L2.
 const FORWARD_BLOCK: usize = 288;
@@ -167,31 +179,30 @@ pub fn attention_forward_with(
     par: Par,
 ) {
     shape.check(q.len(), k.len(), v.len(), out.len(), lse.len());
-    let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+    let (h, dv) = (shape.heads, shape.value_dim);
     let (out_ptr, lse_ptr) = (Shared(out.as_mut_ptr()), Shared(lse.as_mut_ptr()));
-    let packed = PackedTiles::new(shape, FORWARD_BC, par, |j, bc, head| {
-        ForwardKeys::new(isa, head_rows(k, j, bc, h, head, d), head_rows(v, j, bc, h, head, dv))
-    });
+    let keys = pack_key_tiles(isa, shape, k, v, par);
+    let queries = pack_query_tiles(shape, q, query_vectors(vector_lanes(isa)) * vector_lanes(isa), par);
     let task = |&(s, head, b0, block): &(usize, usize, usize, usize)| {
-        forward_block(isa, shape, q, &packed, (s, head, b0, block), |r0, rows, width, o_t, m, l| {
-            let i0 = shape.q_offsets[s] + r0;
-            for r in 0..rows {
-                let row = (i0 + r) * h + head;
-                let (norm, lse) = if l[r] > 0.0 {
-                    (1.0 / l[r], m[r] * std::f32::consts::LN_2 + l[r].ln())
-                } else {
-                    (0.0, f32::NEG_INFINITY)
-                };
-                // SAFETY: each (query, head) row belongs to exactly one task; indices are in bounds by
-                // check().
-                unsafe {
-                    let out_row = std::slice::from_raw_parts_mut(out_ptr.at(row * dv), dv);
-                    for (x, &o) in out_row.iter_mut().zip(o_t[r..].iter().step_by(width)) {
-                        *x = o * norm;
-                    }
-                    *lse_ptr.at(row) = lse;
-                }
-            }
+        forward_block(isa, shape, (&queries, &keys), (s, head, b0, block), |r0, rows, width, o_t, m, l| {
+            let first = (shape.q_offsets[s] + r0) * h + head;
+            // SAFETY: each (query, head) row belongs to exactly one task; indices are in bounds by check().
+            let (out, lse) = unsafe { (out_ptr.at(first * dv), lse_ptr.at(first)) };
+            dispatch(
+                isa,
+                FinishRows {
+                    o_t,
+                    m,
+                    l,
+                    width,
+                    rows,
+                    value_dim: dv,
+                    out,
+                    out_stride: h * dv,
+                    lse,
+                    lse_stride: h,
+                },
+            );
         })
     };
     let tiles = shape.tiles(false, FORWARD_BLOCK);
@@ -266,35 +277,154 @@ impl<T: Send> PackedTiles<T> {
 /// One key tile of the forward, packed for [`ForwardStep`]'s register tiles: `keys` in panels of
 /// `key_panel` keys (`[panel][dim][key]`), `values` in panels of `value_panel` value dims
 /// (`[panel][key][dim]`), both zero-padded to whole panels.
-struct ForwardKeys {
-    keys: Vec<f32>,
-    values: Vec<f32>,
+struct ForwardKeys<'a> {
+    keys: &'a [f32],
+    values: &'a [f32],
     /// Keys of the tile, and that count padded to whole key panels (the stride of a value panel).
     len: usize,
     padded: usize,
 }
 
-impl ForwardKeys {
-    fn new(isa: Isa, keys: MatRef, values: MatRef) -> Self {
-        let lanes = vector_lanes(isa);
-        let (key_step, value_step) = (key_panel(lanes), value_panel(lanes));
-        let (len, d, dv) = (keys.rows, keys.cols, values.cols);
-        let padded = len.next_multiple_of(key_step);
-        let mut packed_keys = vec![0.0; padded * d];
-        let mut packed_values = vec![0.0; dv.next_multiple_of(value_step) * padded];
-        for j in 0..len {
-            let key = &keys.data[j * keys.row_stride..][..d];
-            let panel = &mut packed_keys[j / key_step * key_step * d + j % key_step..];
-            for (x, &value) in panel.iter_mut().step_by(key_step).zip(key) {
-                *x = value;
-            }
-            let value_row = &values.data[j * values.row_stride..][..dv];
-            for (c, chunk) in value_row.chunks(value_step).enumerate() {
-                packed_values[(c * padded + j) * value_step..][..chunk.len()].copy_from_slice(chunk);
+thread_local! {
+    /// The buffers of [`TokenTiles`] (packed key tiles, packed query sub-tiles), kept between calls on the
+    /// calling thread (fresh pages cost a fault and a clearing each) and taken out during a call, so a
+    /// nested call simply allocates its own.
+    static KEY_TILE_BUFFER: Cell<AlignedFloats> = const { Cell::new(AlignedFloats::new()) };
+    static QUERY_TILE_BUFFER: Cell<AlignedFloats> = const { Cell::new(AlignedFloats::new()) };
+}
+
+/// Packed operands of token tiles (runs of at most `size` tokens of a segment) for every head, in one
+/// buffer of fixed-size slots ordered (segment, tile, head). One packing task fills all heads of a tile
+/// from whole `[token][heads * dim]` rows, which it reads in order as the hardware prefetchers expect; a
+/// single head's rows alone lie `heads * dim` floats apart, beyond their reach.
+struct TokenTiles {
+    buffer: AlignedFloats,
+    home: &'static std::thread::LocalKey<Cell<AlignedFloats>>,
+    /// Tokens per tile, heads, floats per slot (whole cache lines) and the first tile of each segment.
+    size: usize,
+    heads: usize,
+    slot: usize,
+    first: Vec<usize>,
+}
+
+impl TokenTiles {
+    /// Calls `pack(slots, first global token, tokens)` once per tile with its `heads` slots (`heads *
+    /// slot` floats, holding what the buffer last held: `pack` writes every float it will read).
+    fn new(
+        offsets: &[usize],
+        (size, heads, slot): (usize, usize, usize),
+        home: &'static std::thread::LocalKey<Cell<AlignedFloats>>,
+        par: Par,
+        pack: impl Fn(&mut [f32], usize, usize) + Sync,
+    ) -> Self {
+        let slot = slot.next_multiple_of(16);
+        let mut first = vec![0];
+        let mut tiles = Vec::new();
+        for w in offsets.windows(2) {
+            tiles.extend((w[0]..w[1]).step_by(size).map(|t| (t, size.min(w[1] - t))));
+            first.push(tiles.len());
+        }
+        let mut buffer = home.take();
+        buffer.resize(tiles.len() * heads * slot);
+        let pack = |(slots, &(t0, tokens)): (&mut [f32], &(usize, usize))| pack(slots, t0, tokens);
+        if heads * slot > 0 {
+            match par {
+                Par::Seq => buffer.chunks_exact_mut(heads * slot).zip(&tiles).for_each(pack),
+                Par::Rayon => buffer.par_chunks_exact_mut(heads * slot).zip(&tiles).for_each(pack),
             }
         }
-        ForwardKeys { keys: packed_keys, values: packed_values, len, padded }
+        TokenTiles { buffer, home, size, heads, slot, first }
     }
+
+    /// The slot of (segment `s`, `head`) for the tile holding local token `t`.
+    fn slot(&self, s: usize, head: usize, t: usize) -> &[f32] {
+        let start = ((self.first[s] + t / self.size) * self.heads + head) * self.slot;
+        &self.buffer[start..start + self.slot]
+    }
+}
+
+impl Drop for TokenTiles {
+    fn drop(&mut self) {
+        self.home.set(std::mem::take(&mut self.buffer));
+    }
+}
+
+/// Packs every key tile of the forward for every head ([`ForwardKeys`] layout in each slot: `K` panels,
+/// then `V` panels from the first cache line after them).
+fn pack_key_tiles(isa: Isa, shape: &AttentionShape, k: &[f32], v: &[f32], par: Par) -> TokenTiles {
+    let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+    let lanes = vector_lanes(isa);
+    let (key_step, value_step) = (key_panel(lanes), value_panel(lanes));
+    let (full, value_dims) = (FORWARD_BC.next_multiple_of(key_step), dv.next_multiple_of(value_step));
+    let keys_part = (full * d).next_multiple_of(16);
+    let slot = keys_part + value_dims * full;
+    TokenTiles::new(shape.kv_offsets, (FORWARD_BC, h, slot), &KEY_TILE_BUFFER, par, |slots, j0, len| {
+        let padded = len.next_multiple_of(key_step);
+        let mut heads: Vec<(&mut [f32], &mut [f32])> = slots
+            .chunks_exact_mut(slots.len() / h)
+            .map(|slot| {
+                let (keys, values) = slot.split_at_mut(keys_part);
+                let (keys, values) = (&mut keys[..padded * d], &mut values[..value_dims * padded]);
+                // A whole tile of whole value panels writes every float; a tail leaves padding.
+                if padded != len || value_dims != dv {
+                    keys.fill(0.0);
+                    values.fill(0.0);
+                }
+                (keys, values)
+            })
+            .collect();
+        for j in 0..len {
+            let token = j0 + j;
+            for (head, (keys, values)) in heads.iter_mut().enumerate() {
+                let key = &k[(token * h + head) * d..][..d];
+                let panel = &mut keys[j / key_step * key_step * d + j % key_step..];
+                for (slot, &value) in panel.iter_mut().step_by(key_step).zip(key) {
+                    *slot = value;
+                }
+                let value_row = &v[(token * h + head) * dv..][..dv];
+                for (c, chunk) in value_row.chunks(value_step).enumerate() {
+                    values[(c * padded + j) * value_step..][..chunk.len()].copy_from_slice(chunk);
+                }
+            }
+        }
+    })
+}
+
+/// The packed key tile of (segment `s`, `head`) starting at local key `j0` (see [`pack_key_tiles`]).
+fn key_tile<'a>(
+    isa: Isa,
+    shape: &AttentionShape,
+    tiles: &'a TokenTiles,
+    (s, head, j0): (usize, usize, usize),
+) -> ForwardKeys<'a> {
+    let (d, key_step) = (shape.head_dim, key_panel(vector_lanes(isa)));
+    let value_dims = shape.value_dim.next_multiple_of(value_panel(vector_lanes(isa)));
+    let keys_part = (FORWARD_BC.next_multiple_of(key_step) * d).next_multiple_of(16);
+    let len = FORWARD_BC.min(shape.kv_offsets[s + 1] - shape.kv_offsets[s] - j0);
+    let padded = len.next_multiple_of(key_step);
+    let slot = tiles.slot(s, head, j0);
+    ForwardKeys { keys: &slot[..padded * d], values: &slot[keys_part..][..value_dims * padded], len, padded }
+}
+
+/// Packs every query sub-tile (`width` queries) of the forward for every head: `Q^T` (`D x width`, zero
+/// past the sub-tile's queries) times `scale * log2 e`, so the scores come out in base 2.
+fn pack_query_tiles(shape: &AttentionShape, q: &[f32], width: usize, par: Par) -> TokenTiles {
+    let (h, d) = (shape.heads, shape.head_dim);
+    let factor = shape.scale * std::f32::consts::LOG2_E;
+    TokenTiles::new(shape.q_offsets, (width, h, d * width), &QUERY_TILE_BUFFER, par, |slots, i0, rows| {
+        let mut heads: Vec<&mut [f32]> = slots.chunks_exact_mut(slots.len() / h).collect();
+        if rows < width {
+            heads.iter_mut().for_each(|q_t| q_t.fill(0.0));
+        }
+        for r in 0..rows {
+            for (head, q_t) in heads.iter_mut().enumerate() {
+                let query = &q[((i0 + r) * h + head) * d..][..d];
+                for (slot, &value) in q_t[r..].iter_mut().step_by(width).zip(query) {
+                    *slot = value * factor;
+                }
+            }
+        }
+    })
 }
 
 /// Query vectors across a forward sub-tile (its `width` is this times the vector lanes): AVX-512 3, so
@@ -337,12 +467,12 @@ fn vector_lanes(isa: Isa) -> usize {
 }
 
 /// The running state of one sub-tile of at most `width` queries.
-struct QueryTile {
+struct QueryTile<'a> {
     /// Local index of the first query and number of queries.
     r0: usize,
     rows: usize,
-    /// `Q^T` (`D x width`, zero past `rows`) times `scale * log2 e`: the scores come out in base 2.
-    q_t: Vec<f32>,
+    /// `Q^T` (`D x width`, zero past `rows`) times `scale * log2 e` (see [`pack_query_tiles`]).
+    q_t: &'a [f32],
     /// Visible keys per query lane (as floats, for a vector compare; lanes past `rows` see `keys`), and
     /// their minimum and maximum.
     visible: Vec<f32>,
@@ -350,7 +480,7 @@ struct QueryTile {
     keys: usize,
     /// `O^T` (`Dv` padded to whole value panels `x width`, unnormalised), running max (base 2) and running
     /// sum per query lane.
-    o_t: Vec<f32>,
+    o_t: AlignedFloats,
     m: Vec<f32>,
     l: Vec<f32>,
 }
@@ -363,28 +493,19 @@ struct QueryTile {
 fn forward_block(
     isa: Isa,
     shape: &AttentionShape,
-    q: &[f32],
-    packed: &PackedTiles<ForwardKeys>,
+    (queries, keys): (&TokenTiles, &TokenTiles),
     (s, head, b0, block): (usize, usize, usize, usize),
-    mut emit: impl FnMut(usize, usize, usize, &[f32], &[f32], &[f32]),
+    mut emit: impl FnMut(usize, usize, usize, &mut [f32], &[f32], &[f32]),
 ) {
-    let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+    let (d, dv) = (shape.head_dim, shape.value_dim);
     let lanes = vector_lanes(isa);
     let (key_step, width) = (key_panel(lanes), query_vectors(lanes) * lanes);
     let dv_padded = dv.next_multiple_of(value_panel(lanes));
-    let factor = shape.scale * std::f32::consts::LOG2_E;
     let mut tiles: Vec<QueryTile> = (b0..b0 + block)
         .step_by(width)
         .map(|r0| {
             let rows = width.min(b0 + block - r0);
-            let i0 = shape.q_offsets[s] + r0;
-            let mut q_t = vec![0.0; d * width];
-            for r in 0..rows {
-                let query = &q[((i0 + r) * h + head) * d..][..d];
-                for (x, &value) in q_t[r..].iter_mut().step_by(width).zip(query) {
-                    *x = value * factor;
-                }
-            }
+            let q_t = &queries.slot(s, head, r0)[..d * width];
             let visible: Vec<usize> = (r0..r0 + rows).map(|i| shape.visible(s, i)).collect();
             let keys = visible.iter().copied().max().unwrap_or(0);
             let mut lanes = vec![keys as f32; width];
@@ -396,16 +517,16 @@ fn forward_block(
                 keys,
                 fewest: visible.iter().copied().min().unwrap_or(0),
                 visible: lanes,
-                o_t: vec![0.0; dv_padded * width],
+                o_t: AlignedFloats::zeroed(dv_padded * width),
                 m: vec![f32::NEG_INFINITY; width],
                 l: vec![0.0; width],
             }
         })
         .collect();
-    let keys = tiles.iter().map(|t| t.keys).max().unwrap_or(0);
-    let mut scores = vec![0.0f32; FORWARD_BC.next_multiple_of(key_step) * width];
-    for j0 in (0..keys).step_by(FORWARD_BC) {
-        let keys_tile = packed.get(shape, s, head, j0);
+    let visible = tiles.iter().map(|t| t.keys).max().unwrap_or(0);
+    let mut scores = AlignedFloats::zeroed(FORWARD_BC.next_multiple_of(key_step) * width);
+    for j0 in (0..visible).step_by(FORWARD_BC) {
+        let keys_tile = key_tile(isa, shape, keys, (s, head, j0));
         for t in tiles.iter_mut().filter(|t| t.keys > j0) {
             // The packed tile holds all its keys; a causal tile may need only the first panels of them.
             let used = t.keys.saturating_sub(j0).min(keys_tile.len);
@@ -413,12 +534,12 @@ fn forward_block(
             dispatch(
                 isa,
                 ForwardStep {
-                    keys: &keys_tile.keys,
-                    values: &keys_tile.values,
+                    keys: keys_tile.keys,
+                    values: keys_tile.values,
                     tile_keys: keys_tile.padded,
                     used_keys: used_panels,
                     head_dim: d,
-                    q_t: &t.q_t,
+                    q_t: t.q_t,
                     visible: &t.visible,
                     first_key: j0,
                     seen_keys: used,
@@ -431,8 +552,8 @@ fn forward_block(
             );
         }
     }
-    for t in &tiles {
-        emit(t.r0, t.rows, width, &t.o_t, &t.m, &t.l);
+    for t in &mut tiles {
+        emit(t.r0, t.rows, width, &mut t.o_t, &t.m, &t.l);
     }
 }
 
@@ -490,18 +611,7 @@ impl SimdOp for ForwardStep<'_> {
         for first in (0..used).step_by(key_step) {
             let panel = self.keys.as_ptr().add(first * d);
             let mut acc = [[zero; MAX_QUERY_VECTORS]; MAX_KEY_PANEL];
-            for x in 0..d {
-                let mut b = [zero; MAX_QUERY_VECTORS];
-                for (v, b) in b.iter_mut().enumerate().take(vectors) {
-                    *b = S::load(q_t.add(x * width + v * lanes));
-                }
-                for (i, row) in acc.iter_mut().enumerate().take(key_step) {
-                    let a = S::splat(*panel.add(x * key_step + i));
-                    for (acc, &b) in row.iter_mut().zip(&b).take(vectors) {
-                        *acc = S::fma(a, b, *acc);
-                    }
-                }
-            }
+            S::outer_products(&mut acc, (key_step, vectors), panel, q_t, d);
             if first + key_step > self.mask_from {
                 for (i, row) in acc.iter_mut().enumerate().take(key_step) {
                     let key = S::splat((first + i) as f32);
@@ -531,7 +641,7 @@ impl SimdOp for ForwardStep<'_> {
             let (m_old, m_new) = (S::load(m), S::max(S::load(m), tile_max[v]));
             // A query with nothing visible yet keeps m = -inf; subtract 0 then so exp2 gives 0, not NaN.
             base[v] = S::select(S::lt(m_new, S::splat(f32::MIN)), zero, m_new);
-            correction[v] = exp2_v::<S>(S::sub(m_old, base[v]));
+            correction[v] = exp2_capped_v::<S>(S::sub(m_old, base[v]));
             S::store(m, m_new);
         }
 
@@ -540,7 +650,7 @@ impl SimdOp for ForwardStep<'_> {
         for j in 0..used {
             for v in 0..vectors {
                 let score = scores.add(j * width + v * lanes);
-                let p = exp2_v::<S>(S::sub(S::load(score), base[v]));
+                let p = exp2_capped_v::<S>(S::sub(S::load(score), base[v]));
                 S::store(score, p);
                 sum[v] = S::add(sum[v], p);
             }
@@ -560,23 +670,60 @@ impl SimdOp for ForwardStep<'_> {
                     *acc = S::mul(S::load(out.add(i * width + v * lanes)), correction[v]);
                 }
             }
-            for j in 0..used {
-                let mut b = [zero; MAX_QUERY_VECTORS];
-                for (v, b) in b.iter_mut().enumerate().take(vectors) {
-                    *b = S::load(scores.add(j * width + v * lanes));
-                }
-                for (i, row) in acc.iter_mut().enumerate().take(value_step) {
-                    let a = S::splat(*panel.add(j * value_step + i));
-                    for (acc, &b) in row.iter_mut().zip(&b).take(vectors) {
-                        *acc = S::fma(a, b, *acc);
-                    }
-                }
-            }
+            S::outer_products(&mut acc, (value_step, vectors), panel, scores, used);
             for (i, row) in acc.iter().enumerate().take(value_step) {
                 for (v, &acc) in row.iter().enumerate().take(vectors) {
                     S::store(out.add(i * width + v * lanes), acc);
                 }
             }
+        }
+    }
+}
+
+/// Writes a finished forward sub-tile: row `r` of `out` is column `r` of `O^T` times `1 / l_r` (`O^T` is
+/// scaled in place, then transposed a vector-square block at a time) and `lse_r = m_r ln 2 + ln l_r`; a
+/// query that saw no key gets 0 and -inf.
+struct FinishRows<'a> {
+    o_t: &'a mut [f32],
+    m: &'a [f32],
+    l: &'a [f32],
+    width: usize,
+    rows: usize,
+    value_dim: usize,
+    /// The sub-tile's first `out` row and `lse` entry, and their strides from one query to the next.
+    out: *mut f32,
+    out_stride: usize,
+    lse: *mut f32,
+    lse_stride: usize,
+}
+
+impl SimdOp for FinishRows<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let (lanes, width, dv) = (S::LANES, self.width, self.value_dim);
+        debug_assert!(width.is_multiple_of(lanes) && self.rows <= width && self.o_t.len() >= dv * width);
+        let o_t = self.o_t.as_mut_ptr();
+        for q0 in (0..width).step_by(lanes) {
+            let l = S::load(self.l.as_ptr().add(q0));
+            let norm = S::select(S::lt(S::splat(0.0), l), S::div(S::splat(1.0), l), S::splat(0.0));
+            for x in 0..dv {
+                let o = o_t.add(x * width + q0);
+                S::store(o, S::mul(S::load(o), norm));
+            }
+        }
+        for q0 in (0..self.rows).step_by(lanes) {
+            let queries = lanes.min(self.rows - q0);
+            for x in (0..dv).step_by(lanes) {
+                let (src, dst) = (o_t.add(x * width + q0), self.out.add(q0 * self.out_stride + x));
+                S::transpose_block(src, width, dst, self.out_stride, (queries, lanes.min(dv - x)));
+            }
+        }
+        for r in 0..self.rows {
+            let l = self.l[r];
+            let lse = if l > 0.0 { self.m[r] * std::f32::consts::LN_2 + l.ln() } else { f32::NEG_INFINITY };
+            *self.lse.add(r * self.lse_stride) = lse;
         }
     }
 }

@@ -158,6 +158,64 @@ pub(crate) trait Simd: Copy {
             Self::gather(base.add(3), indices, 4),
         ]
     }
+
+    /// Writes the transpose of a block of at most `LANES x LANES`: `dst[i dst_stride + j] = src[j src_stride
+    /// + i]` for `i < rows`, `j < cols` (`rows, cols <= LANES`); each of the first `cols` rows of `src` has
+    /// `LANES` readable floats.
+    #[inline(always)]
+    unsafe fn transpose_block(
+        src: *const f32,
+        src_stride: usize,
+        dst: *mut f32,
+        dst_stride: usize,
+        (rows, cols): (usize, usize),
+    ) {
+        for i in 0..rows {
+            for j in 0..cols {
+                *dst.add(i * dst_stride + j) = *src.add(j * src_stride + i);
+            }
+        }
+    }
+
+    /// The register-tile loop of a small matrix product: `acc[i][v] += a[s rows + i] * b[(s cols + v)
+    /// LANES ..]` for every step `s < steps`, row `i < rows` and vector `v < cols`; `a` holds `steps x
+    /// rows` scalars (each broadcast), `b` holds `steps x cols` vectors. AVX-512 runs attention's two
+    /// tiles in hand-scheduled assembly.
+    #[inline(always)]
+    unsafe fn outer_products<const R: usize, const C: usize>(
+        acc: &mut [[Self::V; C]; R],
+        (rows, cols): (usize, usize),
+        a: *const f32,
+        b: *const f32,
+        steps: usize,
+    ) {
+        outer_products_plain::<Self, R, C>(acc, (rows, cols), a, b, steps)
+    }
+}
+
+/// [`Simd::outer_products`] in intrinsics: per step, the `cols` vectors of `b`, then per row one
+/// broadcast of `a` multiplied into each.
+#[inline(always)]
+unsafe fn outer_products_plain<S: Simd, const R: usize, const C: usize>(
+    acc: &mut [[S::V; C]; R],
+    (rows, cols): (usize, usize),
+    a: *const f32,
+    b: *const f32,
+    steps: usize,
+) {
+    for s in 0..steps {
+        let (a, b) = (a.add(s * rows), b.add(s * cols * S::LANES));
+        let mut vectors = [S::splat(0.0); C];
+        for (v, vector) in vectors.iter_mut().enumerate().take(cols) {
+            *vector = S::load(b.add(v * S::LANES));
+        }
+        for (i, row) in acc.iter_mut().enumerate().take(rows) {
+            let x = S::splat(*a.add(i));
+            for (acc, &y) in row.iter_mut().zip(&vectors).take(cols) {
+                *acc = S::fma(x, y, *acc);
+            }
+        }
+    }
 }
 
 /// The first `n <= LANES` lanes of the `N` vectors `v` stored interleaved (`ptr[N i + j]` is lane i of
@@ -183,6 +241,67 @@ unsafe fn load3_by_gather<S: Simd>(ptr: *const f32, n: usize) -> [S::V; 3] {
 
 /// 0, 1, 2, ...: each lane's index.
 pub(crate) static LANE_INDICES: [u32; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
+
+/// A zeroed float buffer starting on a 64-byte boundary, so every whole AVX-512 vector at a multiple of
+/// 16 floats loads from one cache line (a vector straddling two lines costs two loads).
+pub(crate) struct AlignedFloats {
+    lines: Vec<CacheLine>,
+    len: usize,
+}
+
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct CacheLine([f32; 16]);
+
+impl AlignedFloats {
+    pub(crate) const fn new() -> Self {
+        AlignedFloats { lines: Vec::new(), len: 0 }
+    }
+
+    pub(crate) fn zeroed(len: usize) -> Self {
+        AlignedFloats { lines: vec![CacheLine([0.0; 16]); len.div_ceil(16)], len }
+    }
+
+    /// Sets the length to `len`, keeping the first floats as they were; floats past the old end are 0.
+    pub(crate) fn resize(&mut self, len: usize) {
+        self.lines.resize(len.div_ceil(16), CacheLine([0.0; 16]));
+        self.len = len;
+    }
+}
+
+impl Default for AlignedFloats {
+    fn default() -> Self {
+        AlignedFloats::new()
+    }
+}
+
+impl std::ops::Deref for AlignedFloats {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        // SAFETY: the lines hold at least `len` contiguous, initialised floats.
+        unsafe { std::slice::from_raw_parts(self.lines.as_ptr().cast(), self.len) }
+    }
+}
+
+impl std::ops::DerefMut for AlignedFloats {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        // SAFETY: as for `deref`, borrowed mutably.
+        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr().cast(), self.len) }
+    }
+}
+
+/// Asks for the cache lines of the `len` floats at `ptr` to be brought into L1. A hint: any address is
+/// allowed, none faults.
+#[inline(always)]
+pub(crate) fn prefetch_floats(ptr: *const f32, len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for offset in (0..len).step_by(16) {
+        // SAFETY: a prefetch never faults or reads architecturally; SSE is baseline on x86-64.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.wrapping_add(offset).cast()) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (ptr, len);
+}
 
 /// A kernel body generic over the vector type.
 pub(crate) trait SimdOp {
@@ -643,6 +762,51 @@ impl Simd for Avx512 {
         out
     }
     #[inline(always)]
+    unsafe fn transpose_block(
+        src: *const f32,
+        src_stride: usize,
+        dst: *mut f32,
+        dst_stride: usize,
+        (rows, cols): (usize, usize),
+    ) {
+        // Source rows past `cols` are not read (zero); destination rows past `rows` are not written.
+        let block = std::array::from_fn(|j| {
+            if j < cols {
+                _mm512_loadu_ps(src.add(j * src_stride))
+            } else {
+                _mm512_setzero_ps()
+            }
+        });
+        let mask: __mmask16 = if cols == 16 { !0 } else { (1 << cols) - 1 };
+        for (i, row) in transpose_16x16(block).iter().enumerate().take(rows) {
+            _mm512_mask_storeu_ps(dst.add(i * dst_stride), mask, *row);
+        }
+    }
+    #[inline(always)]
+    unsafe fn outer_products<const R: usize, const C: usize>(
+        acc: &mut [[__m512; C]; R],
+        (rows, cols): (usize, usize),
+        a: *const f32,
+        b: *const f32,
+        steps: usize,
+    ) {
+        // Whole two-step passes in assembly (the casts only reinterpret `acc` as the array type it already
+        // is), an odd last step in intrinsics.
+        let passes = steps / 2;
+        match (R, C, rows, cols) {
+            (9, 3, 9, 3) if passes > 0 => {
+                outer_products_9x3(passes, a, b, &mut *(acc as *mut [[__m512; C]; R]).cast())
+            }
+            (8, 3, 8, 3) if passes > 0 => {
+                outer_products_8x3(passes, a, b, &mut *(acc as *mut [[__m512; C]; R]).cast())
+            }
+            _ => return outer_products_plain::<Self, R, C>(acc, (rows, cols), a, b, steps),
+        }
+        let done = 2 * passes;
+        let (a, b) = (a.add(done * rows), b.add(done * cols * Self::LANES));
+        outer_products_plain::<Self, R, C>(acc, (rows, cols), a, b, steps - done)
+    }
+    #[inline(always)]
     unsafe fn store3(ptr: *mut f32, v: [__m512; 3]) {
         // Output vector o holds triple elements 16 o .. 16 o + 16: the v0/v1 ones picked by a first
         // two-source permute, the v2 ones by a second.
@@ -668,4 +832,128 @@ impl Simd for Avx512 {
     unsafe fn store_partial(ptr: *mut f32, n: usize, v: __m512) {
         _mm512_mask_storeu_ps(ptr, ((1u32 << n) - 1) as __mmask16, v)
     }
+}
+
+/// The loop of an AVX-512 attention tile, two steps per pass: per step the 3 vectors of `b` into
+/// zmm29-31, then each row's 3 FMAs, the `embedded` rows taking `a` as a broadcast memory operand (one
+/// fused uop per FMA, but a load each), the `broadcast` rows through zmm28. A row is (its offset in `a`
+/// in bytes, the positions of its 3 accumulators among the `acc` operands).
+#[cfg(target_arch = "x86_64")]
+macro_rules! tile_asm {
+    ($passes:ident, $a:ident, $b:ident, $step_bytes:literal, embedded [$($e:tt),*], broadcast [$($r:tt),*],
+     [$($acc:expr),*]) => {
+        std::arch::asm!(
+            "2:",
+            tile_asm!(@step 0, 0, [$($e),*], [$($r),*]),
+            tile_asm!(@step $step_bytes, 192, [$($e),*], [$($r),*]),
+            concat!("add {a}, 2 * ", $step_bytes),
+            "add {b}, 384",
+            "dec {k}",
+            "jnz 2b",
+            $(inout(zmm_reg) $acc,)*
+            a = inout(reg) $a => _,
+            b = inout(reg) $b => _,
+            k = inout(reg) $passes => _,
+            out("zmm28") _,
+            out("zmm29") _,
+            out("zmm30") _,
+            out("zmm31") _,
+            options(nostack, readonly),
+        )
+    };
+    (@step $a_at:literal, $b_at:literal, [$(($eo:literal, $e0:literal, $e1:literal, $e2:literal)),*],
+     [$(($ro:literal, $r0:literal, $r1:literal, $r2:literal)),*]) => {
+        concat!(
+            "vmovups zmm29, [{b} + ", $b_at, "]\n",
+            "vmovups zmm30, [{b} + ", $b_at, " + 64]\n",
+            "vmovups zmm31, [{b} + ", $b_at, " + 128]\n",
+            $(
+                "vfmadd231ps {", $e0, "}, zmm29, dword ptr [{a} + ", $a_at, " + ", $eo, "]{{1to16}}\n",
+                "vfmadd231ps {", $e1, "}, zmm30, dword ptr [{a} + ", $a_at, " + ", $eo, "]{{1to16}}\n",
+                "vfmadd231ps {", $e2, "}, zmm31, dword ptr [{a} + ", $a_at, " + ", $eo, "]{{1to16}}\n",
+            )*
+            $(
+                "vbroadcastss zmm28, dword ptr [{a} + ", $a_at, " + ", $ro, "]\n",
+                "vfmadd231ps {", $r0, "}, zmm29, zmm28\n",
+                "vfmadd231ps {", $r1, "}, zmm30, zmm28\n",
+                "vfmadd231ps {", $r2, "}, zmm31, zmm28\n",
+            )*
+        )
+    };
+}
+
+/// [`Simd::outer_products`] for 9 rows x 3 vectors (attention's score tile), in `passes >= 1` loop
+/// passes of two steps each ([`tile_asm!`]): rows 0-2 embedded, rows 3-8 broadcast. That split, and two
+/// steps per pass, measured fastest (see the attention module header).
+///
+/// # Safety
+/// AVX-512 F is supported; `a` holds `2 passes x 9` floats and `b` `2 passes x 48`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn outer_products_9x3(passes: usize, a: *const f32, b: *const f32, acc: &mut [[__m512; 3]; 9]) {
+    tile_asm!(
+        passes, a, b, 36,
+        embedded [(0, 0, 1, 2), (4, 3, 4, 5), (8, 6, 7, 8)],
+        broadcast [(12, 9, 10, 11), (16, 12, 13, 14), (20, 15, 16, 17), (24, 18, 19, 20), (28, 21, 22, 23), (32, 24, 25, 26)],
+        [acc[0][0], acc[0][1], acc[0][2], acc[1][0], acc[1][1], acc[1][2], acc[2][0], acc[2][1], acc[2][2], acc[3][0], acc[3][1], acc[3][2], acc[4][0], acc[4][1], acc[4][2], acc[5][0], acc[5][1], acc[5][2], acc[6][0], acc[6][1], acc[6][2], acc[7][0], acc[7][1], acc[7][2], acc[8][0], acc[8][1], acc[8][2]]
+    )
+}
+
+/// [`Simd::outer_products`] for 8 rows x 3 vectors (attention's value tile), as
+/// [`outer_products_9x3`]: rows 0-2 embedded, rows 3-7 broadcast.
+///
+/// # Safety
+/// AVX-512 F is supported; `a` holds `2 passes x 8` floats and `b` `2 passes x 48`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn outer_products_8x3(passes: usize, a: *const f32, b: *const f32, acc: &mut [[__m512; 3]; 8]) {
+    tile_asm!(
+        passes, a, b, 32,
+        embedded [(0, 0, 1, 2), (4, 3, 4, 5), (8, 6, 7, 8)],
+        broadcast [(12, 9, 10, 11), (16, 12, 13, 14), (20, 15, 16, 17), (24, 18, 19, 20), (28, 21, 22, 23)],
+        [acc[0][0], acc[0][1], acc[0][2], acc[1][0], acc[1][1], acc[1][2], acc[2][0], acc[2][1], acc[2][2], acc[3][0], acc[3][1], acc[3][2], acc[4][0], acc[4][1], acc[4][2], acc[5][0], acc[5][1], acc[5][2], acc[6][0], acc[6][1], acc[6][2], acc[7][0], acc[7][1], acc[7][2]]
+    )
+}
+
+/// `out[j]` lane `i` = `rows[i]` lane `j`: interleaves floats, then pairs, then 128-bit lanes twice.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn transpose_16x16(rows: [__m512; 16]) -> [__m512; 16] {
+    // Per 128-bit lane L: pairs[2r] = (a0 b0 a1 b1), pairs[2r + 1] = (a2 b2 a3 b3) of rows a = 2r, b = 2r + 1.
+    let pairs: [__m512; 16] = std::array::from_fn(|i| {
+        let (a, b) = (rows[i & !1], rows[i | 1]);
+        if i % 2 == 0 {
+            _mm512_unpacklo_ps(a, b)
+        } else {
+            _mm512_unpackhi_ps(a, b)
+        }
+    });
+    // quads[4g + c], lane L: rows 4g..4g + 4 at column 4L + c.
+    let quads: [__m512; 16] = std::array::from_fn(|i| {
+        let (g, c) = (i / 4, i % 4);
+        let (a, b) = (_mm512_castps_pd(pairs[4 * g + c / 2]), _mm512_castps_pd(pairs[4 * g + c / 2 + 2]));
+        _mm512_castpd_ps(if c % 2 == 0 { _mm512_unpacklo_pd(a, b) } else { _mm512_unpackhi_pd(a, b) })
+    });
+    // halves[8h + 2c + odd]: lanes (L, L + 2) of groups 2h and 2h + 1 at column c, L = odd.
+    let halves: [__m512; 16] = std::array::from_fn(|i| {
+        let (h, c, odd) = (i / 8, i % 8 / 2, i % 2);
+        let (a, b) = (quads[8 * h + c], quads[8 * h + 4 + c]);
+        if odd == 0 {
+            _mm512_shuffle_f32x4::<0x88>(a, b)
+        } else {
+            _mm512_shuffle_f32x4::<0xdd>(a, b)
+        }
+    });
+    // Column j = 4L + c: lane L of groups 0, 1, 2, 3.
+    std::array::from_fn(|j| {
+        let (lane, c) = (j / 4, j % 4);
+        let (a, b) = (halves[2 * c + lane % 2], halves[8 + 2 * c + lane % 2]);
+        if lane < 2 {
+            _mm512_shuffle_f32x4::<0x88>(a, b)
+        } else {
+            _mm512_shuffle_f32x4::<0xdd>(a, b)
+        }
+    })
 }

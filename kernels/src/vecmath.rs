@@ -61,7 +61,14 @@ const EXP2_MAX: f32 = 128.0;
 /// `2^x` per lane, cheaper than `exp_v` (see the module header).
 #[inline(always)]
 pub(crate) unsafe fn exp2_v<S: Simd>(x: S::V) -> S::V {
-    let x = S::min(S::splat(EXP2_MAX), S::max(S::splat(EXP2_MIN), x));
+    exp2_capped_v::<S>(S::min(S::splat(EXP2_MAX), x))
+}
+
+/// [`exp2_v`] of an `x <= 128` (or NaN), without the upper clamp: for attention's softmax, whose
+/// arguments (scores minus their running max) are never positive.
+#[inline(always)]
+pub(crate) unsafe fn exp2_capped_v<S: Simd>(x: S::V) -> S::V {
+    let x = S::max(S::splat(EXP2_MIN), x);
     let n = S::sub(S::add(x, S::splat(ROUND_SHIFT)), S::splat(ROUND_SHIFT));
     let f = S::sub(x, n);
     let mut p = S::splat(EXP2_POLY[0]);

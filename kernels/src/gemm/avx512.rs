@@ -10,6 +10,8 @@
 
 use super::kernel::{store_block, CTile, MicroKernel};
 #[cfg(target_arch = "x86_64")]
+use crate::simd::transpose_16x16;
+#[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
 pub(crate) struct Avx512Kernel;
@@ -67,47 +69,6 @@ unsafe fn pack_rows_14(rows: &[*const f32], kc: usize, out: &mut [f32]) {
             _mm512_mask_storeu_ps(out.as_mut_ptr().add((p0 + p) * MR), panel_mask, *column);
         }
     }
-}
-
-/// `out[j]` lane `i` = `rows[i]` lane `j`: interleaves floats, then pairs, then 128-bit lanes twice.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn transpose_16x16(rows: [__m512; 16]) -> [__m512; 16] {
-    // Per 128-bit lane L: pairs[2r] = (a0 b0 a1 b1), pairs[2r + 1] = (a2 b2 a3 b3) of rows a = 2r, b = 2r + 1.
-    let pairs: [__m512; 16] = std::array::from_fn(|i| {
-        let (a, b) = (rows[i & !1], rows[i | 1]);
-        if i % 2 == 0 {
-            _mm512_unpacklo_ps(a, b)
-        } else {
-            _mm512_unpackhi_ps(a, b)
-        }
-    });
-    // quads[4g + c], lane L: rows 4g..4g + 4 at column 4L + c.
-    let quads: [__m512; 16] = std::array::from_fn(|i| {
-        let (g, c) = (i / 4, i % 4);
-        let (a, b) = (_mm512_castps_pd(pairs[4 * g + c / 2]), _mm512_castps_pd(pairs[4 * g + c / 2 + 2]));
-        _mm512_castpd_ps(if c % 2 == 0 { _mm512_unpacklo_pd(a, b) } else { _mm512_unpackhi_pd(a, b) })
-    });
-    // halves[8h + 2c + odd]: lanes (L, L + 2) of groups 2h and 2h + 1 at column c, L = odd.
-    let halves: [__m512; 16] = std::array::from_fn(|i| {
-        let (h, c, odd) = (i / 8, i % 8 / 2, i % 2);
-        let (a, b) = (quads[8 * h + c], quads[8 * h + 4 + c]);
-        if odd == 0 {
-            _mm512_shuffle_f32x4::<0x88>(a, b)
-        } else {
-            _mm512_shuffle_f32x4::<0xdd>(a, b)
-        }
-    });
-    // Column j = 4L + c: lane L of groups 0, 1, 2, 3.
-    std::array::from_fn(|j| {
-        let (lane, c) = (j / 4, j % 4);
-        let (a, b) = (halves[2 * c + lane % 2], halves[8 + 2 * c + lane % 2]);
-        if lane < 2 {
-            _mm512_shuffle_f32x4::<0x88>(a, b)
-        } else {
-            _mm512_shuffle_f32x4::<0xdd>(a, b)
-        }
-    })
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -17,6 +17,7 @@ use super::kernel::{CTile, MicroKernel};
 use super::pack::{pack_a_panel, pack_b_panel, MAX_MR};
 use crate::gemm::{Accum, MatMut, MatRef};
 use crate::par::Par;
+use crate::simd::prefetch_floats;
 use rayon::prelude::*;
 use std::cell::Cell;
 
@@ -173,19 +174,11 @@ const GATHER_PREFETCH_PANELS: usize = 2;
 
 /// Asks for the first (up to four) cache lines of depth `pc..pc + kc` of each picked row of `x`: gathered
 /// rows arrive in scrambled order, so no hardware prefetcher sees them coming.
-#[cfg(target_arch = "x86_64")]
 fn prefetch_row_starts(x: &[f32], cols: usize, picked: &[u32], pc: usize, kc: usize) {
     for &row in picked {
-        for p in (0..kc.min(64)).step_by(16) {
-            let line = x.as_ptr().wrapping_add(row as usize * cols + pc + p);
-            // SAFETY: a prefetch hint never faults or reads architecturally; SSE is baseline on x86-64.
-            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(line.cast()) }
-        }
+        prefetch_floats(x.as_ptr().wrapping_add(row as usize * cols + pc), kc.min(64));
     }
 }
-
-#[cfg(not(target_arch = "x86_64"))]
-fn prefetch_row_starts(_: &[f32], _: usize, _: &[u32], _: usize, _: usize) {}
 
 /// Packs all of `a` in the order [`gemm`] consumes it: KC-deep blocks (pc), each all its MR panels.
 pub(crate) fn pack_a_all<K: MicroKernel>(a: MatRef) -> Vec<f32> {
