@@ -34,10 +34,11 @@
 //! alignment each vector load straddled two lines (aligning measured 0.950 of the time). `K`, `V` and
 //! `Q^T` are packed from whole token rows, all heads of a tile at once ([`TokenTiles`]): one head's rows
 //! lie `heads * dim` floats apart, where no hardware prefetcher follows, and packing them head by head
-//! waited on memory row after row (5-6 % of the run time with prefetches, before).
-//! A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and `Q^T` (12 KiB) stay in L1 with room for the K and V panels streaming from L2; one key tile's packed `K`
-//! and `V` (13.5 KiB each) plus the block's 6 sub-tiles' `Q^T` and `O^T` (12 KiB each) stay in L2, so each
-//! key tile comes from memory once per 288 queries (a head's K and V, 2 MiB at L = 4096, do not fit L2).
+//! waited on memory row after row (5.6 % of the samples, 4.0 % with software prefetches; 3.0 % now).
+//! A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and `Q^T` (12 KiB) stay in L1 with room for the K and V
+//! panels streaming from L2; one key tile's packed `K` and `V` (13.5 KiB each) plus the block's 6
+//! sub-tiles' `Q^T` and `O^T` (12 KiB each) stay in L2, so each key tile comes from memory once per 288
+//! queries (a head's K and V, 2 MiB at L = 4096, do not fit L2).
 //! 54 keys (rather than 108, which filled L1 with `S^T` and `Q^T` alone) measured 4 % faster in the host's
 //! slow phase (median time ratio 0.957 over 191 in-process pairs alternating 54 and 108; 0.955 over the 10
 //! pairs wholly in its fast phase); key tiles 36 and 72, blocks 144 and 576, width 32 with 12-key panels
@@ -349,61 +350,97 @@ impl Drop for TokenTiles {
     }
 }
 
-/// Packs every key tile of the forward for every head ([`ForwardKeys`] layout in each slot: `K` panels,
-/// then `V` panels from the first cache line after them).
+/// Where a key tile's operands lie in its [`TokenTiles`] slot: `K` panels first, then `V` panels from the
+/// first cache line after room for a full tile's `K`.
+struct KeyTileLayout {
+    key_step: usize,
+    value_step: usize,
+    /// Value dims padded to whole value panels, and the offset of the `V` panels in the slot.
+    value_dims: usize,
+    values_at: usize,
+}
+
+impl KeyTileLayout {
+    fn new(isa: Isa, shape: &AttentionShape) -> Self {
+        let lanes = vector_lanes(isa);
+        let (key_step, value_step) = (key_panel(lanes), value_panel(lanes));
+        let values_at = (FORWARD_BC.next_multiple_of(key_step) * shape.head_dim).next_multiple_of(16);
+        KeyTileLayout {
+            key_step,
+            value_step,
+            value_dims: shape.value_dim.next_multiple_of(value_step),
+            values_at,
+        }
+    }
+
+    /// Floats per slot: room for a full tile.
+    fn slot(&self) -> usize {
+        self.values_at + self.value_dims * FORWARD_BC.next_multiple_of(self.key_step)
+    }
+
+    /// The `K` and `V` panels of a tile of `len` keys in `slot` (`padded` keys: whole key panels).
+    fn split<'a>(&self, slot: &'a mut [f32], d: usize, len: usize) -> (&'a mut [f32], &'a mut [f32]) {
+        let padded = len.next_multiple_of(self.key_step);
+        let (keys, values) = slot.split_at_mut(self.values_at);
+        (&mut keys[..padded * d], &mut values[..self.value_dims * padded])
+    }
+}
+
+/// Packs every key tile of the forward for every head ([`ForwardKeys`] layout, placed by
+/// [`KeyTileLayout`]).
 fn pack_key_tiles(isa: Isa, shape: &AttentionShape, k: &[f32], v: &[f32], par: Par) -> TokenTiles {
     let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
-    let lanes = vector_lanes(isa);
-    let (key_step, value_step) = (key_panel(lanes), value_panel(lanes));
-    let (full, value_dims) = (FORWARD_BC.next_multiple_of(key_step), dv.next_multiple_of(value_step));
-    let keys_part = (full * d).next_multiple_of(16);
-    let slot = keys_part + value_dims * full;
-    TokenTiles::new(shape.kv_offsets, (FORWARD_BC, h, slot), &KEY_TILE_BUFFER, par, |slots, j0, len| {
-        let padded = len.next_multiple_of(key_step);
-        let mut heads: Vec<(&mut [f32], &mut [f32])> = slots
-            .chunks_exact_mut(slots.len() / h)
-            .map(|slot| {
-                let (keys, values) = slot.split_at_mut(keys_part);
-                let (keys, values) = (&mut keys[..padded * d], &mut values[..value_dims * padded]);
-                // A whole tile of whole value panels writes every float; a tail leaves padding.
-                if padded != len || value_dims != dv {
-                    keys.fill(0.0);
-                    values.fill(0.0);
-                }
-                (keys, values)
-            })
-            .collect();
-        for j in 0..len {
-            let token = j0 + j;
-            for (head, (keys, values)) in heads.iter_mut().enumerate() {
-                let key = &k[(token * h + head) * d..][..d];
-                let panel = &mut keys[j / key_step * key_step * d + j % key_step..];
-                for (slot, &value) in panel.iter_mut().step_by(key_step).zip(key) {
-                    *slot = value;
-                }
-                let value_row = &v[(token * h + head) * dv..][..dv];
-                for (c, chunk) in value_row.chunks(value_step).enumerate() {
-                    values[(c * padded + j) * value_step..][..chunk.len()].copy_from_slice(chunk);
+    let layout = KeyTileLayout::new(isa, shape);
+    let (key_step, value_step) = (layout.key_step, layout.value_step);
+    TokenTiles::new(
+        shape.kv_offsets,
+        (FORWARD_BC, h, layout.slot()),
+        &KEY_TILE_BUFFER,
+        par,
+        |slots, j0, len| {
+            let padded = len.next_multiple_of(key_step);
+            let mut heads: Vec<(&mut [f32], &mut [f32])> = slots
+                .chunks_exact_mut(slots.len() / h)
+                .map(|slot| {
+                    let (keys, values) = layout.split(slot, d, len);
+                    // A whole tile of whole value panels writes every float; a tail leaves padding.
+                    if padded != len || layout.value_dims != dv {
+                        keys.fill(0.0);
+                        values.fill(0.0);
+                    }
+                    (keys, values)
+                })
+                .collect();
+            for j in 0..len {
+                let token = j0 + j;
+                for (head, (keys, values)) in heads.iter_mut().enumerate() {
+                    let key = &k[(token * h + head) * d..][..d];
+                    let panel = &mut keys[j / key_step * key_step * d + j % key_step..];
+                    for (slot, &value) in panel.iter_mut().step_by(key_step).zip(key) {
+                        *slot = value;
+                    }
+                    let value_row = &v[(token * h + head) * dv..][..dv];
+                    for (c, chunk) in value_row.chunks(value_step).enumerate() {
+                        values[(c * padded + j) * value_step..][..chunk.len()].copy_from_slice(chunk);
+                    }
                 }
             }
-        }
-    })
+        },
+    )
 }
 
 /// The packed key tile of (segment `s`, `head`) starting at local key `j0` (see [`pack_key_tiles`]).
 fn key_tile<'a>(
-    isa: Isa,
+    layout: &KeyTileLayout,
     shape: &AttentionShape,
     tiles: &'a TokenTiles,
     (s, head, j0): (usize, usize, usize),
 ) -> ForwardKeys<'a> {
-    let (d, key_step) = (shape.head_dim, key_panel(vector_lanes(isa)));
-    let value_dims = shape.value_dim.next_multiple_of(value_panel(vector_lanes(isa)));
-    let keys_part = (FORWARD_BC.next_multiple_of(key_step) * d).next_multiple_of(16);
     let len = FORWARD_BC.min(shape.kv_offsets[s + 1] - shape.kv_offsets[s] - j0);
-    let padded = len.next_multiple_of(key_step);
-    let slot = tiles.slot(s, head, j0);
-    ForwardKeys { keys: &slot[..padded * d], values: &slot[keys_part..][..value_dims * padded], len, padded }
+    let padded = len.next_multiple_of(layout.key_step);
+    let (slot, d) = (tiles.slot(s, head, j0), shape.head_dim);
+    let values = &slot[layout.values_at..][..layout.value_dims * padded];
+    ForwardKeys { keys: &slot[..padded * d], values, len, padded }
 }
 
 /// Packs every query sub-tile (`width` queries) of the forward for every head: `Q^T` (`D x width`, zero
@@ -523,10 +560,11 @@ fn forward_block(
             }
         })
         .collect();
+    let layout = KeyTileLayout::new(isa, shape);
     let visible = tiles.iter().map(|t| t.keys).max().unwrap_or(0);
     let mut scores = AlignedFloats::zeroed(FORWARD_BC.next_multiple_of(key_step) * width);
     for j0 in (0..visible).step_by(FORWARD_BC) {
-        let keys_tile = key_tile(isa, shape, keys, (s, head, j0));
+        let keys_tile = key_tile(&layout, shape, keys, (s, head, j0));
         for t in tiles.iter_mut().filter(|t| t.keys > j0) {
             // The packed tile holds all its keys; a causal tile may need only the first panels of them.
             let used = t.keys.saturating_sub(j0).min(keys_tile.len);
