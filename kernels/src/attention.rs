@@ -19,7 +19,9 @@
 //! are vectors too, so no horizontal reductions), `P^T` written over `S^T`, then `O^T = c O^T + V^T P^T`
 //! in `value_panel x width` register tiles with the rescale `c` folded into loading `O^T`. The forward
 //! saves `lse = m ln 2 + ln l`; `O^T` is normalised by `1 / l` in place, then transposed into `out` a
-//! vector-square block at a time, once at the end.
+//! vector-square block at a time, once at the end. Moving the running max only when a tile's max passes
+//! it by more than 8 (a lazy rescale, so most steps skip rescaling `O^T`) measured 0.998 of the time; it
+//! was not kept.
 //! Tile sizes, for D = 64 on a core with 32 KiB L1d and 1 MiB L2: the AVX-512 register tiles are 9 keys x
 //! 3 query vectors (27 accumulators) and 8 value dims x 3 query vectors (24), lighter on the load ports
 //! and the front end than 2-vector tiles (measured 5 % faster); 8 divides the head dims 32, 64, 128, so
@@ -32,9 +34,13 @@
 //! uops, most loads) 1.15x slower in the fast phase, where the load ports then saturate. Every buffer a
 //! kernel reads whole vectors from starts on a cache line ([`AlignedFloats`]): with the allocator's 16-byte
 //! alignment each vector load straddled two lines (aligning measured 0.950 of the time). `K`, `V` and
-//! `Q^T` are packed from whole token rows, all heads of a tile at once ([`TokenTiles`]): one head's rows
-//! lie `heads * dim` floats apart, where no hardware prefetcher follows, and packing them head by head
-//! waited on memory row after row (5.6 % of the samples, 4.0 % with software prefetches; 3.0 % now).
+//! `Q^T` are packed for all heads of a tile at once ([`TokenTiles`]), a few token rows at a time (a key
+//! panel, a vector of queries) read across every head: one head's rows lie `heads * dim` floats apart,
+//! where no hardware prefetcher follows, and packing them head by head waited on memory row after row
+//! (5.6 % of the samples, 4.0 % with software prefetches). `K` panels and `Q^T` are written by register
+//! block transposes ([`transpose`]), not strided scalar stores (0.979 of the time at L = 1024, 0.995 at
+//! 4096); packing then takes 2.6 % of the samples at L = 4096, 7.7 % at 1024, where its 4 MiB of K and V
+//! come from memory.
 //! A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and `Q^T` (12 KiB) stay in L1 with room for the K and V
 //! panels streaming from L2; one key tile's packed `K` and `V` (13.5 KiB each) plus the block's 6
 //! sub-tiles' `Q^T` and `O^T` (12 KiB each) stay in L2, so each key tile comes from memory once per 288
@@ -65,7 +71,7 @@
 use crate::gemm::{sgemm_packed, sgemm_with, Accum, MatMut, MatRef, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
-use crate::simd::{dispatch, AlignedFloats, Simd, SimdOp};
+use crate::simd::{copy, dispatch, transpose, AlignedFloats, Simd, SimdOp};
 use crate::vecmath::{exp2_capped_v, exp_v};
 use rayon::prelude::*;
 use std::cell::Cell;
@@ -183,7 +189,7 @@ pub fn attention_forward_with(
     let (h, dv) = (shape.heads, shape.value_dim);
     let (out_ptr, lse_ptr) = (Shared(out.as_mut_ptr()), Shared(lse.as_mut_ptr()));
     let keys = pack_key_tiles(isa, shape, k, v, par);
-    let queries = pack_query_tiles(shape, q, query_vectors(vector_lanes(isa)) * vector_lanes(isa), par);
+    let queries = pack_query_tiles(isa, shape, q, query_vectors(vector_lanes(isa)) * vector_lanes(isa), par);
     let task = |&(s, head, b0, block): &(usize, usize, usize, usize)| {
         forward_block(isa, shape, (&queries, &keys), (s, head, b0, block), |r0, rows, width, o_t, m, l| {
             let first = (shape.q_offsets[s] + r0) * h + head;
@@ -389,44 +395,66 @@ impl KeyTileLayout {
 /// Packs every key tile of the forward for every head ([`ForwardKeys`] layout, placed by
 /// [`KeyTileLayout`]).
 fn pack_key_tiles(isa: Isa, shape: &AttentionShape, k: &[f32], v: &[f32], par: Par) -> TokenTiles {
-    let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
     let layout = KeyTileLayout::new(isa, shape);
-    let (key_step, value_step) = (layout.key_step, layout.value_step);
     TokenTiles::new(
         shape.kv_offsets,
-        (FORWARD_BC, h, layout.slot()),
+        (FORWARD_BC, shape.heads, layout.slot()),
         &KEY_TILE_BUFFER,
         par,
-        |slots, j0, len| {
-            let padded = len.next_multiple_of(key_step);
-            let mut heads: Vec<(&mut [f32], &mut [f32])> = slots
-                .chunks_exact_mut(slots.len() / h)
-                .map(|slot| {
-                    let (keys, values) = layout.split(slot, d, len);
-                    // A whole tile of whole value panels writes every float; a tail leaves padding.
-                    if padded != len || layout.value_dims != dv {
-                        keys.fill(0.0);
-                        values.fill(0.0);
-                    }
-                    (keys, values)
-                })
-                .collect();
-            for j in 0..len {
-                let token = j0 + j;
-                for (head, (keys, values)) in heads.iter_mut().enumerate() {
-                    let key = &k[(token * h + head) * d..][..d];
-                    let panel = &mut keys[j / key_step * key_step * d + j % key_step..];
-                    for (slot, &value) in panel.iter_mut().step_by(key_step).zip(key) {
-                        *slot = value;
-                    }
-                    let value_row = &v[(token * h + head) * dv..][..dv];
-                    for (c, chunk) in value_row.chunks(value_step).enumerate() {
-                        values[(c * padded + j) * value_step..][..chunk.len()].copy_from_slice(chunk);
+        |slots, j0, len| dispatch(isa, PackKeyTile { layout: &layout, shape, k, v, slots, j0, len }),
+    )
+}
+
+/// Packs the `len` keys from global key `j0` for every head into `slots`: per key panel (its `key_step`
+/// token rows, read in order across the heads), `K` by register-block transposes and `V` by row copies.
+struct PackKeyTile<'a> {
+    layout: &'a KeyTileLayout,
+    shape: &'a AttentionShape<'a>,
+    k: &'a [f32],
+    v: &'a [f32],
+    slots: &'a mut [f32],
+    j0: usize,
+    len: usize,
+}
+
+impl SimdOp for PackKeyTile<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let (h, d, dv) = (self.shape.heads, self.shape.head_dim, self.shape.value_dim);
+        let (key_step, value_step) = (self.layout.key_step, self.layout.value_step);
+        let padded = self.len.next_multiple_of(key_step);
+        let mut heads: Vec<(&mut [f32], &mut [f32])> = self
+            .slots
+            .chunks_exact_mut(self.slots.len() / h)
+            .map(|slot| {
+                let (keys, values) = self.layout.split(slot, d, self.len);
+                // A whole tile of whole value panels writes every float; a tail leaves padding.
+                if padded != self.len || self.layout.value_dims != dv {
+                    keys.fill(0.0);
+                    values.fill(0.0);
+                }
+                (keys, values)
+            })
+            .collect();
+        for first in (0..self.len).step_by(key_step) {
+            let keys_here = key_step.min(self.len - first);
+            for (head, (keys, values)) in heads.iter_mut().enumerate() {
+                if d > 0 {
+                    let rows = &self.k[((self.j0 + first) * h + head) * d..][..(keys_here - 1) * h * d + d];
+                    let panel = &mut keys[first * d..][..(d - 1) * key_step + keys_here];
+                    transpose::<S>(rows.as_ptr(), h * d, panel.as_mut_ptr(), key_step, (d, keys_here));
+                }
+                for j in first..first + keys_here {
+                    let row = &self.v[((self.j0 + j) * h + head) * dv..][..dv];
+                    for (c, chunk) in row.chunks(value_step).enumerate() {
+                        copy::<S>(chunk, &mut values[(c * padded + j) * value_step..]);
                     }
                 }
             }
-        },
-    )
+        }
+    }
 }
 
 /// The packed key tile of (segment `s`, `head`) starting at local key `j0` (see [`pack_key_tiles`]).
@@ -445,23 +473,49 @@ fn key_tile<'a>(
 
 /// Packs every query sub-tile (`width` queries) of the forward for every head: `Q^T` (`D x width`, zero
 /// past the sub-tile's queries) times `scale * log2 e`, so the scores come out in base 2.
-fn pack_query_tiles(shape: &AttentionShape, q: &[f32], width: usize, par: Par) -> TokenTiles {
+fn pack_query_tiles(isa: Isa, shape: &AttentionShape, q: &[f32], width: usize, par: Par) -> TokenTiles {
     let (h, d) = (shape.heads, shape.head_dim);
-    let factor = shape.scale * std::f32::consts::LOG2_E;
     TokenTiles::new(shape.q_offsets, (width, h, d * width), &QUERY_TILE_BUFFER, par, |slots, i0, rows| {
-        let mut heads: Vec<&mut [f32]> = slots.chunks_exact_mut(slots.len() / h).collect();
-        if rows < width {
+        dispatch(isa, PackQueryTile { shape, q, slots, width, i0, rows })
+    })
+}
+
+/// Packs `Q^T` of the `rows` queries from global query `i0` for every head into `slots`, `LANES` token rows
+/// at a time (read in order across the heads) by register-block transposes, then scales it.
+struct PackQueryTile<'a> {
+    shape: &'a AttentionShape<'a>,
+    q: &'a [f32],
+    slots: &'a mut [f32],
+    width: usize,
+    i0: usize,
+    rows: usize,
+}
+
+impl SimdOp for PackQueryTile<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        let (h, d, width) = (self.shape.heads, self.shape.head_dim, self.width);
+        let mut heads: Vec<&mut [f32]> = self.slots.chunks_exact_mut(self.slots.len() / h).collect();
+        if self.rows < width {
             heads.iter_mut().for_each(|q_t| q_t.fill(0.0));
         }
-        for r in 0..rows {
+        for first in (0..self.rows).step_by(S::LANES) {
+            let queries = S::LANES.min(self.rows - first);
             for (head, q_t) in heads.iter_mut().enumerate() {
-                let query = &q[((i0 + r) * h + head) * d..][..d];
-                for (slot, &value) in q_t[r..].iter_mut().step_by(width).zip(query) {
-                    *slot = value * factor;
-                }
+                let rows = &self.q[((self.i0 + first) * h + head) * d..][..(queries - 1) * h * d + d];
+                let columns = &mut q_t[first..][..(d - 1) * width + queries];
+                transpose::<S>(rows.as_ptr(), h * d, columns.as_mut_ptr(), width, (d, queries));
             }
         }
-    })
+        let factor = S::splat(self.shape.scale * std::f32::consts::LOG2_E);
+        for q_t in heads {
+            for x in q_t[..d * width].chunks_exact_mut(S::LANES) {
+                S::store(x.as_mut_ptr(), S::mul(S::load(x.as_ptr()), factor));
+            }
+        }
+    }
 }
 
 /// Query vectors across a forward sub-tile (its `width` is this times the vector lanes): AVX-512 3, so
@@ -751,13 +805,7 @@ impl SimdOp for FinishRows<'_> {
                 S::store(o, S::mul(S::load(o), norm));
             }
         }
-        for q0 in (0..self.rows).step_by(lanes) {
-            let queries = lanes.min(self.rows - q0);
-            for x in (0..dv).step_by(lanes) {
-                let (src, dst) = (o_t.add(x * width + q0), self.out.add(q0 * self.out_stride + x));
-                S::transpose_block(src, width, dst, self.out_stride, (queries, lanes.min(dv - x)));
-            }
-        }
+        transpose::<S>(o_t, width, self.out, self.out_stride, (self.rows, dv));
         for r in 0..self.rows {
             let l = self.l[r];
             let lse = if l > 0.0 { self.m[r] * std::f32::consts::LN_2 + l.ln() } else { f32::NEG_INFINITY };

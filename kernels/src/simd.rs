@@ -160,8 +160,7 @@ pub(crate) trait Simd: Copy {
     }
 
     /// Writes the transpose of a block of at most `LANES x LANES`: `dst[i dst_stride + j] = src[j src_stride
-    /// + i]` for `i < rows`, `j < cols` (`rows, cols <= LANES`); each of the first `cols` rows of `src` has
-    /// `LANES` readable floats.
+    /// + i]` for `i < rows`, `j < cols` (`rows, cols <= LANES`), reading only those elements of `src`.
     #[inline(always)]
     unsafe fn transpose_block(
         src: *const f32,
@@ -190,6 +189,39 @@ pub(crate) trait Simd: Copy {
         steps: usize,
     ) {
         outer_products_plain::<Self, R, C>(acc, (rows, cols), a, b, steps)
+    }
+}
+
+/// `dst[i dst_stride + j] = src[j src_stride + i]` for `i < rows`, `j < cols` (a matrix transpose of any
+/// size), a [`Simd::transpose_block`] at a time; it reads and writes only those elements.
+#[inline(always)]
+pub(crate) unsafe fn transpose<S: Simd>(
+    src: *const f32,
+    src_stride: usize,
+    dst: *mut f32,
+    dst_stride: usize,
+    (rows, cols): (usize, usize),
+) {
+    for j in (0..cols).step_by(S::LANES) {
+        for i in (0..rows).step_by(S::LANES) {
+            let block = (S::LANES.min(rows - i), S::LANES.min(cols - j));
+            S::transpose_block(
+                src.add(j * src_stride + i),
+                src_stride,
+                dst.add(i * dst_stride + j),
+                dst_stride,
+                block,
+            );
+        }
+    }
+}
+
+/// Copies `src` to the start of `dst` a vector at a time.
+#[inline(always)]
+pub(crate) unsafe fn copy<S: Simd>(src: &[f32], dst: &mut [f32]) {
+    let dst = &mut dst[..src.len()];
+    for (from, to) in src.chunks(S::LANES).zip(dst.chunks_mut(S::LANES)) {
+        S::store_n(to.as_mut_ptr(), to.len(), S::load_n(from.as_ptr(), from.len(), 0.0));
     }
 }
 
@@ -769,17 +801,24 @@ impl Simd for Avx512 {
         dst_stride: usize,
         (rows, cols): (usize, usize),
     ) {
-        // Source rows past `cols` are not read (zero); destination rows past `rows` are not written.
+        // Source rows past `cols` and lanes past `rows` are not read (zero); destination rows past `rows`
+        // and lanes past `cols` are not written.
+        let lanes = |n: usize| -> __mmask16 {
+            if n == 16 {
+                !0
+            } else {
+                (1 << n) - 1
+            }
+        };
         let block = std::array::from_fn(|j| {
             if j < cols {
-                _mm512_loadu_ps(src.add(j * src_stride))
+                _mm512_maskz_loadu_ps(lanes(rows), src.add(j * src_stride))
             } else {
                 _mm512_setzero_ps()
             }
         });
-        let mask: __mmask16 = if cols == 16 { !0 } else { (1 << cols) - 1 };
         for (i, row) in transpose_16x16(block).iter().enumerate().take(rows) {
-            _mm512_mask_storeu_ps(dst.add(i * dst_stride), mask, *row);
+            _mm512_mask_storeu_ps(dst.add(i * dst_stride), lanes(cols), *row);
         }
     }
     #[inline(always)]
