@@ -176,8 +176,18 @@ pub struct JointMatch {
 
 /// Hungarian matching of predicted to reference joints on Euclidean distance; a pair counts when closer
 /// than `threshold`. Empty sides give zeros (and 1 for an empty-vs-empty IoU).
+///
+/// Assignments of equal total distance can count different pairs (joints on a grid tie often), so the
+/// cost is whole micro-units of distance, scaled so that one unit outweighs every pair's tie-break of 1
+/// for reaching `threshold` or beyond: integer sums are exact in any order, and of the assignments with
+/// the least (rounded) total distance the one with the most close pairs wins, whatever the joint order.
 pub fn match_joints(pred: &[Vec3], gt: &[Vec3], threshold: f32) -> JointMatch {
-    let cost: Vec<f64> = pred.iter().flat_map(|&p| gt.iter().map(move |&g| p.distance(g) as f64)).collect();
+    let unit = (pred.len().min(gt.len()) + 1) as f64;
+    let cost: Vec<f64> = pred
+        .iter()
+        .flat_map(|&p| gt.iter().map(move |&g| p.distance(g)))
+        .map(|d| (d as f64 * 1e6).round() * unit + if d < threshold { 0.0 } else { 1.0 })
+        .collect();
     let assignment = hungarian(&cost, pred.len(), gt.len());
     let true_positives = assignment
         .iter()
