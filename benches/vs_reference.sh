@@ -2,7 +2,8 @@
 # Rigel's kernels against the reference libraries, interleaved in one run:
 #   SGEMM vs numpy (OpenBLAS) at n = 512/1024/2048 on 1 and 2 threads, ratio Rigel/OpenBLAS;
 #   gathered GEMM (20000 rows, 64 channels) vs Rigel's plain SGEMM on the same shape;
-#   attention B=1, H=8, L=4096, D=64 vs torch scaled_dot_product_attention when torch is importable.
+#   attention B=1, H=8, L=4096, D=64, forward and backward, vs torch scaled_dot_product_attention when
+#   torch is importable.
 # Each figure is the median over ROUNDS rounds, each round itself a median of timed runs after warm-up;
 # for 1 thread a second table compares throughput per CPU-second, which preemption by others disturbs less.
 # numpy comes from PyPI into a venv under target/; OpenBLAS runs with OPENBLAS_CORETYPE and
@@ -62,6 +63,21 @@ with torch.no_grad():
         s = time.perf_counter(); f(q, k, v); times.append(time.perf_counter() - s)
 times.sort()
 print(times[2] * 1e3)
+'
+# The backward of the same call, timed alone (a forward builds its graph first each time).
+TORCH_SDPA_BACKWARD='
+import sys, time
+import torch
+torch.set_num_threads(int(sys.argv[1]))
+q, k, v = (torch.randn(1, 8, 4096, 64, requires_grad=True) for _ in range(3))
+f = torch.nn.functional.scaled_dot_product_attention
+grad = torch.randn(1, 8, 4096, 64)
+times = []
+for _ in range(4):
+    out = f(q, k, v)
+    s = time.perf_counter(); out.backward(grad); times.append(time.perf_counter() - s)
+times = sorted(times[1:])
+print(times[1] * 1e3)
 '
 
 echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores (shared, noisy)"
@@ -182,4 +198,26 @@ for t in 1 2; do
             "$(echo "${NEEDED_OF_PEAK[$t]}" | spread)")
     fi
     echo "$line"
+done
+
+echo
+echo "attention backward, same shape (ms, median of $ROUNDS rounds)"
+declare -A AB TB SPEEDUP_B
+for round in $(seq 1 "$ROUNDS"); do
+    for t in 1 2; do
+        rigel_backward() { ab=$(rigel_field attention-backward 4096 "$t" median_ms); }
+        torch_backward() { if [ -n "$TORCH_PY" ]; then tb=$("$TORCH_PY" -c "$TORCH_SDPA_BACKWARD" "$t"); fi; }
+        if (( round % 2 )); then rigel_backward; torch_backward; else torch_backward; rigel_backward; fi
+        AB[$t]+=" $ab"
+        if [ -n "$TORCH_PY" ]; then TB[$t]+=" $tb"; SPEEDUP_B[$t]+=" $(echo "$tb / $ab" | bc -l)"; fi
+    done
+done
+for t in 1 2; do
+    ms=$(echo "${AB[$t]}" | median)
+    if [ -n "$TORCH_PY" ]; then
+        printf 'threads %s: rigel %.1f ms, torch sdpa backward %.1f ms, speed-up %.2fx (%s)\n' "$t" "$ms" \
+            "$(echo "${TB[$t]}" | median)" "$(echo "${SPEEDUP_B[$t]}" | median)" "$(echo "${SPEEDUP_B[$t]}" | spread)"
+    else
+        printf 'threads %s: rigel %.1f ms (torch not importable: comparison skipped)\n' "$t" "$ms"
+    fi
 done

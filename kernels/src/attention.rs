@@ -61,18 +61,24 @@
 //! both loops in one interleaved run), as every 6-query tile re-reads the whole `V` tile (27 KiB at 108
 //! keys), which does not stay in L1 beside `P^T`, and at 54 keys `O` is loaded and stored twice as often.
 //!
-//! The backward starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile.
-//! It runs two deterministic passes instead of atomics: tasks over (segment, head, key tile) accumulate
-//! `dV += P^T dO` and `dK += scale dS^T Q` over the query tiles in order; tasks over (segment, head, query
-//! tile) accumulate `dQ += scale dS K` over the key tiles in order, with `dS = P * (dO V^T - D)`.
-//! Every output element is owned by one task and summed in a fixed order: any thread count gives the
-//! same bits.
+//! The backward starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile
+//! (in base 2, as the forward: measured 0.985 of the time against `exp`).
+//! With `dS = P * (dO V^T - D)`, `dV += P^T dO` and `dK += scale dS^T Q` are summed over the query tiles
+//! in order, `dQ += scale dS K` over the key tiles in order, with no atomics: every output element is
+//! owned by one task. When there are enough (segment, head) units for the threads, each unit is one task
+//! that walks its key tiles and, for each, its query tiles, so `P` and `dS` are computed once (5 tile
+//! products); otherwise two passes over finer tasks, (segment, head, key tile) for `dK` and `dV`, then
+//! (segment, head, query tile) for `dQ`, which recompute them (7 products). Both sum in the same order,
+//! so any thread count gives the same bits. The query tiles are packed once as left operands, `Q` and
+//! `dO` and their transposes, and `dK`, `dV` are accumulated transposed (`dV^T += dO^T P`), so the score
+//! tiles enter the products as stored rows, never as strided columns. At L = 4096, one pass and the
+//! packing took the backward from 3.6-3.8 s to 1.7-2.0 s on one thread (torch SDPA's backward: 1.9-2.0 s).
 
-use crate::gemm::{sgemm_packed, sgemm_with, Accum, MatMut, MatRef, PackedB};
+use crate::gemm::{sgemm_packed, sgemm_packed_a, sgemm_packed_ab, Accum, MatMut, MatRef, PackedA, PackedB};
 use crate::isa::{self, Isa};
 use crate::par::Par;
-use crate::simd::{copy, dispatch, transpose, AlignedFloats, Simd, SimdOp};
-use crate::vecmath::{exp2_capped_v, exp_v};
+use crate::simd::{copy, dispatch, transpose, AlignedFloats, Simd, SimdOp, Transpose};
+use crate::vecmath::{exp2_capped_v, exp2_v};
 use rayon::prelude::*;
 use std::cell::Cell;
 
@@ -241,43 +247,45 @@ fn head_rows(data: &[f32], first: usize, rows: usize, heads: usize, head: usize,
     MatRef { data: &data[start..end], rows, cols: dim, row_stride: heads * dim, col_stride: 1 }
 }
 
-/// Every key tile of every (segment, head) packed once as GEMM operands, so the query tiles that stream
-/// past it do not repack it (packing was a third of the run time before).
+/// Every key (or query) tile of every (segment, head) packed once as GEMM operands, so the tiles of the
+/// other axis that stream past it do not repack it (packing was a third of the run time before).
 struct PackedTiles<T> {
-    /// Keys per tile.
+    /// Tokens per tile.
     size: usize,
-    /// Index of the first tile of segment `s` (tiles follow `AttentionShape::tiles(true, size)` order).
+    /// Index of the first tile of segment `s` (tiles follow `AttentionShape::tiles` order), and tiles per
+    /// head of it.
     first: Vec<usize>,
+    per_head: Vec<usize>,
     tiles: Vec<T>,
 }
 
 impl<T: Send> PackedTiles<T> {
-    /// Packs each key tile with `pack(first global key, keys, head)`.
+    /// Packs each key tile (with `keys`, else each query tile) with `pack(first global token, tokens,
+    /// head)`.
     fn new(
         shape: &AttentionShape,
-        size: usize,
+        (keys, size): (bool, usize),
         par: Par,
         pack: impl Fn(usize, usize, usize) -> T + Sync,
     ) -> Self {
-        let pack =
-            |&(s, head, j0, bc): &(usize, usize, usize, usize)| pack(shape.kv_offsets[s] + j0, bc, head);
-        let list = shape.tiles(true, size);
+        let offsets = if keys { shape.kv_offsets } else { shape.q_offsets };
+        let pack = |&(s, head, t0, len): &(usize, usize, usize, usize)| pack(offsets[s] + t0, len, head);
+        let list = shape.tiles(keys, size);
         let tiles = match par {
             Par::Seq => list.iter().map(pack).collect(),
             Par::Rayon => list.par_iter().map(pack).collect(),
         };
+        let per_head: Vec<usize> = offsets.windows(2).map(|w| (w[1] - w[0]).div_ceil(size)).collect();
         let mut first = vec![0];
-        for s in 0..shape.kv_offsets.len() - 1 {
-            let len = shape.kv_offsets[s + 1] - shape.kv_offsets[s];
-            first.push(first[s] + shape.heads * len.div_ceil(size));
+        for &tiles in &per_head {
+            first.push(first.last().unwrap() + shape.heads * tiles);
         }
-        PackedTiles { size, first, tiles }
+        PackedTiles { size, first, per_head, tiles }
     }
 
-    /// The packed operands of the key tile starting at local key `j0`.
-    fn get(&self, shape: &AttentionShape, s: usize, head: usize, j0: usize) -> &T {
-        let per_head = (shape.kv_offsets[s + 1] - shape.kv_offsets[s]).div_ceil(self.size);
-        &self.tiles[self.first[s] + head * per_head + j0 / self.size]
+    /// The packed operands of the tile starting at local token `t0` of (segment `s`, `head`).
+    fn get(&self, s: usize, head: usize, t0: usize) -> &T {
+        &self.tiles[self.first[s] + head * self.per_head[s] + t0 / self.size]
     }
 }
 
@@ -836,18 +844,28 @@ pub fn attention_backward(
 struct BackwardInputs<'a> {
     isa: Isa,
     shape: &'a AttentionShape<'a>,
-    q: &'a [f32],
     lse: &'a [f32],
-    dout: &'a [f32],
     /// `D_i = rowsum(dO_i * O_i)`, `[Lq, H]`.
     delta: Vec<f32>,
     /// Per key tile: `K^T`, `V^T`, `K`.
-    packed: PackedTiles<[PackedB; 3]>,
+    keys: PackedTiles<[PackedB; 3]>,
+    queries: PackedTiles<QueryOperands>,
+}
+
+/// One query tile of the backward packed as left GEMM operands: `Q` and `dO` (of `S = Q K^T` and
+/// `dP = dO V^T`) and their transposes (of `dK^T += Q^T dS` and `dV^T += dO^T P`, which take `dS` and
+/// `P` as they are stored, rows of keys, where `dS^T` and `P^T` would be packed from strided columns).
+struct QueryOperands {
+    q: PackedA,
+    dout: PackedA,
+    q_t: PackedA,
+    dout_t: PackedA,
 }
 
 impl BackwardInputs<'_> {
-    /// For query rows `r0..r0 + rows` and the key tile at local key `j0` of (segment, head): `P` (in
-    /// `p`) and `dS * scale` (in `ds`), both `rows x bc` row-major; returns `bc` and the packed `K` tile.
+    /// For the query tile at local row `r0` (`rows` rows, `r0` a multiple of `BR`) and the key tile at
+    /// local key `j0` of (segment, head): `P` (in `p`) and `dS * scale` (in `ds`), both `rows x bc`
+    /// row-major; returns `bc`, the packed `K` tile and the packed query tile.
     #[allow(clippy::too_many_arguments)]
     fn score_grads(
         &self,
@@ -858,18 +876,17 @@ impl BackwardInputs<'_> {
         j0: usize,
         p: &mut Vec<f32>,
         ds: &mut Vec<f32>,
-    ) -> (usize, &PackedB) {
+    ) -> (usize, &PackedB, &QueryOperands) {
         let shape = self.shape;
-        let (h, d, dv) = (shape.heads, shape.head_dim, shape.value_dim);
+        let h = shape.heads;
         let i0 = shape.q_offsets[s] + r0;
-        let [keys_t, values_t, keys] = self.packed.get(shape, s, head, j0);
+        let [keys_t, values_t, keys] = self.keys.get(s, head, j0);
+        let query = self.queries.get(s, head, r0);
         let bc = keys_t.cols();
         p.resize(rows * bc, 0.0);
         ds.resize(rows * bc, 0.0);
-        let q_tile = head_rows(self.q, i0, rows, h, head, d);
-        let do_tile = head_rows(self.dout, i0, rows, h, head, dv);
-        sgemm_packed(Accum::Replace, q_tile, keys_t, MatMut::row_major(p, rows, bc), Par::Seq);
-        sgemm_packed(Accum::Replace, do_tile, values_t, MatMut::row_major(ds, rows, bc), Par::Seq);
+        sgemm_packed_ab(Accum::Replace, &query.q, keys_t, MatMut::row_major(p, rows, bc), Par::Seq);
+        sgemm_packed_ab(Accum::Replace, &query.dout, values_t, MatMut::row_major(ds, rows, bc), Par::Seq);
         let cols: Vec<usize> =
             (r0..r0 + rows).map(|i| shape.visible(s, i).saturating_sub(j0).min(bc)).collect();
         let rows_lse: Vec<f32> = (i0..i0 + rows).map(|i| self.lse[i * h + head]).collect();
@@ -878,7 +895,7 @@ impl BackwardInputs<'_> {
             self.isa,
             ScoreGrads { p, ds, bc, cols: &cols, lse: &rows_lse, delta: &rows_delta, scale: shape.scale },
         );
-        (bc, keys)
+        (bc, keys, query)
     }
 }
 
@@ -898,13 +915,14 @@ impl SimdOp for ScoreGrads<'_> {
 
     #[inline(always)]
     unsafe fn run<S: Simd>(self) {
-        let scale = S::splat(self.scale);
+        // In base 2, like the forward: `P = 2^(S scale log2 e - lse log2 e)`, one FMA and the cheaper exp2.
+        let (scale, scale2) = (S::splat(self.scale), S::splat(self.scale * std::f32::consts::LOG2_E));
         for (r, &n) in self.cols.iter().enumerate() {
             let (p, ds) = (self.p.as_mut_ptr().add(r * self.bc), self.ds.as_mut_ptr().add(r * self.bc));
-            let (lse, delta) = (S::splat(self.lse[r]), S::splat(self.delta[r]));
+            let (lse2, delta) = (S::splat(-self.lse[r] * std::f32::consts::LOG2_E), S::splat(self.delta[r]));
             for j in (0..n).step_by(S::LANES) {
                 let lanes = S::LANES.min(n - j);
-                let prob = exp_v::<S>(S::sub(S::mul(S::load_n(p.add(j), lanes, 0.0), scale), lse));
+                let prob = exp2_v::<S>(S::fma(S::load_n(p.add(j), lanes, 0.0), scale2, lse2));
                 let grad = S::mul(S::mul(prob, S::sub(S::load_n(ds.add(j), lanes, 0.0), delta)), scale);
                 S::store_n(p.add(j), lanes, prob);
                 S::store_n(ds.add(j), lanes, grad);
@@ -941,86 +959,105 @@ pub fn attention_backward_with(
         .map(|(o, g)| o.iter().zip(g).map(|(a, b)| a * b).sum())
         .collect();
     let delta = if vd == 0 { vec![0.0; lse.len()] } else { delta };
-    let packed = PackedTiles::new(shape, BC, par, |j, bc, head| {
+    let keys = PackedTiles::new(shape, (true, BC), par, |j, bc, head| {
         let (keys, values) = (head_rows(k, j, bc, h, head, d), head_rows(v, j, bc, h, head, vd));
         [PackedB::new(isa, keys.t()), PackedB::new(isa, values.t()), PackedB::new(isa, keys)]
     });
-    let inputs = BackwardInputs { isa, shape, q, lse, dout, delta, packed };
+    let queries = PackedTiles::new(shape, (false, BR), par, |i, rows, head| {
+        let (q, dout) = (head_rows(q, i, rows, h, head, d), head_rows(dout, i, rows, h, head, vd));
+        QueryOperands {
+            q: PackedA::new(isa, q),
+            dout: PackedA::new(isa, dout),
+            q_t: PackedA::new(isa, q.t()),
+            dout_t: PackedA::new(isa, dout.t()),
+        }
+    });
+    let inputs = BackwardInputs { isa, shape, lse, delta, keys, queries };
     let (dq_ptr, dk_ptr, dv_ptr) =
         (Shared(dq.as_mut_ptr()), Shared(dk.as_mut_ptr()), Shared(dv.as_mut_ptr()));
-
-    // Pass 1: per key tile, dV and dK summed over query tiles in order.
-    let key_task = |&(s, head, j0, bc): &(usize, usize, usize, usize)| {
-        let (mut p, mut ds) = (Vec::new(), Vec::new());
-        let (mut dk_tile, mut dv_tile) = (vec![0.0f32; bc * d], vec![0.0f32; bc * vd]);
-        let (q_len, k_len) =
-            (shape.q_offsets[s + 1] - shape.q_offsets[s], shape.kv_offsets[s + 1] - shape.kv_offsets[s]);
-        // Queries before `first` see none of these keys (causal).
-        let first = if shape.causal { j0.saturating_sub(k_len.saturating_sub(q_len)) } else { 0 };
-        for r0 in (first..q_len).step_by(BR) {
-            let rows = BR.min(q_len - r0);
-            inputs.score_grads(s, head, r0, rows, j0, &mut p, &mut ds);
-            let i0 = shape.q_offsets[s] + r0;
-            let p_t = MatRef::row_major(&p, rows, bc).t();
-            let ds_t = MatRef::row_major(&ds, rows, bc).t();
-            sgemm_with(
-                isa,
-                Accum::Add,
-                p_t,
-                head_rows(dout, i0, rows, h, head, vd),
-                MatMut::row_major(&mut dv_tile, bc, vd),
-                Par::Seq,
-            );
-            sgemm_with(
-                isa,
-                Accum::Add,
-                ds_t,
-                head_rows(q, i0, rows, h, head, d),
-                MatMut::row_major(&mut dk_tile, bc, d),
-                Par::Seq,
-            );
+    let write_rows = |dst: Shared, first: usize, head: usize, dim: usize, rows: &[f32]| {
+        if dim == 0 {
+            return;
         }
-        let j_first = shape.kv_offsets[s] + j0;
-        for j in 0..bc {
-            let col = (j_first + j) * h + head;
-            // SAFETY: each (key, head) row belongs to exactly one task.
+        for (r, row) in rows.chunks_exact(dim).enumerate() {
+            // SAFETY: each (token, head) row of a gradient belongs to exactly one task.
             unsafe {
-                std::ptr::copy_nonoverlapping(dk_tile[j * d..].as_ptr(), dk_ptr.at(col * d), d);
-                std::ptr::copy_nonoverlapping(dv_tile[j * vd..].as_ptr(), dv_ptr.at(col * vd), vd);
-            }
+                std::ptr::copy_nonoverlapping(row.as_ptr(), dst.at(((first + r) * h + head) * dim), dim)
+            };
         }
     };
-    // Pass 2: per query tile, dQ summed over key tiles in order.
+    // dK and dV of one key tile, summed over the query tiles in order; with `dq` (the segment's `dQ` rows
+    // of this head), also `dQ += dS K` for those query tiles.
+    let key_tile_grads = |(s, head, j0, bc): (usize, usize, usize, usize), mut dq: Option<&mut [f32]>| {
+        let (mut p, mut ds) = (Vec::new(), Vec::new());
+        let (mut dk_t, mut dv_t) = (vec![0.0f32; d * bc], vec![0.0f32; vd * bc]);
+        let (q_len, k_len) =
+            (shape.q_offsets[s + 1] - shape.q_offsets[s], shape.kv_offsets[s + 1] - shape.kv_offsets[s]);
+        let first_row = (shape.kv_offsets[s] + j0) * h + head;
+        // Query tiles before the one holding `first` see none of these keys (causal).
+        let first = if shape.causal { j0.saturating_sub(k_len.saturating_sub(q_len)) } else { 0 };
+        for r0 in (first / BR * BR..q_len).step_by(BR) {
+            let rows = BR.min(q_len - r0);
+            let (_, k_tile, query) = inputs.score_grads(s, head, r0, rows, j0, &mut p, &mut ds);
+            let (p, ds) = (MatRef::row_major(&p, rows, bc), MatRef::row_major(&ds, rows, bc));
+            sgemm_packed_a(Accum::Add, &query.dout_t, p, MatMut::row_major(&mut dv_t, vd, bc), Par::Seq);
+            sgemm_packed_a(Accum::Add, &query.q_t, ds, MatMut::row_major(&mut dk_t, d, bc), Par::Seq);
+            if let Some(dq) = dq.as_deref_mut() {
+                let dq_tile = MatMut::row_major(&mut dq[r0 * d..(r0 + rows) * d], rows, d);
+                sgemm_packed(Accum::Add, ds, k_tile, dq_tile, Par::Seq);
+            }
+        }
+        // SAFETY: each (key, head) row belongs to exactly one task; the rows of `dk^T`, `dv^T` are `bc` long.
+        let (dk, dv) = unsafe { (dk_ptr.at(first_row * d), dv_ptr.at(first_row * vd)) };
+        for (tile, dst, dim) in [(&dk_t, dk, d), (&dv_t, dv, vd)] {
+            let (src, dst_stride) = (tile.as_ptr(), h * dim);
+            dispatch(isa, Transpose { src, src_stride: bc, dst, dst_stride, rows: bc, cols: dim });
+        }
+    };
+    // One pass per (segment, head): key tiles outermost, `dQ` summed over them in order as well.
+    let unit_task = |&(s, head): &(usize, usize)| {
+        let (q_len, k_len) =
+            (shape.q_offsets[s + 1] - shape.q_offsets[s], shape.kv_offsets[s + 1] - shape.kv_offsets[s]);
+        let mut dq_unit = vec![0.0f32; q_len * d];
+        for j0 in (0..k_len).step_by(BC) {
+            key_tile_grads((s, head, j0, BC.min(k_len - j0)), Some(&mut dq_unit));
+        }
+        write_rows(dq_ptr, shape.q_offsets[s], head, d, &dq_unit);
+    };
+    // Or two passes over finer tasks: per key tile dK and dV, then per query tile dQ summed over the key
+    // tiles in order.
+    let key_task = |&tile: &(usize, usize, usize, usize)| key_tile_grads(tile, None);
     let query_task = |&(s, head, r0, rows): &(usize, usize, usize, usize)| {
         let (mut p, mut ds) = (Vec::new(), Vec::new());
         let mut dq_tile = vec![0.0f32; rows * d];
         let keys = (r0..r0 + rows).map(|i| shape.visible(s, i)).max().unwrap_or(0);
         for j0 in (0..keys).step_by(BC) {
-            let (bc, k_tile) = inputs.score_grads(s, head, r0, rows, j0, &mut p, &mut ds);
+            let (bc, k_tile, _) = inputs.score_grads(s, head, r0, rows, j0, &mut p, &mut ds);
             let ds = MatRef::row_major(&ds, rows, bc);
             sgemm_packed(Accum::Add, ds, k_tile, MatMut::row_major(&mut dq_tile, rows, d), Par::Seq);
         }
-        let i0 = shape.q_offsets[s] + r0;
-        for r in 0..rows {
-            // SAFETY: each (query, head) row belongs to exactly one task.
-            unsafe {
-                std::ptr::copy_nonoverlapping(
-                    dq_tile[r * d..].as_ptr(),
-                    dq_ptr.at(((i0 + r) * h + head) * d),
-                    d,
-                )
-            };
-        }
+        write_rows(dq_ptr, shape.q_offsets[s] + r0, head, d, &dq_tile);
     };
-    let (key_tiles, query_tiles) = (shape.tiles(true, BC), shape.tiles(false, BR));
-    match par {
-        Par::Seq => {
-            key_tiles.iter().for_each(key_task);
-            query_tiles.iter().for_each(query_task);
-        }
-        Par::Rayon => {
-            key_tiles.par_iter().for_each(key_task);
-            query_tiles.par_iter().for_each(query_task);
+    // Both schedules sum every gradient element over the same tiles in the same order (the rows of a
+    // query tile that a causal key tile does not reach add exact zeros), so they give the same bits and
+    // the choice is only about speed: one pass computes `P` and `dS` once instead of twice (5 products
+    // per tile pair, not 7), but has only (segment, head) units to spread over the threads.
+    let units: Vec<(usize, usize)> =
+        (0..shape.q_offsets.len() - 1).flat_map(|s| (0..h).map(move |head| (s, head))).collect();
+    let work = |&(s, _): &(usize, usize)| {
+        (shape.q_offsets[s + 1] - shape.q_offsets[s]) * (shape.kv_offsets[s + 1] - shape.kv_offsets[s])
+    };
+    let threads = match par {
+        Par::Seq => 1,
+        Par::Rayon => rayon::current_num_threads(),
+    };
+    let one_pass = units.iter().map(work).max().unwrap_or(0) * threads <= units.iter().map(work).sum();
+    match (par, one_pass) {
+        (Par::Seq, _) => units.iter().for_each(unit_task),
+        (Par::Rayon, true) => units.par_iter().for_each(unit_task),
+        (Par::Rayon, false) => {
+            shape.tiles(true, BC).par_iter().for_each(key_task);
+            shape.tiles(false, BR).par_iter().for_each(query_task);
         }
     }
 }

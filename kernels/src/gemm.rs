@@ -230,6 +230,23 @@ pub fn sgemm_packed_ab(accum: Accum, a: &PackedA, b: &PackedB, c: MatMut, par: P
     gemm_packed(accum, a, b, c, par)
 }
 
+/// `C = A B` or `C += A B` with a pre-packed `A` (on the instruction set it was packed for) and `B` packed
+/// on the fly. Gives the same bits as [`sgemm_with`] on that set.
+pub fn sgemm_packed_a(accum: Accum, a: &PackedA, b: MatRef, c: MatMut, par: Par) {
+    assert_eq!(a.cols, b.rows, "gemm: inner dimensions differ");
+    assert_eq!((c.rows, c.cols), (a.rows, b.cols), "gemm: output shape differs");
+    b.check_bounds();
+    c.check_bounds();
+    check_no_overlap(&c);
+    let (packed, b) =
+        (driver::ASource::Packed { data: &a.data, rows: a.rows, cols: a.cols }, driver::BSource::View(b));
+    match a.isa {
+        Isa::Scalar => driver::gemm::<scalar::ScalarKernel>(accum, packed, b, c, par),
+        Isa::Avx2 => driver::gemm::<avx2::Avx2Kernel>(accum, packed, b, c, par),
+        Isa::Avx512 => driver::gemm::<avx512::Avx512Kernel>(accum, packed, b, c, par),
+    }
+}
+
 fn gemm_packed(accum: Accum, a: driver::ASource, b: &PackedB, c: MatMut, par: Par) {
     let packed = driver::BSource::Packed(&b.data);
     match b.isa {

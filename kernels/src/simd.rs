@@ -216,6 +216,25 @@ pub(crate) unsafe fn transpose<S: Simd>(
     }
 }
 
+/// [`transpose`] as a [`SimdOp`], for callers outside a vector kernel: the same pointer contract.
+pub(crate) struct Transpose {
+    pub src: *const f32,
+    pub src_stride: usize,
+    pub dst: *mut f32,
+    pub dst_stride: usize,
+    pub rows: usize,
+    pub cols: usize,
+}
+
+impl SimdOp for Transpose {
+    type Output = ();
+
+    #[inline(always)]
+    unsafe fn run<S: Simd>(self) {
+        transpose::<S>(self.src, self.src_stride, self.dst, self.dst_stride, (self.rows, self.cols))
+    }
+}
+
 /// Copies `src` to the start of `dst` a vector at a time.
 #[inline(always)]
 pub(crate) unsafe fn copy<S: Simd>(src: &[f32], dst: &mut [f32]) {

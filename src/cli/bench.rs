@@ -218,8 +218,9 @@ fn prepare_attention_backward(size: &str) -> Result<Prepared, String> {
         (vec![0.0f32; out.len()], vec![0.0f32; out.len()], vec![0.0f32; out.len()]);
     Ok(Prepared {
         shape: format!("B1xH{h}xL{l}xD{d}"),
-        // Seven L^2 D products per head: S, dP, dV, dK (key pass) and S, dP, dQ (query pass).
-        flops: 14.0 * (h * l * l * d) as f64,
+        // Five L^2 D products per head: S, dP, dV, dK, dQ (the two-pass schedule, taken when there are
+        // too few (segment, head) units for the threads, also recomputes S and dP).
+        flops: 10.0 * (h * l * l * d) as f64,
         run: Box::new(move || {
             let shape = data.shape();
             attention_backward(

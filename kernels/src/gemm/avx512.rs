@@ -78,7 +78,7 @@ unsafe fn kernel_14x32(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
     // at the end, and with large leading dimensions each row is a likely cache miss). Not into L1: with a
     // power-of-two row stride (n = 1024, 2048) the 14 rows share a few L1 sets and would evict panel
     // lines the k loop is about to read.
-    if tile.col_stride == 1 {
+    if tile.prefetch && tile.col_stride == 1 {
         for i in 0..tile.rows {
             let row = tile.ptr.add(i * tile.row_stride) as *const i8;
             _mm_prefetch::<_MM_HINT_T1>(row);

@@ -47,6 +47,10 @@ thread_local! {
     static A_BLOCK_BUFFER: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
+/// Up to this size C is taken to be in cache already, so the micro-kernels do not prefetch it (a quarter
+/// of this generation's 1 MiB L2).
+const C_CACHED_BYTES: usize = 256 << 10;
+
 /// Size of a transparent huge page on x86-64 Linux.
 const HUGE_PAGE: usize = 2 << 20;
 
@@ -239,6 +243,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
     };
     let c_ptr = SharedC(c.data.as_mut_ptr());
     let (rs_c, cs_c) = (c.row_stride, c.col_stride);
+    let prefetch = m * n * 4 > C_CACHED_BYTES;
     let mut buf_b = PACK_BUFFERS.take();
     let mut prepacked_offset = 0;
 
@@ -304,6 +309,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
                             rows: K::MR.min(m - i0),
                             cols: K::NR.min(nc - j0),
                             overwrite,
+                            prefetch,
                         };
                         // SAFETY: panels hold MR*kc and NR*kc floats; the ISA was checked by the dispatcher.
                         unsafe { K::run(kc, a_panel.as_ptr(), b_panel.as_ptr(), tile) };

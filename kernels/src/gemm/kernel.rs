@@ -20,6 +20,10 @@ pub(crate) struct CTile {
     pub cols: usize,
     /// `true`: C = acc; `false`: C += acc.
     pub overwrite: bool,
+    /// Whether to start fetching the block into L2 before the k loop: only for a C larger than L2 keeps
+    /// (a small C, like attention's score tiles, is in cache already; the prefetches then cost 1.5 % of
+    /// its backward, and skipping them for the 5 MiB C of a 20000 x 64 x 64 product measured 1-3 % slower).
+    pub prefetch: bool,
 }
 
 /// One register-blocked kernel with its cache blocking (a zero-sized type per instruction set).

@@ -64,7 +64,19 @@ pub(crate) fn pack_b_panel(b: &MatRef, p0: usize, c0: usize, kc: usize, nr: usiz
     }
     // SAFETY: depth p0..p0 + kc and columns c0..c0 + valid lie inside the checked view.
     unsafe {
-        if b.col_stride == 1 {
+        if b.col_stride == 1 && valid == nr && nr.is_multiple_of(8) {
+            // Whole panel rows as fixed-size copies, which compile to vector moves: a `memmove` call
+            // per row took 4 % of attention's backward, whose B operands are 84 x 128 score tiles.
+            for p in 0..kc {
+                let src = b.data.as_ptr().add((p0 + p) * b.row_stride + c0);
+                let dst = out.as_mut_ptr().add(p * nr);
+                for c in (0..nr).step_by(8) {
+                    dst.add(c)
+                        .cast::<[f32; 8]>()
+                        .write_unaligned(src.add(c).cast::<[f32; 8]>().read_unaligned());
+                }
+            }
+        } else if b.col_stride == 1 {
             for p in 0..kc {
                 let src = b.data.as_ptr().add((p0 + p) * b.row_stride + c0);
                 std::ptr::copy_nonoverlapping(src, out.as_mut_ptr().add(p * nr), valid);

@@ -260,8 +260,14 @@ fn kv_cache_shapes_and_tile_edges() {
 
 #[test]
 fn one_and_two_threads_are_bit_identical() {
-    let problem = Problem::new(4, 64, 64, &[130, 90], &[130, 200], true, 9);
-    for isa in isa::supported() {
+    // The second problem has a single (segment, head) unit: its backward runs in one pass on one thread
+    // and in two passes on two, which must give the same bits as well.
+    let problems = [
+        Problem::new(4, 64, 64, &[130, 90], &[130, 200], true, 9),
+        Problem::new(1, 40, 24, &[300], &[260], true, 13),
+    ];
+    for (problem, isa) in problems.iter().flat_map(|p| isa::supported().into_iter().map(move |isa| (p, isa)))
+    {
         let seq = problem.run(Some(isa), Par::Seq);
         let one = with_threads(1, || problem.run(Some(isa), Par::Rayon));
         let two = with_threads(2, || problem.run(Some(isa), Par::Rayon));

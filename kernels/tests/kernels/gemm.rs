@@ -3,7 +3,8 @@
 use crate::support::{bits, values, with_threads, Tolerance};
 use proptest::prelude::*;
 use rigel_kernels::gemm::{
-    sgemm_packed, sgemm_packed_ab, sgemm_reference, sgemm_with, Accum, MatMut, MatRef, PackedA, PackedB,
+    sgemm_packed, sgemm_packed_a, sgemm_packed_ab, sgemm_reference, sgemm_with, Accum, MatMut, MatRef,
+    PackedA, PackedB,
 };
 use rigel_kernels::isa::{self, Isa};
 use rigel_kernels::Par;
@@ -235,7 +236,7 @@ fn packed_b_gives_the_same_bits_as_on_the_fly_packing() {
 }
 
 #[test]
-fn packed_a_and_b_give_the_same_bits_as_on_the_fly_packing() {
+fn pre_packed_operands_give_the_same_bits_as_on_the_fly_packing() {
     // Several KC depth blocks (k = 520 > every KC, 256 or 512), several MC row blocks (m = 521 > 504),
     // row tails, strided layouts.
     for isa in isa::supported() {
@@ -254,8 +255,14 @@ fn packed_a_and_b_give_the_same_bits_as_on_the_fly_packing() {
                             sgemm_packed_ab(acc, &PackedA::new(isa, a), &PackedB::new(isa, b), c, Par::Rayon)
                         })
                     });
+                    let prepacked_a = with_threads(threads, || {
+                        case.run(accum, |acc, a, b, c| {
+                            sgemm_packed_a(acc, &PackedA::new(isa, a), b, c, Par::Rayon)
+                        })
+                    });
                     let what = format!("{isa:?} {m}x{n}x{k} {accum:?} {threads} threads");
                     assert_eq!(bits(&on_the_fly), bits(&prepacked), "{what}");
+                    assert_eq!(bits(&on_the_fly), bits(&prepacked_a), "{what}, A pre-packed");
                 }
             }
         }
