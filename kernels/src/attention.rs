@@ -72,7 +72,8 @@
 //! so any thread count gives the same bits. The query tiles are packed once as left operands, `Q` and
 //! `dO` and their transposes, and `dK`, `dV` are accumulated transposed (`dV^T += dO^T P`), so the score
 //! tiles enter the products as stored rows, never as strided columns. At L = 4096, one pass and the
-//! packing took the backward from 3.6-3.8 s to 1.7-2.0 s on one thread (torch SDPA's backward: 1.9-2.0 s).
+//! packing took the backward from 3.6-3.8 s to 1.7-2.1 s on one thread (torch SDPA's backward, timed in
+//! the same minutes: 1.7-2.2 s).
 
 use crate::gemm::{sgemm_packed, sgemm_packed_a, sgemm_packed_ab, Accum, MatMut, MatRef, PackedA, PackedB};
 use crate::isa::{self, Isa};
