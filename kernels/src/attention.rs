@@ -38,7 +38,7 @@
 //! panel, a vector of queries) read across every head: one head's rows lie `heads * dim` floats apart,
 //! where no hardware prefetcher follows, and packing them head by head waited on memory row after row
 //! (5.6 % of the samples, 4.0 % with software prefetches). `K` panels and `Q^T` are written by register
-//! block transposes ([`transpose`]), not strided scalar stores (0.979 of the time at L = 1024, 0.995 at
+//! block transposes ([`transpose`]), not strided scalar stores (0.979 of the time at L = 1024, 0.996 at
 //! 4096); packing then takes 2.6 % of the samples at L = 4096, 7.7 % at 1024, where its 4 MiB of K and V
 //! come from memory.
 //! A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and `Q^T` (12 KiB) stay in L1 with room for the K and V
@@ -130,10 +130,14 @@ impl AttentionShape<'_> {
         assert_eq!(lse, lq * h, "attention: lse size");
     }
 
+    /// Queries and keys of segment `s`.
+    fn segment_lens(&self, s: usize) -> (usize, usize) {
+        (self.q_offsets[s + 1] - self.q_offsets[s], self.kv_offsets[s + 1] - self.kv_offsets[s])
+    }
+
     /// Number of keys of segment `s` visible to its local query `i`.
     fn visible(&self, s: usize, i: usize) -> usize {
-        let (q_len, k_len) =
-            (self.q_offsets[s + 1] - self.q_offsets[s], self.kv_offsets[s + 1] - self.kv_offsets[s]);
+        let (q_len, k_len) = self.segment_lens(s);
         if self.causal {
             (i + 1 + k_len.saturating_sub(q_len)).min(k_len)
         } else {
@@ -855,7 +859,7 @@ struct BackwardInputs<'a> {
 
 /// One query tile of the backward packed as left GEMM operands: `Q` and `dO` (of `S = Q K^T` and
 /// `dP = dO V^T`) and their transposes (of `dK^T += Q^T dS` and `dV^T += dO^T P`, which take `dS` and
-/// `P` as they are stored, rows of keys, where `dS^T` and `P^T` would be packed from strided columns).
+/// `P` row-major as they are stored, where `dS^T` and `P^T` would be packed from strided columns).
 struct QueryOperands {
     q: PackedA,
     dout: PackedA,
@@ -992,8 +996,7 @@ pub fn attention_backward_with(
     let key_tile_grads = |(s, head, j0, bc): (usize, usize, usize, usize), mut dq: Option<&mut [f32]>| {
         let (mut p, mut ds) = (Vec::new(), Vec::new());
         let (mut dk_t, mut dv_t) = (vec![0.0f32; d * bc], vec![0.0f32; vd * bc]);
-        let (q_len, k_len) =
-            (shape.q_offsets[s + 1] - shape.q_offsets[s], shape.kv_offsets[s + 1] - shape.kv_offsets[s]);
+        let (q_len, k_len) = shape.segment_lens(s);
         let first_row = (shape.kv_offsets[s] + j0) * h + head;
         // Query tiles before the one holding `first` see none of these keys (causal).
         let first = if shape.causal { j0.saturating_sub(k_len.saturating_sub(q_len)) } else { 0 };
@@ -1017,8 +1020,7 @@ pub fn attention_backward_with(
     };
     // One pass per (segment, head): key tiles outermost, `dQ` summed over them in order as well.
     let unit_task = |&(s, head): &(usize, usize)| {
-        let (q_len, k_len) =
-            (shape.q_offsets[s + 1] - shape.q_offsets[s], shape.kv_offsets[s + 1] - shape.kv_offsets[s]);
+        let (q_len, k_len) = shape.segment_lens(s);
         let mut dq_unit = vec![0.0f32; q_len * d];
         for j0 in (0..k_len).step_by(BC) {
             key_tile_grads((s, head, j0, BC.min(k_len - j0)), Some(&mut dq_unit));
@@ -1046,7 +1048,8 @@ pub fn attention_backward_with(
     let units: Vec<(usize, usize)> =
         (0..shape.q_offsets.len() - 1).flat_map(|s| (0..h).map(move |head| (s, head))).collect();
     let work = |&(s, _): &(usize, usize)| {
-        (shape.q_offsets[s + 1] - shape.q_offsets[s]) * (shape.kv_offsets[s + 1] - shape.kv_offsets[s])
+        let (q_len, k_len) = shape.segment_lens(s);
+        q_len * k_len
     };
     let threads = match par {
         Par::Seq => 1,
