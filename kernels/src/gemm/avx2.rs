@@ -1,5 +1,7 @@
 //! AVX2 + FMA micro-kernel: 6 x 16 (12 ymm accumulators, 2 B vectors, 1 broadcast A = 15 of 16 registers).
-//! Twelve independent FMA chains cover the 2 ports x 4-cycle latency of FMA.
+//! Twelve independent FMA chains cover the 2 ports x 4-cycle latency of FMA. Full-width C rows are read
+//! and written by plain vector moves; only a column tail uses the masked ones (`vmaskmovps` stores are
+//! microcoded on AMD Zen: masking every store measured 6 % slower over a whole n = 1024 product on Zen 3).
 
 use super::kernel::{store_block, CTile, MicroKernel};
 #[cfg(target_arch = "x86_64")]
@@ -13,8 +15,13 @@ const NR: usize = 16;
 impl MicroKernel for Avx2Kernel {
     const MR: usize = MR;
     const NR: usize = NR;
+    /// The 16-wide B micro-panel, 256 x 16 floats = 16 KiB, stays in the 32 KiB L1 (384 and 512 measured
+    /// the same on Zen 3, 192 slower).
     const KC: usize = 256;
-    const MC: usize = 504;
+    /// The packed A block, 168 x 256 floats = 168 KiB, leaves room in a 512 KiB L2 (Zen 3) for the B
+    /// micro-panels streaming through (504, the whole L2, measured the same on 1 thread and a few percent
+    /// slower on 2).
+    const MC: usize = 168;
     const NC: usize = 4096;
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
@@ -25,6 +32,15 @@ impl MicroKernel for Avx2Kernel {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn kernel_6x16(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
+    // Start fetching the C block now so its lines arrive while the k loop runs (C is touched only at the
+    // end, and with large leading dimensions each row is a likely cache miss): about 5 % at n = 1024-2048.
+    if tile.prefetch && tile.col_stride == 1 {
+        for i in 0..tile.rows {
+            let row = tile.ptr.add(i * tile.row_stride) as *const i8;
+            _mm_prefetch::<_MM_HINT_T0>(row);
+            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(63));
+        }
+    }
     let mut acc = [[_mm256_setzero_ps(); 2]; MR];
     for p in 0..kc {
         let b0 = _mm256_loadu_ps(b.add(p * NR));
@@ -36,18 +52,25 @@ unsafe fn kernel_6x16(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         }
     }
     if tile.col_stride == 1 {
-        // Masked store of the column tail: lanes `< cols` of each half.
+        // Lanes `< cols` of each half, for a column tail.
         let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
         let mask0 = _mm256_cmpgt_epi32(_mm256_set1_epi32(tile.cols as i32), lane);
         let mask1 = _mm256_cmpgt_epi32(_mm256_set1_epi32(tile.cols as i32 - 8), lane);
         for (i, row) in acc.iter().enumerate().take(tile.rows) {
             let dst = tile.ptr.add(i * tile.row_stride);
             for (half, mask) in [(0usize, mask0), (1, mask1)] {
-                let mut value = row[half];
-                if !tile.overwrite {
-                    value = _mm256_add_ps(value, _mm256_maskload_ps(dst.add(8 * half), mask));
+                let (dst, mut value) = (dst.add(8 * half), row[half]);
+                if tile.cols >= 8 * (half + 1) {
+                    if !tile.overwrite {
+                        value = _mm256_add_ps(value, _mm256_loadu_ps(dst));
+                    }
+                    _mm256_storeu_ps(dst, value);
+                } else {
+                    if !tile.overwrite {
+                        value = _mm256_add_ps(value, _mm256_maskload_ps(dst, mask));
+                    }
+                    _mm256_maskstore_ps(dst, mask, value);
                 }
-                _mm256_maskstore_ps(dst.add(8 * half), mask, value);
             }
         }
     } else {

@@ -47,8 +47,8 @@ thread_local! {
     static A_BLOCK_BUFFER: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
-/// Up to this size C is taken to be in cache already, so the micro-kernels do not prefetch it (a quarter
-/// of this generation's 1 MiB L2).
+/// Up to this size C is taken to be in cache already, so the micro-kernels do not prefetch it (half the
+/// 512 KiB L2 of Zen 3, a quarter of Skylake-SP's 1 MiB).
 const C_CACHED_BYTES: usize = 256 << 10;
 
 /// Size of a transparent huge page on x86-64 Linux.
