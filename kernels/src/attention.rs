@@ -79,7 +79,7 @@ use crate::gemm::{sgemm_packed, sgemm_packed_a, sgemm_packed_ab, Accum, MatMut, 
 use crate::isa::{self, Isa};
 use crate::par::Par;
 use crate::simd::{copy, dispatch, transpose, AlignedFloats, Simd, SimdOp, Transpose};
-use crate::vecmath::{exp2_capped_v, exp2_v};
+use crate::vecmath::exp2_softmax_v;
 use rayon::prelude::*;
 use std::cell::Cell;
 
@@ -746,7 +746,7 @@ impl SimdOp for ForwardStep<'_> {
             let (m_old, m_new) = (S::load(m), S::max(S::load(m), tile_max[v]));
             // A query with nothing visible yet keeps m = -inf; subtract 0 then so exp2 gives 0, not NaN.
             base[v] = S::select(S::lt(m_new, S::splat(f32::MIN)), zero, m_new);
-            correction[v] = exp2_capped_v::<S>(S::sub(m_old, base[v]));
+            correction[v] = exp2_softmax_v::<S>(S::sub(m_old, base[v]));
             S::store(m, m_new);
         }
 
@@ -755,7 +755,7 @@ impl SimdOp for ForwardStep<'_> {
         for j in 0..used {
             for v in 0..vectors {
                 let score = scores.add(j * width + v * lanes);
-                let p = exp2_capped_v::<S>(S::sub(S::load(score), base[v]));
+                let p = exp2_softmax_v::<S>(S::sub(S::load(score), base[v]));
                 S::store(score, p);
                 sum[v] = S::add(sum[v], p);
             }
@@ -922,12 +922,15 @@ impl SimdOp for ScoreGrads<'_> {
     unsafe fn run<S: Simd>(self) {
         // In base 2, like the forward: `P = 2^(S scale log2 e - lse log2 e)`, one FMA and the cheaper exp2.
         let (scale, scale2) = (S::splat(self.scale), S::splat(self.scale * std::f32::consts::LOG2_E));
+        let zero = S::splat(0.0);
         for (r, &n) in self.cols.iter().enumerate() {
             let (p, ds) = (self.p.as_mut_ptr().add(r * self.bc), self.ds.as_mut_ptr().add(r * self.bc));
             let (lse2, delta) = (S::splat(-self.lse[r] * std::f32::consts::LOG2_E), S::splat(self.delta[r]));
             for j in (0..n).step_by(S::LANES) {
                 let lanes = S::LANES.min(n - j);
-                let prob = exp2_v::<S>(S::fma(S::load_n(p.add(j), lanes, 0.0), scale2, lse2));
+                // P <= 1 in exact arithmetic; the clamp keeps a foreign `lse` from overflowing it.
+                let prob =
+                    exp2_softmax_v::<S>(S::min(zero, S::fma(S::load_n(p.add(j), lanes, 0.0), scale2, lse2)));
                 let grad = S::mul(S::mul(prob, S::sub(S::load_n(ds.add(j), lanes, 0.0), delta)), scale);
                 S::store_n(p.add(j), lanes, prob);
                 S::store_n(ds.add(j), lanes, grad);

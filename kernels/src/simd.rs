@@ -33,7 +33,7 @@ pub(crate) trait Simd: Copy {
     unsafe fn copysign(magnitude: Self::V, sign: Self::V) -> Self::V;
     unsafe fn round(a: Self::V) -> Self::V;
     unsafe fn floor(a: Self::V) -> Self::V;
-    /// `2^n` for integral `n` in `[-126, 127]`.
+    /// `2^n` for integral `n` in `[-126, 127]`; `n = -127` gives +0 (the zero exponent field).
     unsafe fn pow2i(n: Self::V) -> Self::V;
     /// `y 2^n` rounded once, for integral `n` in `[-150, 128]` and `1/2 <= |y| < 2`: two exact power-of-two
     /// factors `2^h`, `2^(n-h)` that stay inside the normal exponent range (AVX-512 has it as one
@@ -42,6 +42,13 @@ pub(crate) trait Simd: Copy {
     unsafe fn mul_pow2(y: Self::V, n: Self::V) -> Self::V {
         let h = Self::floor(Self::mul(n, Self::splat(0.5)));
         Self::mul(Self::mul(y, Self::pow2i(h)), Self::pow2i(Self::sub(n, h)))
+    }
+    /// `y 2^n` for integral `n` in `[-127, 127]`, exactly 0 at `n = -127`: one multiply by [`Simd::pow2i`]
+    /// (AVX-512: a `vscalefps` masked to zero at -127), for the softmax's exp2, which counts weights under
+    /// 2^-126 as none.
+    #[inline(always)]
+    unsafe fn mul_pow2_or_zero(y: Self::V, n: Self::V) -> Self::V {
+        Self::mul(y, Self::pow2i(n))
     }
     unsafe fn lt(a: Self::V, b: Self::V) -> Self::M;
     /// Lanes of `a` where `mask`, else of `b`.
@@ -753,6 +760,11 @@ impl Simd for Avx512 {
     #[inline(always)]
     unsafe fn mul_pow2(y: __m512, n: __m512) -> __m512 {
         _mm512_scalef_ps(y, n)
+    }
+    #[inline(always)]
+    unsafe fn mul_pow2_or_zero(y: __m512, n: __m512) -> __m512 {
+        // Kept where n > -127 or NaN (unordered), so NaN still propagates.
+        _mm512_maskz_scalef_ps(_mm512_cmp_ps_mask::<_CMP_NLE_UQ>(n, _mm512_set1_ps(-127.0)), y, n)
     }
     #[inline(always)]
     unsafe fn lt(a: __m512, b: __m512) -> __mmask16 {

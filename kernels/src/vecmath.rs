@@ -11,6 +11,8 @@
 //!   `|f| <= 1/2`, `n` rounded with the 1.5 * 2^23 shift (two adds instead of a rounding instruction),
 //!   degree-5 near-minimax polynomial (truncation 9.2e-8 relative), `2^n` applied as for `exp`.
 //!   Relative error <= 3 ulp where the result is normal; exactly 0 at and below -150, inf above 128.
+//!   The softmax's variant (`exp2_softmax_with`, for `x <= 126`) applies `2^n` by one multiply and is
+//!   exactly 0 at and below -127, with the same bound where the result is at least 2^-126.
 //! - `erf`: Taylor series to `x^15` for `|x| < 0.8` (relative error <= 3 ulp there), Abramowitz-Stegun
 //!   7.1.26 beyond (1.5e-7 in exact arithmetic). Absolute error <= 3e-7 everywhere (measured 2.2e-7).
 //! - `gelu(x) = x/2 (1 + erf(x / sqrt 2))`; `silu(x) = x / (1 + exp(-x))`. Derivative kernels take the
@@ -61,21 +63,40 @@ const EXP2_MAX: f32 = 128.0;
 /// `2^x` per lane, cheaper than `exp_v` (see the module header).
 #[inline(always)]
 pub(crate) unsafe fn exp2_v<S: Simd>(x: S::V) -> S::V {
-    exp2_capped_v::<S>(S::min(S::splat(EXP2_MAX), x))
+    let (n, f) = split_nearest_v::<S>(S::max(S::splat(EXP2_MIN), S::min(S::splat(EXP2_MAX), x)));
+    S::mul_pow2(exp2_fraction_v::<S>(f), n)
 }
 
-/// [`exp2_v`] of an `x <= 128` (or NaN), without the upper clamp: for attention's softmax, whose
-/// arguments (scores minus their running max) are never positive.
+/// `2^f` for `|f| <= 1/2` (in `[0.7, 1.42]`).
 #[inline(always)]
-pub(crate) unsafe fn exp2_capped_v<S: Simd>(x: S::V) -> S::V {
-    let x = S::max(S::splat(EXP2_MIN), x);
-    let n = S::sub(S::add(x, S::splat(ROUND_SHIFT)), S::splat(ROUND_SHIFT));
-    let f = S::sub(x, n);
+unsafe fn exp2_fraction_v<S: Simd>(f: S::V) -> S::V {
     let mut p = S::splat(EXP2_POLY[0]);
     for &c in &EXP2_POLY[1..] {
         p = S::fma(p, f, S::splat(c));
     }
-    S::mul_pow2(S::fma(p, f, S::splat(1.0)), n)
+    S::fma(p, f, S::splat(1.0))
+}
+
+/// `x = n + f` with `n` the nearest integer (ties to even) and `|f| <= 1/2`, for `|x| < 2^22`.
+#[inline(always)]
+unsafe fn split_nearest_v<S: Simd>(x: S::V) -> (S::V, S::V) {
+    let n = S::sub(S::add(x, S::splat(ROUND_SHIFT)), S::splat(ROUND_SHIFT));
+    (n, S::sub(x, n))
+}
+
+/// Lower clamp of [`exp2_softmax_v`]: `n = -127`, where [`Simd::mul_pow2_or_zero`] gives 0.
+const EXP2_SOFTMAX_MIN: f32 = -127.0;
+
+/// `2^x` for attention's softmax, whose arguments (scores minus their running max, or minus their
+/// log-sum-exp) are never positive: valid for `x <= 126` (or NaN), with the bound of [`exp2_v`] where the
+/// result is at least 2^-126, and exactly 0 at and below -127 (-inf included, which masked keys rely on);
+/// between, 0 or the subnormal. One multiply applies `2^n` instead of [`Simd::mul_pow2`]'s two powers
+/// (AVX2: 13 vector operations per call instead of 20; the forward took 0.975 of the time on Zen 3, the
+/// median of 12 alternating runs at L = 2048).
+#[inline(always)]
+pub(crate) unsafe fn exp2_softmax_v<S: Simd>(x: S::V) -> S::V {
+    let (n, f) = split_nearest_v::<S>(S::max(S::splat(EXP2_SOFTMAX_MIN), x));
+    S::mul_pow2_or_zero(exp2_fraction_v::<S>(f), n)
 }
 
 /// `2/sqrt(pi) * (-1)^k / (k! (2k+1))`, k = 0..=7: the Taylor series of erf in `x^2`.
@@ -155,6 +176,7 @@ unsafe fn silu_grad_v<S: Simd>(x: S::V) -> S::V {
 enum Func {
     Exp,
     Exp2,
+    Exp2Softmax,
     Erf,
     Gelu,
     GeluGrad,
@@ -168,6 +190,7 @@ impl Func {
         match self {
             Func::Exp => exp_v::<S>(x),
             Func::Exp2 => exp2_v::<S>(x),
+            Func::Exp2Softmax => exp2_softmax_v::<S>(x),
             Func::Erf => erf_v::<S>(x),
             Func::Gelu => gelu_v::<S>(x),
             Func::GeluGrad => gelu_grad_v::<S>(x),
@@ -231,6 +254,12 @@ pub fn exp2(x: &[f32], out: &mut [f32]) {
 /// [`exp2`] on an explicit instruction set.
 pub fn exp2_with(isa: Isa, x: &[f32], out: &mut [f32]) {
     map(isa, Func::Exp2, x, None, out)
+}
+
+/// `out = 2^x` elementwise as attention's softmax computes it, for `x <= 126`: exactly 0 at and below
+/// -127, the bound of [`exp2`] where the result is at least 2^-126 (the kernel attention uses).
+pub fn exp2_softmax_with(isa: Isa, x: &[f32], out: &mut [f32]) {
+    map(isa, Func::Exp2Softmax, x, None, out)
 }
 
 /// `out = erf(x)` elementwise.

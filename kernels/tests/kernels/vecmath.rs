@@ -56,6 +56,24 @@ fn exp2_underflows_to_zero_overflows_and_propagates_nan() {
 }
 
 #[test]
+fn softmax_exp2_is_within_three_ulp_where_normal_and_zero_below() {
+    check_relative("exp2_softmax", exp2_softmax_with, f64::exp2, &sweep(-126.0, 126.0, 400_001), 3.0);
+    check_relative("exp2_softmax", exp2_softmax_with, f64::exp2, &sweep(-8.0, 0.0, 400_001), 3.0);
+    let x = [f32::NEG_INFINITY, -1000.0, -127.0, -126.75, -126.25, f32::NAN, 0.0, -1.0];
+    for isa in isa::supported() {
+        let mut out = [1.0; 8];
+        exp2_softmax_with(isa, &x, &mut out);
+        assert_eq!(out[..3], [0.0, 0.0, 0.0], "{isa:?}");
+        // Between -127 and -126: 0, or the subnormal within one subnormal step.
+        for i in 3..5 {
+            let exact = (x[i] as f64).exp2();
+            assert!(out[i] == 0.0 || ((out[i] as f64) - exact).abs() <= 1.5e-45, "{isa:?} {}", x[i]);
+        }
+        assert!(out[5].is_nan() && out[6] == 1.0 && out[7] == 0.5, "{isa:?}");
+    }
+}
+
+#[test]
 fn exp_underflows_overflows_and_propagates_nan() {
     let x =
         [-1000.0, -104.0, -103.0, -95.0, f32::NEG_INFINITY, 88.8, 89.0, 1000.0, f32::INFINITY, f32::NAN, 0.0];
