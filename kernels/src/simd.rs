@@ -1001,6 +1001,40 @@ unsafe fn outer_products_8x3(passes: usize, a: *const f32, b: *const f32, acc: &
     )
 }
 
+/// `out[j]` lane `i` = `rows[i]` lane `j` for eight AVX vectors: interleaves floats, then pairs, then
+/// swaps 128-bit halves.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn transpose_8x8(rows: [__m256; 8]) -> [__m256; 8] {
+    // Per 128-bit half: (r0 r1) floats interleaved, then (r0 r1 r2 r3) as one column each per quarter.
+    let low = |a, b| _mm256_unpacklo_ps(a, b);
+    let high = |a, b| _mm256_unpackhi_ps(a, b);
+    let t = [
+        low(rows[0], rows[1]),
+        high(rows[0], rows[1]),
+        low(rows[2], rows[3]),
+        high(rows[2], rows[3]),
+        low(rows[4], rows[5]),
+        high(rows[4], rows[5]),
+        low(rows[6], rows[7]),
+        high(rows[6], rows[7]),
+    ];
+    let quads = |a, b| [_mm256_shuffle_ps::<0x44>(a, b), _mm256_shuffle_ps::<0xee>(a, b)];
+    let [c0, c1] = quads(t[0], t[2]);
+    let [c2, c3] = quads(t[1], t[3]);
+    let [d0, d1] = quads(t[4], t[6]);
+    let [d2, d3] = quads(t[5], t[7]);
+    // Column j < 4 is (c_j low half, d_j low half); column j + 4 the high halves.
+    let (c, d) = ([c0, c1, c2, c3], [d0, d1, d2, d3]);
+    std::array::from_fn(|j| {
+        if j < 4 {
+            _mm256_permute2f128_ps::<0x20>(c[j], d[j])
+        } else {
+            _mm256_permute2f128_ps::<0x31>(c[j - 4], d[j - 4])
+        }
+    })
+}
+
 /// `out[j]` lane `i` = `rows[i]` lane `j`: interleaves floats, then pairs, then 128-bit lanes twice.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]

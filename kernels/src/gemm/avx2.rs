@@ -5,6 +5,8 @@
 
 use super::kernel::{store_block, CTile, MicroKernel};
 #[cfg(target_arch = "x86_64")]
+use crate::simd::transpose_8x8;
+#[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
 pub(crate) struct Avx2Kernel;
@@ -26,6 +28,43 @@ impl MicroKernel for Avx2Kernel {
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         kernel_6x16(kc, a, b, tile)
+    }
+
+    unsafe fn pack_rows(rows: &[*const f32], kc: usize, out: &mut [f32]) {
+        pack_rows_6(rows, kc, out)
+    }
+}
+
+/// [`super::pack::pack_rows`] by 8 x 8 blocks: 8 depth floats of each row in one load (missing rows and
+/// the two rows past MR zero), a register transpose, then each depth column's 6 floats by one 8-float
+/// store, in increasing order so the next column overwrites its 2 zero lanes (the panel's last column
+/// by a 4- and a 2-float store, which stay inside it). A depth tail of under 8 goes through the plain
+/// copy. The scalar copy, one store per float, took 4 % of an n = 1024 product.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn pack_rows_6(rows: &[*const f32], kc: usize, out: &mut [f32]) {
+    debug_assert!(rows.len() <= MR && out.len() == MR * kc);
+    let whole = kc / 8 * 8;
+    let dst = out.as_mut_ptr();
+    for p0 in (0..whole).step_by(8) {
+        let block = std::array::from_fn(|i| match rows.get(i) {
+            Some(row) => _mm256_loadu_ps(row.add(p0)),
+            None => _mm256_setzero_ps(),
+        });
+        for (p, column) in transpose_8x8(block).iter().enumerate() {
+            let at = dst.add((p0 + p) * MR);
+            if p0 + p + 1 < kc {
+                _mm256_storeu_ps(at, *column);
+            } else {
+                _mm_storeu_ps(at, _mm256_castps256_ps128(*column));
+                _mm_store_sd(at.add(4).cast(), _mm_castps_pd(_mm256_extractf128_ps::<1>(*column)));
+            }
+        }
+    }
+    if whole < kc {
+        let tail: [*const f32; MR] =
+            std::array::from_fn(|i| rows.get(i).map_or(std::ptr::null(), |r| r.add(whole)));
+        super::pack::pack_rows(&tail[..rows.len()], kc - whole, MR, &mut out[whole * MR..]);
     }
 }
 
@@ -81,6 +120,11 @@ unsafe fn kernel_6x16(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
         }
         store_block(&block, NR, tile);
     }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn pack_rows_6(_: &[*const f32], _: usize, _: &mut [f32]) {
+    unreachable!("AVX2 is never selected off x86-64")
 }
 
 #[cfg(not(target_arch = "x86_64"))]
