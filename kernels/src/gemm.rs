@@ -7,7 +7,8 @@
 //! The fast path is BLIS-structured: `gemm/driver.rs` holds the five cache-blocking loops, `gemm/pack.rs`
 //! the panel packing, and `gemm/{avx512,avx2,scalar}.rs` one register micro-kernel per instruction set
 //! (AVX-512 14 x 32, AVX2+FMA 6 x 16, portable 4 x 8), each with its `MR, NR, KC, MC, NC` and its packer of
-//! A panels whose rows are contiguous (AVX-512: in-register 16 x 16 transposes; the others: the plain copy).
+//! A panels whose rows are contiguous (AVX-512: in-register 16 x 16 transposes, AVX2 8 x 8; scalar: the plain
+//! copy).
 //! [`PackedB`] packs a right operand once for repeated products ([`sgemm_packed`], same bits); [`PackedA`]
 //! does the same for a left operand ([`sgemm_packed_ab`]: both pre-packed, same bits again).
 //!

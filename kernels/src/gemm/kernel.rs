@@ -48,7 +48,7 @@ pub(crate) trait MicroKernel {
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile);
 
     /// Packs `kc` floats from each start in `rows` (at most `MR`) into one A panel, as the plain
-    /// [`pack_rows`] does (AVX-512 overrides it with register transposes).
+    /// [`pack_rows`] does (AVX-512 and AVX2 override it with register transposes).
     ///
     /// # Safety
     /// As for [`pack_rows`]; the CPU supports the kernel's instruction set.

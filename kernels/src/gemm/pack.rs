@@ -5,7 +5,7 @@
 //! `NR` floats (row `p`). Missing rows/columns of the last panel are zero, so the kernel needs no edge code.
 //! Any strides work; the loop order follows the unit-stride direction of the source when there is one.
 //! Rows that are contiguous (row-major or gathered A) go through [`pack_rows`], or the SIMD twin a
-//! micro-kernel may provide (AVX-512 transposes 16 x 16 blocks in registers).
+//! micro-kernel may provide (AVX-512 and AVX2 transpose 16 x 16 and 8 x 8 blocks in registers).
 
 use crate::gemm::MatRef;
 
