@@ -17,13 +17,14 @@ const NR: usize = 16;
 impl MicroKernel for Avx2Kernel {
     const MR: usize = MR;
     const NR: usize = NR;
-    /// The 16-wide B micro-panel, 256 x 16 floats = 16 KiB, stays in the 32 KiB L1 (384 and 512 measured
-    /// the same on Zen 3, 192 slower).
-    const KC: usize = 256;
-    /// The packed A block, 168 x 256 floats = 168 KiB, leaves room in a 512 KiB L2 (Zen 3) for the B
-    /// micro-panels streaming through (504, the whole L2, measured the same on 1 thread and a few percent
-    /// slower on 2).
-    const MC: usize = 168;
+    /// Deep panels, as on AVX-512: the 16-wide B micro-panel, 512 x 16 floats = 32 KiB, fills the L1, so
+    /// it streams from L2 beside the A panel (at most 0.46 byte per flop, well within L2 bandwidth), and
+    /// what depth buys is half the round trips of each C tile and of the (jc, pc) pack steps: 1.5-3 %
+    /// faster than 256 at n = 1024 and 2048 on Zen 3, on 1 and 2 threads (in-process alternating runs).
+    const KC: usize = 512;
+    /// The packed A block, 96 x 512 floats = 192 KiB, takes under half of a 512 KiB L2 (Zen 3); 72 measured
+    /// 2.5 % slower at n = 512.
+    const MC: usize = 96;
     const NC: usize = 4096;
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {

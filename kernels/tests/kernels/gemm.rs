@@ -237,7 +237,7 @@ fn packed_b_gives_the_same_bits_as_on_the_fly_packing() {
 
 #[test]
 fn pre_packed_operands_give_the_same_bits_as_on_the_fly_packing() {
-    // Several KC depth blocks (k = 520 > every KC, 256 or 512), several MC row blocks (m = 521 > 504),
+    // Several KC depth blocks (k = 520 > every KC, 256 or 512), several MC row blocks (m = 521 > every MC),
     // row tails, strided layouts.
     for isa in isa::supported() {
         for (m, n, k, layouts) in [
