@@ -168,6 +168,9 @@ pub(crate) trait Simd: Copy {
 
     /// Writes the transpose of a block of at most `LANES x LANES`: `dst[i dst_stride + j] = src[j src_stride
     /// + i]` for `i < rows`, `j < cols` (`rows, cols <= LANES`), reading only those elements of `src`.
+    ///
+    /// AVX2 keeps this plain copy: attention's packing through `transpose_8x8` measured 1.04x the
+    /// forward's time on Zen 3 (median of 8 alternating runs at L = 2048).
     #[inline(always)]
     unsafe fn transpose_block(
         src: *const f32,

@@ -97,7 +97,8 @@ unsafe fn kernel_6x16(kc: usize, a: *const f32, b: *const f32, tile: CTile) {
     }
     let mut acc = [[_mm256_setzero_ps(); 2]; MR];
     // Four k steps per pass: the loop's 3 bookkeeping operations per 80 rather than per 23 (measured 1-2 %
-    // faster on Zen 3, as fast as the same loop in assembly).
+    // faster on Zen 3, as fast as the same loop in assembly). Software prefetches of A and B ahead
+    // measured the same: the hardware prefetchers follow both panels.
     let quads = kc / 4;
     for q in 0..quads {
         for p in 4 * q..4 * q + 4 {
