@@ -257,7 +257,8 @@ pub fn exp2_with(isa: Isa, x: &[f32], out: &mut [f32]) {
 }
 
 /// `out = 2^x` elementwise as attention's softmax computes it, for `x <= 126`: exactly 0 at and below
-/// -127, the bound of [`exp2`] where the result is at least 2^-126 (the kernel attention uses).
+/// -127, the bound of [`exp2`] where the result is at least 2^-126 (the kernel of attention's forward
+/// and backward, exposed for its error-bound tests).
 pub fn exp2_softmax_with(isa: Isa, x: &[f32], out: &mut [f32]) {
     map(isa, Func::Exp2Softmax, x, None, out)
 }

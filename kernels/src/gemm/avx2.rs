@@ -19,8 +19,9 @@ impl MicroKernel for Avx2Kernel {
     const NR: usize = NR;
     /// Deep panels, as on AVX-512: the 16-wide B micro-panel, 512 x 16 floats = 32 KiB, fills the L1, so
     /// it streams from L2 beside the A panel (at most 0.46 byte per flop, well within L2 bandwidth), and
-    /// what depth buys is half the round trips of each C tile and of the (jc, pc) pack steps: 1.5-3 %
-    /// faster than 256 at n = 1024 and 2048 on Zen 3, on 1 and 2 threads (in-process alternating runs).
+    /// what depth buys is half the round trips of each C tile and of the (jc, pc) pack steps: with MC 96,
+    /// 1.5-3 % faster than KC 256 with MC 168 at n = 1024 and 2048 on Zen 3, on 1 and 2 threads
+    /// (in-process alternating runs).
     const KC: usize = 512;
     /// The packed A block, 96 x 512 floats = 192 KiB, takes under half of a 512 KiB L2 (Zen 3); 72 measured
     /// 2.5 % slower at n = 512.
