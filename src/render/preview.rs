@@ -1,6 +1,6 @@
 //! Rig previews: front and side views side by side, faces coloured by blended skin-weight colours
 //! (one distinct colour per joint), skeleton drawn on top as bones (lines) and joints (dots), joint
-//! names optional (a built-in 5x7 bitmap font, upper case).
+//! names optional (a built-in 5x7 bitmap font, upper case), laid out by [`place_labels`] so no two overlap.
 //!
 //! The asset is shown in the TRELLIS frame (a normalised copy): the front view looks from +Z
 //! (characters face +Z), the side view from +X (the character's left), both with +Y up.
@@ -15,6 +15,8 @@ const BACKGROUND: Vec3 = Vec3::new(0.16, 0.17, 0.19);
 const NEUTRAL: Vec3 = Vec3::splat(0.75);
 const BONE: Rgba<u8> = Rgba([245, 245, 245, 255]);
 const OUTLINE: Rgba<u8> = Rgba([20, 20, 20, 255]);
+/// Lines from a joint to its name when the name had to move off the joint's line.
+const LEADER: Rgba<u8> = Rgba([170, 170, 170, 255]);
 /// Camera distance and field of view of the two preview views (the unit cube fills ~80% of the height).
 const VIEW_DISTANCE: f32 = 1.9;
 const VIEW_FOV_DEGREES: f32 = 36.0;
@@ -117,18 +119,97 @@ pub fn preview_image(asset: &RiggedAsset, size: u32, names: bool) -> Result<Rgba
             }
             if names {
                 let glyph_scale = (scale.round() as u32).max(1);
-                for (j, head) in heads.iter().enumerate() {
-                    if let Some(head) = head {
-                        let at = *head + Vec2::new(5.0, -3.0) * scale;
-                        draw_text(&mut tile, at + Vec2::ONE, &skeleton.joints[j].name, glyph_scale, OUTLINE);
-                        draw_text(&mut tile, at, &skeleton.joints[j].name, glyph_scale, BONE);
+                let names: Vec<&str> = skeleton.joints.iter().map(|j| j.name.as_str()).collect();
+                let bounds = Vec2::splat(size as f32);
+                let labels = place_labels(&heads, &names, glyph_scale, size as f32 / 2.0, bounds);
+                // Every leader line before any name, so no line crosses a name drawn earlier.
+                for (head, label) in heads.iter().zip(&labels) {
+                    if let (Some(head), Some(label)) = (head, label.filter(|l| l.leader)) {
+                        draw_segment(&mut tile, *head, label.nearest_point(*head), 0.6 * scale, LEADER);
                     }
+                }
+                for (name, label) in names.iter().zip(&labels) {
+                    let Some(label) = label else { continue };
+                    draw_text(&mut tile, label.min + Vec2::ONE, name, glyph_scale, OUTLINE);
+                    draw_text(&mut tile, label.min, name, glyph_scale, BONE);
                 }
             }
         }
         image::imageops::replace(&mut out, &tile, (view as u32 * size) as i64, 0);
     }
     Ok(out)
+}
+
+/// A joint name's box in a preview view: top-left corner `min`, size `extent` (pixels).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LabelBox {
+    pub min: Vec2,
+    pub extent: Vec2,
+    /// Placed away from its joint, so a thin line connects the two.
+    pub leader: bool,
+}
+
+impl LabelBox {
+    fn overlaps(&self, other: &LabelBox) -> bool {
+        let (a_max, b_max) = (self.min + self.extent, other.min + other.extent);
+        self.min.x < b_max.x && other.min.x < a_max.x && self.min.y < b_max.y && other.min.y < a_max.y
+    }
+
+    /// The point of the box closest to `p`.
+    pub fn nearest_point(&self, p: Vec2) -> Vec2 {
+        p.clamp(self.min, self.min + self.extent)
+    }
+}
+
+/// Pixel size of `text` in the 5x7 font at `scale` (one pixel of spacing after each glyph, kept as margin).
+pub fn text_extent(text: &str, scale: u32) -> Vec2 {
+    Vec2::new((text.chars().count() * 6 * scale as usize) as f32, (8 * scale) as f32)
+}
+
+/// Greedy label layout: each joint's name (in joint order) takes the first free spot, nearest first,
+/// beside its joint on the outer side of the view (right of `center_x` labels go right, left of it go
+/// left, so a left/right pair never shares a side), then on the inner side, sliding up and down by whole
+/// lines. A box never overlaps an earlier one or leaves `bounds`; a name with no free spot is left out
+/// (`None`, as for joints not in view). Boxes moved off their joint's line get a leader line.
+pub fn place_labels(
+    anchors: &[Option<Vec2>],
+    names: &[&str],
+    scale: u32,
+    center_x: f32,
+    bounds: Vec2,
+) -> Vec<Option<LabelBox>> {
+    /// Lines a label may slide up or down from its joint.
+    const MAX_LINE_SHIFT: i32 = 12;
+    let gap = 4.0 * scale as f32;
+    let mut placed: Vec<LabelBox> = Vec::new();
+    anchors
+        .iter()
+        .zip(names)
+        .map(|(anchor, name)| {
+            let anchor = (*anchor)?;
+            let extent = text_extent(name, scale);
+            let right = anchor.x + gap;
+            let left = anchor.x - gap - extent.x;
+            let sides = if anchor.x >= center_x { [right, left] } else { [left, right] };
+            // Line shifts in the order 0, -1, 1, -2, 2, ...
+            let line_shift = |i: i32| if i % 2 == 1 { -(i + 1) / 2 } else { i / 2 };
+            let chosen = sides
+                .into_iter()
+                .flat_map(|x| (0..=2 * MAX_LINE_SHIFT).map(move |i| (x, line_shift(i))))
+                .map(|(x, line)| LabelBox {
+                    min: Vec2::new(x, anchor.y - extent.y / 2.0 + line as f32 * extent.y),
+                    extent,
+                    leader: line != 0,
+                })
+                .find(|b| {
+                    b.min.cmpge(Vec2::ZERO).all()
+                        && (b.min + b.extent).cmple(bounds).all()
+                        && placed.iter().all(|p| !p.overlaps(b))
+                })?;
+            placed.push(chosen);
+            Some(chosen)
+        })
+        .collect()
 }
 
 /// Fills every pixel whose centre lies within `radius` of the segment a-b (a disc when a == b).
@@ -219,5 +300,55 @@ fn glyph(ch: char) -> [u8; 7] {
         ':' => [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00],
         ' ' => [0x00; 7],
         _ => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x00, 0x04],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn assert_disjoint_and_inside(boxes: &[Option<LabelBox>], bounds: Vec2) {
+        let placed: Vec<&LabelBox> = boxes.iter().flatten().collect();
+        for (i, a) in placed.iter().enumerate() {
+            assert!(a.min.cmpge(Vec2::ZERO).all() && (a.min + a.extent).cmple(bounds).all(), "{a:?} outside");
+            for b in &placed[i + 1..] {
+                assert!(!a.overlaps(b), "{a:?} overlaps {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn left_and_right_names_of_a_symmetric_pair_go_to_their_own_sides() {
+        // The R_EAR / L_EAR case: two joints a few pixels either side of the centre line.
+        let anchors = [Some(Vec2::new(254.0, 100.0)), Some(Vec2::new(258.0, 100.0))];
+        let boxes = place_labels(&anchors, &["R_EAR", "L_EAR"], 1, 256.0, Vec2::splat(512.0));
+        let (right_ear, left_ear) = (boxes[0].unwrap(), boxes[1].unwrap());
+        assert!(right_ear.min.x + right_ear.extent.x <= 254.0, "{right_ear:?} not left of its joint");
+        assert!(left_ear.min.x >= 258.0, "{left_ear:?} not right of its joint");
+        assert!(!right_ear.leader && !left_ear.leader);
+        assert_disjoint_and_inside(&boxes, Vec2::splat(512.0));
+    }
+
+    #[test]
+    fn names_of_joints_at_one_point_stack_without_overlap() {
+        // A hand: 15 finger joints within a few pixels of each other, near the right border.
+        let anchors: Vec<Option<Vec2>> =
+            (0..15).map(|k| Some(Vec2::new(480.0 + (k % 3) as f32, 300.0 + (k / 3) as f32))).collect();
+        let names: Vec<String> = (0..15).map(|k| format!("FINGER_{k}")).collect();
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        let bounds = Vec2::splat(512.0);
+        let boxes = place_labels(&anchors, &names, 1, 256.0, bounds);
+        assert!(boxes.iter().all(Option::is_some), "room for all: {boxes:?}");
+        assert_disjoint_and_inside(&boxes, bounds);
+        assert!(boxes.iter().flatten().filter(|b| b.leader).count() >= 13);
+    }
+
+    #[test]
+    fn a_name_without_room_is_left_out_rather_than_overlapping() {
+        let anchors = vec![Some(Vec2::new(20.0, 8.0)); 40];
+        let bounds = Vec2::new(64.0, 16.0);
+        let boxes = place_labels(&anchors, &["JOINT"; 40], 1, 32.0, bounds);
+        assert!(boxes.iter().any(Option::is_none) && boxes.iter().any(Option::is_some));
+        assert_disjoint_and_inside(&boxes, bounds);
     }
 }
