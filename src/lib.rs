@@ -3,7 +3,10 @@
 //!
 //! Layers, bottom to top (a layer never imports one above it):
 //! `rigel_kernels` -> tensor / autodiff / nn -> sparse voxels, geometry, rig, assets -> models -> pipelines.
-//! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
+//! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top. Every `unsafe` block lives in `rigel_kernels`;
+//! this crate forbids them.
+
+#![forbid(unsafe_code)]
 
 pub mod asset;
 pub mod flexicubes;

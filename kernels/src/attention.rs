@@ -7,73 +7,42 @@
 //! gives block-diagonal (windowed, batched varlen) attention. With `causal`, query `i` of a segment attends
 //! to keys `j <= i + (kv_len - q_len)` of it, so a KV-cache step (one query, all past keys) sees every key.
 //!
-//! # Fast path (flash-style)
+//! # Forward (flash-style, transposed)
 //! The forward works transposed, so the softmax runs down columns with whole vectors: tasks are blocks of
-//! `FORWARD_BLOCK = 288` queries of one (segment, head), split into sub-tiles of `width` queries (a few
-//! vectors: 48 on AVX-512, 16 on AVX2, 2 scalar). Every key tile (`FORWARD_BC = 54` keys) is packed once
-//! up front, `K` in panels of `key_panel` keys and `V` in panels of `value_panel` value dims, shared by all
-//! tasks. A task walks the key tiles outermost and, for each sub-tile, runs one fused [`ForwardStep`]:
-//! `S^T = K Q^T` in `key_panel x width` register tiles (`Q^T` packed once per sub-tile, pre-scaled by
-//! `scale * log2 e` so the softmax works in base 2 with the cheap `exp2`), the tile max taken from the
-//! registers, the online-softmax update with the queries across vector lanes (running max `m` and sum `l`
-//! are vectors too, so no horizontal reductions), `P^T` written over `S^T`, then `O^T = c O^T + V^T P^T`
-//! in `value_panel x width` register tiles with the rescale `c` folded into loading `O^T`. The forward
-//! saves `lse = m ln 2 + ln l`; `O^T` is normalised by `1 / l` in place, then transposed into `out` a
-//! vector-square block at a time, once at the end. Moving the running max only when a tile's max passes
-//! it by more than 8 (a lazy rescale, so most steps skip rescaling `O^T`) measured 0.998 of the time; it
-//! was not kept.
-//! Tile sizes, for D = 64 on a core with 32 KiB L1d and 1 MiB L2: the AVX-512 register tiles are 9 keys x
-//! 3 query vectors (27 accumulators) and 8 value dims x 3 query vectors (24), lighter on the load ports
-//! and the front end than 2-vector tiles (measured 5 % faster); 8 divides the head dims 32, 64, 128, so
-//! those carry no padding. Both run as [`Simd::outer_products`], which on AVX-512 is hand-scheduled
-//! assembly: per step 3 `Q^T` (or `P^T`) vector loads, rows 0-2 of the tile as embedded-broadcast FMAs
-//! and the other rows through one broadcast register, two steps per loop pass. Against LLVM's loop (a
-//! broadcast per row, one step per pass) that measured 0.907 of the time in the host's slow phase and
-//! 0.997 in its fast phase (median ratios of in-process alternating pairs); embedding 2 or 4 rows, 4 steps
-//! per pass, or a single step measured the same or slower, and embedding 6 of 9 and 5 of 8 rows (fewest
-//! uops, most loads) 1.15x slower in the fast phase, where the load ports then saturate. Every buffer a
-//! kernel reads whole vectors from starts on a cache line ([`AlignedFloats`]): with the allocator's 16-byte
-//! alignment each vector load straddled two lines (aligning measured 0.950 of the time). `K`, `V` and
-//! `Q^T` are packed for all heads of a tile at once ([`TokenTiles`]), a few token rows at a time (a key
-//! panel, a vector of queries) read across every head: one head's rows lie `heads * dim` floats apart,
-//! where no hardware prefetcher follows, and packing them head by head waited on memory row after row
-//! (5.6 % of the samples, 4.0 % with software prefetches). `K` panels and `Q^T` are written by register
-//! block transposes ([`transpose`]), not strided scalar stores (0.979 of the time at L = 1024, 0.996 at
-//! 4096); packing then takes 2.6 % of the samples at L = 4096, 7.7 % at 1024, where its 4 MiB of K and V
-//! come from memory.
-//! A sub-tile's `S^T`/`P^T` (54 x 48: 10 KiB) and `Q^T` (12 KiB) stay in L1 with room for the K and V
-//! panels streaming from L2; one key tile's packed `K` and `V` (13.5 KiB each) plus the block's 6
-//! sub-tiles' `Q^T` and `O^T` (12 KiB each) stay in L2, so each key tile comes from memory once per 288
-//! queries (a head's K and V, 2 MiB at L = 4096, do not fit L2).
-//! 54 keys (rather than 108, which filled L1 with `S^T` and `Q^T` alone) measured 4 % faster in the host's
-//! slow phase (median time ratio 0.957 over 191 in-process pairs alternating 54 and 108; 0.955 over the 10
-//! pairs wholly in its fast phase); key tiles 36 and 72, blocks 144 and 576, width 32 with 12-key panels
-//! and a software prefetch of the next K panel measured within 1-3 % or slower. In the slow phase (a
-//! neighbour's load on the core) every L1 load costs about an FMA slot: an L1-resident 9 x 3 score tile
-//! drops from 107-113 to 67-75 GFLOP/s while a register-only FMA loop keeps 100-107, so loads per FMA, not
-//! cache sizes, bound these loops there. 54 is a multiple of the AVX-512 and AVX2 key panels (9, 6; the
-//! scalar path pads each tile by 2 keys) and 288 of every width (48, 16, 2). Any head dim runs through the
-//! same kernels (padded to whole panels).
-//! The value product stays transposed: per value panel it reads a 1.7 KiB `V^T` panel and `P^T` from L1.
-//! The other orientation, `O = c O + P V` with `O` row-major in 6 query x 4 vector register tiles (`V`
-//! rows loaded, `P` broadcast from `P^T`, no final transpose), measured slower: its value product took
-//! about 1.4x the time of this one at 108 keys per tile and still 1.1x at 54 (cpu-clock sample shares of
-//! both loops in one interleaved run), as every 6-query tile re-reads the whole `V` tile (27 KiB at 108
-//! keys), which does not stay in L1 beside `P^T`, and at 54 keys `O` is loaded and stored twice as often.
+//! `FORWARD_BLOCK = 288` queries of one (segment, head), split into sub-tiles of `width` queries (48 on
+//! AVX-512, 16 on AVX2, 2 scalar). Every key tile (`FORWARD_BC = 54` keys) is packed once up front, `K` in
+//! panels of `key_panel` keys and `V` in panels of `value_panel` value dims, for all heads of a tile at
+//! once (`TokenTiles`: one head's rows lie `heads * dim` floats apart, where no prefetcher follows), into
+//! cache-line-aligned buffers (`AlignedFloats`), by register block transposes. A task walks the key tiles
+//! outermost and, for each sub-tile, runs one fused `ForwardStep`: `S^T = K Q^T` in register tiles (`Q^T`
+//! pre-scaled by `scale * log2 e`, so the softmax works in base 2 with the cheap `exp2`), the tile max from
+//! the registers, the online-softmax update with queries across vector lanes (running max and sum are
+//! vectors: no horizontal reductions), `P^T` written over `S^T`, then `O^T = c O^T + V^T P^T` with the
+//! rescale `c` folded into loading `O^T`. The forward saves `lse = m ln 2 + ln l`; `O^T` is normalised in
+//! place and transposed into `out` once at the end.
 //!
-//! The backward starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile
-//! (in base 2, as the forward: measured 0.985 of the time against `exp`).
-//! With `dS = P * (dO V^T - D)`, `dV += P^T dO` and `dK += scale dS^T Q` are summed over the query tiles
-//! in order, `dQ += scale dS K` over the key tiles in order, with no atomics: every output element is
-//! owned by one task. When there are enough (segment, head) units for the threads, each unit is one task
-//! that walks its key tiles and, for each, its query tiles, so `P` and `dS` are computed once (5 tile
-//! products); otherwise two passes over finer tasks, (segment, head, key tile) for `dK` and `dV`, then
-//! (segment, head, query tile) for `dQ`, which recompute them (7 products). Both sum in the same order,
-//! so any thread count gives the same bits. The query tiles are packed once as left operands, `Q` and
-//! `dO` and their transposes, and `dK`, `dV` are accumulated transposed (`dV^T += dO^T P`), so the score
-//! tiles enter the products as stored rows, never as strided columns. At L = 4096, one pass and the
-//! packing took the backward from 3.6-3.8 s to 1.7-2.1 s on one thread (torch SDPA's backward, timed in
-//! the same minutes: 1.7-2.2 s).
+//! Tile sizes (for D = 64): AVX-512 register tiles of 9 keys x 3 query vectors for scores and 8 value dims
+//! x 3 query vectors for values (`Simd::outer_products`, hand-scheduled assembly on AVX-512); 8 divides
+//! the head dims 32, 64, 128. A sub-tile's `S^T` (54 x 48: 10 KiB) and `Q^T` (12 KiB) stay in L1 beside
+//! the streamed K and V panels; a key tile's packed K and V plus the block's sub-tiles stay in L2, so each
+//! key tile comes from memory once per 288 queries. 54 is a multiple of the AVX-512 and AVX2 key panels
+//! (9, 6; the scalar path pads each tile by 2 keys) and 288 of every width. Any head dim runs through the
+//! same kernels (padded to whole panels).
+//!
+//! # Backward
+//! Starts with `D_i = rowsum(dO_i * O_i)` and recomputes `P = exp(S - lse)` tile by tile (base 2, as the
+//! forward). With `dS = P * (dO V^T - D)`, `dV += P^T dO` and `dK += scale dS^T Q` are summed over the
+//! query tiles in order, `dQ += scale dS K` over the key tiles in order, with no atomics: every output
+//! element is owned by one task. When there are enough (segment, head) units for the threads, each unit is
+//! one task that walks its key tiles and, for each, its query tiles, so `P` and `dS` are computed once
+//! (5 tile products); otherwise two passes over finer tasks, (segment, head, key tile) for `dK` and `dV`,
+//! then (segment, head, query tile) for `dQ`, which recompute them (7 products). Both sum in the same
+//! order, so any thread count gives the same bits. The query tiles are packed once as left operands (`Q`,
+//! `dO` and their transposes) and `dK`, `dV` are accumulated transposed, so score tiles enter the products
+//! as stored rows, never as strided columns.
+//!
+//! Why these choices, with the measurements behind them and the alternatives that measured no better:
+//! `kernels/benches/PERF_NOTES.md`.
 
 use crate::gemm::{sgemm_packed, sgemm_packed_a, sgemm_packed_ab, Accum, MatMut, MatRef, PackedA, PackedB};
 use crate::isa::{self, Isa};

@@ -9,7 +9,7 @@
 //! Work is split by OUTPUT rows: fixed blocks of consecutive output rows, each one task that runs every
 //! tap in order for its rows (the "implicit GEMM" of a convolution over `K = taps * c_in`, without the
 //! zero rows of absent neighbours). Per tap, the block's pairs (a contiguous range: pairs are sorted by
-//! output row) go through the SGEMM micro-kernels in sub-chunks of at most [`CHUNK_PAIRS`], the gather
+//! output row) go through the SGEMM micro-kernels in sub-chunks of at most `CHUNK_PAIRS`, the gather
 //! happening inside the A packing; the product rows are then added into `Y` in pair order. A sub-chunk
 //! whose outputs are consecutive distinct rows (dense regions, one-to-one maps) and an identity tap skip
 //! that product buffer: their GEMM accumulates straight into `Y`. All weights are packed once per call.

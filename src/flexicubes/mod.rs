@@ -9,7 +9,7 @@
 //! `beta = 1 + 0.99 tanh`, `alpha = 1 + 0.99 tanh`, `gamma = 0.99 sigmoid + 0.005`; absent weights are
 //! raw 0 (`beta = alpha = 1`, `gamma = 0.5`). Vertex colours (any channel count) go through a sigmoid.
 //!
-//! Every output is a [`Tensor`] built from tensor ops (index-select, scatter-add, elementwise), so
+//! Every output is a [`Tensor`](crate::tensor::Tensor) built from tensor ops (index-select, scatter-add, elementwise), so
 //! gradients reach sdf, deformation, weights and colours through the interpolation formulas; the case
 //! selection and the topology are piecewise constant. Entries: [`extract_dense`] on a full vertex grid,
 //! [`extract_sparse`] on active voxels in the TRELLIS per-voxel layout (evaluated over their one-ring

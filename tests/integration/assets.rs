@@ -1,9 +1,10 @@
 //! Asset import and export: the 157 real rigged files, round trips through GLB, glTF, OBJ and RigNet, the
 //! Khronos validator on every GLB written, bad input through the library and the CLI, and the fuzz corpora.
 //!
-//! The validator runs as `node tools/validator/validate.mjs` (installed by `.ci/run` with npm). Without it
-//! the validation steps print a skip notice, unless `RIGEL_REQUIRE_VALIDATOR=1` (set by `.ci/run`) makes
-//! them fail.
+//! The validator runs as `node tools/validator/validate.mjs` (installed with `npm ci --prefix
+//! tools/validator`, as `.ci/run` does). Without it every validating test fails and says how to install
+//! it, so no run skips validation unnoticed; `RIGEL_SKIP_VALIDATOR=1` is the explicit way to run them
+//! without it.
 
 use crate::cli::rigel;
 use crate::rigged_data_dir;
@@ -38,21 +39,25 @@ struct Report {
     codes: Vec<String>,
 }
 
-/// Runs the Khronos validator over `paths` in one node process; `None` (with a notice) when it is not
-/// installed and not required.
+/// Whether the person running the tests chose to run them without the validator.
+fn validator_skip_requested() -> bool {
+    std::env::var("RIGEL_SKIP_VALIDATOR").as_deref() == Ok("1")
+}
+
+/// Runs the Khronos validator over `paths` in one node process. Without the validator installed this
+/// fails, unless `RIGEL_SKIP_VALIDATOR=1` asked for `None`: a skip is never silent.
 fn validate(paths: &[PathBuf]) -> Option<Vec<Report>> {
     let script = Path::new(ROOT).join("tools/validator/validate.mjs");
     let installed = Path::new(ROOT).join("tools/validator/node_modules/gltf-validator").is_dir();
     let node_works = Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
     if !(installed && node_works) {
         assert!(
-            std::env::var("RIGEL_REQUIRE_VALIDATOR").as_deref() != Ok("1"),
-            "RIGEL_REQUIRE_VALIDATOR=1 but node or tools/validator/node_modules/gltf-validator is missing \
-             (run: npm ci --prefix tools/validator)"
+            validator_skip_requested(),
+            "the Khronos glTF validator is missing (node, or tools/validator/node_modules/gltf-validator): \
+             install it with `npm ci --prefix tools/validator`, or set RIGEL_SKIP_VALIDATOR=1 to run the \
+             tests without validating the files they write"
         );
-        eprintln!(
-            "SKIP: glTF validator not installed (npm ci --prefix tools/validator); files not validated"
-        );
+        eprintln!("SKIP (RIGEL_SKIP_VALIDATOR=1): files not validated");
         return None;
     }
     let out = Command::new("node").arg(&script).args(paths).output().expect("run node");
