@@ -9,6 +9,7 @@
 #![forbid(unsafe_code)]
 
 pub mod asset;
+pub mod features;
 pub mod flexicubes;
 pub mod geometry;
 pub mod nn;
