@@ -9,6 +9,7 @@
 #![forbid(unsafe_code)]
 
 pub mod asset;
+pub mod dataset;
 pub mod features;
 pub mod flexicubes;
 pub mod geometry;

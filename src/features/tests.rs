@@ -75,7 +75,11 @@ fn surface_points_get_their_own_normal_because_hidden_views_are_left_out() {
         assert!(row[3].abs() <= 0.41, "depth {}", row[3]);
     }
     let coverage: f32 = features.chunks_exact(lifter.width()).map(|row| row[4]).sum();
-    assert!(coverage / mesh.positions.len() as f32 > 0.95, "mean coverage {}", coverage / mesh.positions.len() as f32);
+    assert!(
+        coverage / mesh.positions.len() as f32 > 0.95,
+        "mean coverage {}",
+        coverage / mesh.positions.len() as f32
+    );
 }
 
 #[test]

@@ -157,6 +157,7 @@ pub fn case_tables() -> &'static CaseTables {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::fnv1a;
 
     // Published constants of `MaxtirError/FlexiCubes tables.py` (NVIDIA, Apache-2.0): `num_vd_table`
     // verbatim, the flagged rows of `check_table` as (case, [dx, dy, dz], replacement), and an FNV-1a
@@ -210,10 +211,6 @@ mod tests {
         (249, [0, 0, -1], 6),
     ];
     const PUBLISHED_DMC_FNV1A: u64 = 0x0fe4_f358_c398_dbf1;
-
-    fn fnv1a(bytes: impl Iterator<Item = u8>) -> u64 {
-        bytes.fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
-    }
 
     #[test]
     fn derived_tables_equal_the_published_ones() {
