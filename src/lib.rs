@@ -3,10 +3,12 @@
 //!
 //! Layers, bottom to top (a layer never imports one above it):
 //! `rigel_kernels` -> tensor / autodiff / nn -> sparse voxels, geometry, rig, assets -> models -> pipelines.
+//! `fs` (committing files, reading file references) and `rng` sit below them all.
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
 pub mod flexicubes;
+pub mod fs;
 pub mod geometry;
 pub mod nn;
 pub mod optim;

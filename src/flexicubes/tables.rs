@@ -211,10 +211,6 @@ mod tests {
     ];
     const PUBLISHED_DMC_FNV1A: u64 = 0x0fe4_f358_c398_dbf1;
 
-    fn fnv1a(bytes: impl Iterator<Item = u8>) -> u64 {
-        bytes.fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
-    }
-
     #[test]
     fn derived_tables_equal_the_published_ones() {
         let t = case_tables();
@@ -227,7 +223,7 @@ mod tests {
             masks.sort_unstable();
             masks.into_iter().flat_map(u16::to_le_bytes)
         });
-        assert_eq!(fnv1a(bytes), PUBLISHED_DMC_FNV1A);
+        assert_eq!(crate::fs::fnv1a(bytes), PUBLISHED_DMC_FNV1A);
         // Spot rows of dmc_table, as listed there.
         let rows: [(usize, &[&[usize]]); 4] = [
             (1, &[&[0, 3, 8]]),

@@ -1,11 +1,10 @@
-//! Safetensors files of named f32 tensors: whole-model save and a checked load, plus the atomic write
-//! (temp file in the same directory, then rename) every file writer of Rigel uses.
+//! Safetensors files of named f32 tensors: whole-model save (committed by [`crate::fs::write_atomic`]) and
+//! a checked load.
 //!
 //! Loading checks every name, dtype and shape against the model and reports every mismatch in one
 //! error; nothing is assigned unless all of them match.
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -25,23 +24,10 @@ pub enum IoError {
     DuplicateName(String),
 }
 
-/// Writes `bytes` to `path` through a temporary sibling file and a rename, so readers never see a
-/// partial file and a failed write leaves any old file in place.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
-    let io = |source| IoError::Io { path: path.to_path_buf(), source };
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| io(std::io::Error::other("path has no file name")))?;
-    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
+impl From<crate::fs::WriteError> for IoError {
+    fn from(e: crate::fs::WriteError) -> Self {
+        IoError::Io { path: e.path, source: e.source }
     }
-    result.map_err(io)
 }
 
 /// A tensor read from a file: row-major f32 values and their shape.
@@ -74,7 +60,7 @@ pub fn save_tensors(
         .collect::<Result<_, IoError>>()?;
     let meta = (!metadata.is_empty()).then_some(metadata);
     let serialized = safetensors::serialize(views, meta).map_err(format)?;
-    write_atomic(path, &serialized)
+    Ok(crate::fs::write_atomic(path, &serialized)?)
 }
 
 /// Named tensors and string metadata of one file.

@@ -1,5 +1,5 @@
 //! Training checkpoints: model weights, AdamW moments, EMA weights, step and RNG state in one
-//! safetensors file (written atomically), so a resumed run continues bit-identically.
+//! safetensors file (committed by [`crate::fs::write_atomic`]), so a resumed run continues bit-identically.
 //!
 //! Layout: tensors `model.<param>`, `adamw.m.<param>`, `adamw.v.<param>`, `ema.<param>`; the string
 //! metadata key `rigel.checkpoint` holds JSON with the step, RNG state, AdamW config and per-parameter
@@ -49,7 +49,7 @@ fn tensor(data: &[f32]) -> Tensor {
     Tensor::from_vec(data.to_vec(), &[data.len()]).expect("1-D")
 }
 
-/// Writes the full training state to `path` (temp file + rename).
+/// Writes the full training state to `path` (atomically and durably, through `nn::io::save_tensors`).
 pub fn save_checkpoint(
     path: &Path,
     model: &dyn Module,

@@ -246,6 +246,26 @@ fn checkpoint_resume_continues_bit_identically() {
     assert!(load_checkpoint(&path, &Reverser::new(8, 0)).is_err());
 }
 
+/// Model and checkpoint files are committed by `rigel::fs` (the one `write_atomic`): a temporary left by a
+/// killed writer of the same file is cleared.
+#[test]
+fn model_and_checkpoint_saves_clear_temporaries_of_killed_writers() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = std::process::Command::new("true").spawn().unwrap();
+    let dead = child.id();
+    child.wait().unwrap();
+    let model = Reverser::new(16, 5);
+    for name in ["model.safetensors", "run.safetensors"] {
+        std::fs::write(dir.path().join(format!(".{name}.{dead}.0.tmp")), b"partial").unwrap();
+    }
+    save_model(&model, &dir.path().join("model.safetensors")).unwrap();
+    save_checkpoint(&dir.path().join("run.safetensors"), &model, &optimiser(), None, 0, &Rng::new(0))
+        .unwrap();
+    let mut left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    left.sort();
+    assert_eq!(left, ["model.safetensors", "run.safetensors"]);
+}
+
 #[test]
 fn safetensors_round_trip_and_precise_shape_mismatch() {
     let dir = tempfile::tempdir().unwrap();
