@@ -1,4 +1,5 @@
-//! Fuzzes `rigel::asset::fuzzing::gltf`: any input gives an error or an asset meeting the invariants.
+//! Fuzzes `rigel::asset::fuzzing::gltf` (external URIs resolved in `fuzz/base/`): any input gives an error
+//! or an asset meeting the invariants.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;

@@ -4,14 +4,21 @@
 
 use super::sanity::Limits;
 use super::{gltf_import, obj, rignet, AssetError, RiggedAsset};
+use std::path::Path;
 
 fn limits() -> Limits {
     Limits { max_vertices: 200_000, max_triangles: 400_000 }
 }
 
-/// glTF JSON or GLB bytes (external buffers unresolvable).
+/// The folder the glTF target's external URIs resolve against, so reading them is fuzzed too: `fuzz/base/`
+/// holds `triangle.bin` (three positions) and `outside.bin`, a symlink leading out of it.
+pub fn gltf_base_dir() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/base"))
+}
+
+/// glTF JSON or GLB bytes, external URIs resolved in [`gltf_base_dir`].
 pub fn gltf(data: &[u8]) -> Result<RiggedAsset, AssetError> {
-    gltf_import::import(data, None, &limits(), &mut Vec::new())
+    gltf_import::import(data, Some(gltf_base_dir()), &limits(), &mut Vec::new())
 }
 
 /// OBJ text.

@@ -3,6 +3,9 @@
 //! The gltf crate parses the JSON into typed structs; every reference the import follows is checked here
 //! first ([`check_references`]), and the GLB container, buffers and accessor data are read by this crate's
 //! bounds-checked code ([`super::container`], [`super::accessor`]), so bad input is an error, never a panic.
+//! External buffer and image URIs are read only from regular files inside the asset's folder, at most a
+//! buffer's `byteLength` or [`MAX_IMAGE_FILE_BYTES`] ([`crate::fs::read_contained`]), so an untrusted file
+//! cannot copy other files into the output or read a device until memory runs out.
 //!
 //! What comes out, for the default scene (else the first, else every parentless node):
 //! - every triangle primitive of every mesh node, merged into one mesh. Static meshes have their node's
@@ -20,6 +23,7 @@ use super::accessor::Buffers;
 use super::container::{decode_data_uri, is_glb, parse_glb, percent_decode};
 use super::sanity::{check_asset, find_cycle, Limits};
 use super::{AssetError, Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
+use crate::fs::{self, Oversize};
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
 use gltf::accessor::Dimensions;
 use gltf::mesh::{Mode, Semantic};
@@ -27,7 +31,8 @@ use gltf::Document;
 use std::collections::HashMap;
 use std::path::Path;
 
-/// Imports glTF JSON or GLB bytes; `base_dir` resolves external buffer URIs (none: they are an error).
+/// Imports glTF JSON or GLB bytes; `base_dir` resolves external buffer and image URIs (none: they are an
+/// error), and only files inside it are read.
 pub fn import(
     bytes: &[u8],
     base_dir: Option<&Path>,
@@ -193,7 +198,9 @@ fn load_buffers(
             gltf::buffer::Source::Bin => {
                 bin.ok_or_else(|| missing("the file has no GLB BIN chunk".into()))?.to_vec()
             }
-            gltf::buffer::Source::Uri(uri) => read_uri(uri, base_dir).map_err(missing)?,
+            gltf::buffer::Source::Uri(uri) => {
+                read_uri(uri, base_dir, buffer.length() as u64, Oversize::ReadPrefix).map_err(missing)?
+            }
         };
         if bytes.len() < buffer.length() {
             return Err(missing(format!(
@@ -207,8 +214,17 @@ fn load_buffers(
     Ok(Buffers { data })
 }
 
-/// The bytes behind a buffer or image URI: a base64 data URI, or a file relative to `base_dir`.
-fn read_uri(uri: &str, base_dir: Option<&Path>) -> Result<Vec<u8>, String> {
+/// Largest image file read from an external URI (an uncompressed 8k x 8k RGBA image is this size).
+const MAX_IMAGE_FILE_BYTES: u64 = 256 << 20;
+
+/// The bytes behind a buffer or image URI: a base64 data URI, or a file inside `base_dir` read by
+/// [`fs::read_contained`] (at most `max_bytes`: a buffer's `byteLength`, or [`MAX_IMAGE_FILE_BYTES`]).
+fn read_uri(
+    uri: &str,
+    base_dir: Option<&Path>,
+    max_bytes: u64,
+    oversize: Oversize,
+) -> Result<Vec<u8>, String> {
     if let Some(decoded) = decode_data_uri(uri) {
         return decoded;
     }
@@ -219,8 +235,7 @@ fn read_uri(uri: &str, base_dir: Option<&Path>) -> Result<Vec<u8>, String> {
         return Err(format!("external file {uri} cannot be resolved from bytes alone"));
     };
     let relative = percent_decode(uri).ok_or_else(|| format!("malformed URI {uri}"))?;
-    let path = dir.join(relative);
-    std::fs::read(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))
+    fs::read_contained(dir, &relative, max_bytes, oversize).map_err(|e| e.to_string())
 }
 
 /// Texture `index` decoded to RGBA8. A texture that cannot be read or decoded is left out with a warning:
@@ -241,7 +256,7 @@ fn decode_texture(
             .nth(view.value())
             .and_then(|view| buffers.view(&view).map(<[u8]>::to_vec))
             .ok_or_else(|| format!("buffer view {} is missing or runs past its buffer", view.value())),
-        Some((None, Some(uri))) => read_uri(uri, base_dir),
+        Some((None, Some(uri))) => read_uri(uri, base_dir, MAX_IMAGE_FILE_BYTES, Oversize::Refuse),
         _ => Err("the image has neither a buffer view nor a URI".to_string()),
     };
     match bytes.and_then(|b| image::load_from_memory(&b).map_err(|e| e.to_string())) {
@@ -688,5 +703,22 @@ impl MeshBuilder {
             None => (None, None),
         };
         RiggedAsset { mesh: self.mesh, skeleton, skin, to_source: Mat4::IDENTITY }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_external_buffer_is_read_only_up_to_its_byte_length() {
+        let dir = tempfile::tempdir().unwrap();
+        // Sparse, 64 MiB on paper: the buffer is its first 36 bytes.
+        std::fs::File::create(dir.path().join("long.bin")).unwrap().set_len(64 << 20).unwrap();
+        let json = r#"{"asset":{"version":"2.0"},"buffers":[{"byteLength":36,"uri":"long.bin"}]}"#;
+        let document =
+            Document::from_json_without_validation(gltf::json::deserialize::from_str(json).unwrap());
+        let buffers = load_buffers(&document, None, Some(dir.path())).unwrap();
+        assert_eq!(buffers.data[0].len(), 36);
     }
 }
