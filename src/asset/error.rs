@@ -45,6 +45,16 @@ pub enum AssetError {
     Parse { format: &'static str, line: usize, reason: String },
     #[error("cannot export: {0}")]
     Export(String),
+    #[error("{file}: refers to a file it may not read: {reason}")]
+    ExternalFile { file: PathBuf, reason: String },
+    #[error("{path}: a {format} file cannot hold {what}; write {formats}")]
+    CannotHold { path: PathBuf, format: &'static str, what: &'static str, formats: String },
+}
+
+impl From<crate::fs::WriteError> for AssetError {
+    fn from(e: crate::fs::WriteError) -> Self {
+        AssetError::Io { path: e.path, source: e.source }
+    }
 }
 
 impl AssetError {

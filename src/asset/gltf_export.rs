@@ -356,15 +356,15 @@ pub fn to_glb(asset: &RiggedAsset, options: &ExportOptions) -> Result<Vec<u8>, A
     Ok(write_glb(&json, &bin))
 }
 
-/// The asset as glTF JSON plus its binary buffer, which the JSON references as `bin_name` (a file name
-/// beside the `.gltf`, percent-encoded into the URI): returns (JSON, buffer bytes).
+/// The asset as glTF JSON plus its binary buffer, which the JSON references as `bin_name(buffer)` (a file
+/// name beside the `.gltf`, percent-encoded into the URI): returns (JSON, buffer bytes).
 pub fn to_gltf(
     asset: &RiggedAsset,
     options: &ExportOptions,
-    bin_name: &str,
+    bin_name: impl FnOnce(&[u8]) -> Result<String, AssetError>,
 ) -> Result<(Vec<u8>, Vec<u8>), AssetError> {
     let (mut root, bin) = build(asset, options)?;
-    root["buffers"] = json!([{ "byteLength": bin.len(), "uri": percent_encode(bin_name) }]);
+    root["buffers"] = json!([{ "byteLength": bin.len(), "uri": percent_encode(&bin_name(&bin)?) }]);
     let json = serde_json::to_vec(&root).map_err(|e| AssetError::Export(e.to_string()))?;
     Ok((json, bin))
 }

@@ -1,12 +1,19 @@
 //! Loading and saving by file name: the format comes from the extension (`.glb`, `.gltf`, `.obj`, RigNet
 //! `.txt` paired with its OBJ), every importer's output is checked by [`super::sanity`], and every file is
-//! written atomically (a temporary file in the same folder, then a rename), so a failed export leaves
-//! nothing behind.
+//! committed by [`crate::fs`] (temporary file, fsync, rename, folder fsync), so a failed export leaves
+//! nothing behind. Two-file outputs (`.gltf` + buffer, RigNet rig + OBJ) store the second file under a
+//! content-derived name that the first names, so a kill at any point leaves the old pair or the new one.
 
+use super::container::percent_decode;
 use super::sanity::Limits;
 use super::{gltf_export, gltf_import, obj, rignet, AssetError, RiggedAsset};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use crate::fs::{self, Commit, Companion, Oversize};
+use std::path::Path;
+
+pub use crate::fs::write_atomic;
+
+/// Largest OBJ file a rig's `mesh` record may name (the default vertex and triangle limits fit in it).
+const MAX_RIG_MESH_BYTES: u64 = 1 << 30;
 
 /// File formats Rigel reads and writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -19,7 +26,47 @@ pub enum Format {
     RigNet,
 }
 
+/// What a written file has to hold besides the mesh.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Content {
+    Mesh,
+    /// A skeleton and skin weights.
+    Rig,
+    /// A rig and an animation clip.
+    Animation,
+}
+
+impl Content {
+    fn describe(self) -> &'static str {
+        match self {
+            Content::Mesh => "a mesh",
+            Content::Rig => "a skeleton and skin weights",
+            Content::Animation => "an animation",
+        }
+    }
+}
+
 impl Format {
+    pub const ALL: [Format; 4] = [Format::Glb, Format::Gltf, Format::Obj, Format::RigNet];
+
+    /// The name users know the format by.
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Glb => ".glb",
+            Format::Gltf => ".gltf",
+            Format::Obj => ".obj",
+            Format::RigNet => "RigNet .txt",
+        }
+    }
+
+    pub fn holds(self, content: Content) -> bool {
+        match content {
+            Content::Mesh => true,
+            Content::Rig => self != Format::Obj,
+            Content::Animation => matches!(self, Format::Glb | Format::Gltf),
+        }
+    }
+
     pub fn from_path(path: &Path) -> Result<Format, AssetError> {
         let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
         match ext.as_deref() {
@@ -30,6 +77,21 @@ impl Format {
             _ => Err(AssetError::UnknownFormat(path.to_path_buf())),
         }
     }
+}
+
+/// The format of `path` if it can hold `content`; otherwise an error naming the formats that can.
+pub fn output_format(path: &Path, content: Content) -> Result<Format, AssetError> {
+    let format = Format::from_path(path)?;
+    if format.holds(content) {
+        return Ok(format);
+    }
+    let formats: Vec<&str> = Format::ALL.iter().filter(|f| f.holds(content)).map(|f| f.name()).collect();
+    Err(AssetError::CannotHold {
+        path: path.to_path_buf(),
+        format: format.name(),
+        what: content.describe(),
+        formats: formats.join(", "),
+    })
 }
 
 /// What an importer accepts and does.
@@ -63,14 +125,27 @@ pub fn load_with(path: impl AsRef<Path>, options: &ImportOptions) -> Result<Impo
         }
         Format::Obj => obj::import(&read(path)?, &options.limits, &mut warnings)?,
         Format::RigNet => {
-            let obj_bytes = read(&rignet::obj_path_for(path))?;
-            rignet::import_pair(&obj_bytes, &read(path)?, &options.limits, &mut warnings)?
+            let rig = read(path)?;
+            let obj_bytes = match rignet::mesh_uri(&rig) {
+                Some(uri) => read_rig_mesh(path, uri)?,
+                None => read(&rignet::obj_path_for(path))?,
+            };
+            rignet::import_pair(&obj_bytes, &rig, &options.limits, &mut warnings)?
         }
     };
     if options.deform_only {
         asset = asset.deform_skeleton();
     }
     Ok(Imported { asset, warnings })
+}
+
+/// The OBJ a rig file's `mesh` record names, read only from inside the rig's folder.
+fn read_rig_mesh(rig: &Path, uri: &str) -> Result<Vec<u8>, AssetError> {
+    let refused = |reason: String| AssetError::ExternalFile { file: rig.to_path_buf(), reason };
+    let relative = percent_decode(uri).ok_or_else(|| refused(format!("malformed URI {uri}")))?;
+    let dir = rig.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    fs::read_contained(dir, &relative, MAX_RIG_MESH_BYTES, Oversize::Refuse)
+        .map_err(|e| refused(e.to_string()))
 }
 
 /// Imports glTF JSON or GLB bytes with default options. External buffers cannot be resolved from bytes.
@@ -96,66 +171,33 @@ pub use gltf_export::ExportOptions;
 
 /// Saves in the format of the extension, in the asset's source space (`to_source` applied), atomically.
 pub fn save(path: impl AsRef<Path>, asset: &RiggedAsset, options: &ExportOptions) -> Result<(), AssetError> {
-    let path = path.as_ref();
+    Ok(save_commit(path.as_ref(), asset, options)?.run()?)
+}
+
+/// The file steps [`save`] runs, encoded and ready: running a prefix of them is what a kill leaves.
+pub fn save_commit(
+    path: &Path,
+    asset: &RiggedAsset,
+    options: &ExportOptions,
+) -> Result<Commit<'static>, AssetError> {
     let format = Format::from_path(path)?;
     let mut source = asset.clone();
     if source.to_source != glam::Mat4::IDENTITY {
         source.transform(source.to_source);
     }
-    match format {
-        Format::Glb => write_atomic(path, &gltf_export::to_glb(&source, options)?),
+    let not_utf8 = || AssetError::Export(format!("{}: the file name is not UTF-8", path.display()));
+    Ok(match format {
+        Format::Glb => Commit::file(path, gltf_export::to_glb(&source, options)?),
         Format::Gltf => {
-            // The buffer is renamed into place first, so a `.gltf` never names a `.bin` that is not there.
-            let bin_path = path.with_extension("bin");
-            let bin_name = bin_path.file_name().and_then(|n| n.to_str()).ok_or_else(|| {
-                AssetError::Export(format!("{}: the buffer's file name is not UTF-8", bin_path.display()))
+            let (json, bin) = gltf_export::to_gltf(&source, options, |bin| {
+                fs::companion_name(path, "bin", bin).ok_or_else(not_utf8)
             })?;
-            let (json, bin) = gltf_export::to_gltf(&source, options, bin_name)?;
-            write_atomic_files(&[(&bin_path, &bin), (path, &json)])
+            Commit::pair(path, json, Companion::new(path, "bin", bin).ok_or_else(not_utf8)?)
         }
-        Format::Obj => write_atomic(path, &obj::export(&source)?),
+        Format::Obj => Commit::file(path, obj::export(&source)?),
         Format::RigNet => {
-            let rig = rignet::export(&source)?;
-            write_atomic_files(&[(&rignet::obj_path_for(path), &obj::export(&source)?), (path, &rig)])
+            let mesh = Companion::new(path, "obj", obj::export(&source)?).ok_or_else(not_utf8)?;
+            Commit::pair(path, rignet::export(&source, Some(mesh.name()))?, mesh)
         }
-    }
-}
-
-static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
-/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AssetError> {
-    write_atomic_files(&[(path, bytes)])
-}
-
-/// Writes every file's temporary copy first and renames them into place, in order, only once all were
-/// written: a failed write (full disk, bad directory) leaves no file of the set behind.
-fn write_atomic_files(files: &[(&Path, &[u8])]) -> Result<(), AssetError> {
-    let temp_of = |path: &Path| {
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-        dir.join(format!(
-            ".{name}.{}.{}.tmp",
-            std::process::id(),
-            TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-        ))
-    };
-    let temps: Vec<PathBuf> = files.iter().map(|(path, _)| temp_of(path)).collect();
-    let remove_temps = || temps.iter().for_each(|t| drop(std::fs::remove_file(t)));
-    for ((path, bytes), temp) in files.iter().zip(&temps) {
-        if let Err(e) = std::fs::write(temp, bytes) {
-            remove_temps();
-            return Err(AssetError::io(path, e));
-        }
-    }
-    for ((path, _), temp) in files.iter().zip(&temps) {
-        if let Err(e) = std::fs::rename(temp, path) {
-            remove_temps();
-            return Err(AssetError::io(path, e));
-        }
-    }
-    Ok(())
+    })
 }

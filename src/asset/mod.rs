@@ -22,8 +22,8 @@ pub mod sanity;
 pub use error::AssetError;
 pub use gltf_export::{to_glb, to_gltf};
 pub use io::{
-    load, load_glb_bytes, load_gltf_bytes, load_with, save, write_atomic, ExportOptions, Format,
-    ImportOptions, Imported,
+    load, load_glb_bytes, load_gltf_bytes, load_with, output_format, save, save_commit, write_atomic,
+    Content, ExportOptions, Format, ImportOptions, Imported,
 };
 pub use sanity::Limits;
 

@@ -6,7 +6,14 @@
 //! root cannot reach. The writer uses 8 decimals for positions and 4 for weights, writes `skin` before
 //! `hier` and `hier` in breadth-first order; it makes names unique and whitespace-free, and puts several
 //! roots under an added `VirtualRoot` joint (RigNet needs one root).
+//!
+//! Pairs Rigel writes are `NAME_rig.txt` + `NAME_rig.HASH.obj`: the OBJ is named by its content and the rig
+//! text names it in a first line `mesh URI` (percent-encoded, relative to the rig's folder; RigNet's
+//! `rig_parser.py` matches only its four record names), so renaming the rig text is the single commit point and a reader
+//! never sees a rig beside another write's OBJ ([`crate::fs`]). A rig without a `mesh` line is paired with
+//! `NAME.obj` ([`obj_path_for`]).
 
+use super::container::percent_encode;
 use super::sanity::{check_asset, check_hierarchy, Limits};
 use super::{AssetError, Influence, Joint, RiggedAsset, Skeleton, Skin};
 use glam::Vec3;
@@ -26,6 +33,15 @@ pub fn obj_path_for(rig: &Path) -> PathBuf {
     let stem = rig.file_stem().and_then(|s| s.to_str()).unwrap_or("mesh");
     let stem = stem.strip_suffix("_rig").unwrap_or(stem);
     rig.with_file_name(format!("{stem}.obj"))
+}
+
+/// The `mesh` record of rig text (the URI of its OBJ, percent-encoded), if it has one.
+pub fn mesh_uri(rig_bytes: &[u8]) -> Option<&str> {
+    let text = std::str::from_utf8(rig_bytes).ok()?;
+    text.lines().find_map(|line| match line.split_whitespace().collect::<Vec<_>>()[..] {
+        ["mesh", uri] => Some(uri),
+        _ => None,
+    })
 }
 
 /// Reads an OBJ mesh and its RigNet rig text.
@@ -53,6 +69,7 @@ pub fn import(
     let mut root: Option<(usize, &str)> = None;
     let mut edges: Vec<(usize, &str, &str)> = Vec::new();
     let mut skin_lines: Vec<SkinLine> = Vec::new();
+    let mut mesh_seen = false;
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
         let fields: Vec<&str> = raw.split_whitespace().collect();
@@ -115,6 +132,9 @@ pub fn import(
                 }
                 skin_lines.push((line, vertex, influences));
             }
+            // Read before the OBJ by `mesh_uri`; here only checked for shape.
+            "mesh" if args.len() == 1 && !mesh_seen => mesh_seen = true,
+            "mesh" => return Err(parse_error(line, "expected one record: mesh URI")),
             other => return Err(parse_error(line, format!("unknown record '{other}'"))),
         }
     }
@@ -158,8 +178,9 @@ pub fn import(
     Ok(asset)
 }
 
-/// The rig as RigNet text. The mesh goes to the paired OBJ separately.
-pub fn export(asset: &RiggedAsset) -> Result<Vec<u8>, AssetError> {
+/// The rig as RigNet text, naming its OBJ file `mesh_file` (a name beside the rig) when given. The mesh goes
+/// to the paired OBJ separately.
+pub fn export(asset: &RiggedAsset, mesh_file: Option<&str>) -> Result<Vec<u8>, AssetError> {
     let skeleton =
         asset.skeleton.as_ref().ok_or_else(|| AssetError::Export("RigNet text needs a skeleton".into()))?;
     check_hierarchy(skeleton)?;
@@ -195,6 +216,9 @@ pub fn export(asset: &RiggedAsset) -> Result<Vec<u8>, AssetError> {
         names.len() - 1
     };
     let mut out = String::new();
+    if let Some(file) = mesh_file {
+        let _ = writeln!(out, "mesh {}", percent_encode(file));
+    }
     for (name, p) in names.iter().zip(&positions) {
         let _ = writeln!(out, "joints {name} {:.8} {:.8} {:.8}", p.x, p.y, p.z);
     }

@@ -1,10 +1,11 @@
 //! `rigel convert IN -o OUT`: re-exports an asset through Rigel's data model, formats taken from the
 //! extensions (`.glb`, `.gltf`, `.obj`, RigNet `.txt` with a sibling `.obj`), in the input's own space.
-//! Nothing is written when the input is bad.
+//! Nothing is written when the input is bad, when the output cannot hold what is asked (`--animate` needs
+//! glTF) or when the output is the input (unless `--force`).
 
-use super::asset_args::{print_warnings, ImportArgs};
+use super::asset_args::{check_output, print_warnings, warn_if_rig_dropped, ImportArgs};
 use super::CliResult;
-use rigel::asset::{self, ExportOptions};
+use rigel::asset::{self, Content, ExportOptions};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -23,14 +24,19 @@ pub struct Args {
     /// Leave vertex colours out of glTF outputs.
     #[arg(long)]
     no_colors: bool,
+    /// Overwrite the input when the output is the same file.
+    #[arg(long)]
+    force: bool,
     #[command(flatten)]
     import: ImportArgs,
 }
 
 pub fn run(args: Args) -> CliResult {
-    asset::Format::from_path(&args.output)?;
+    let content = if args.animate { Content::Animation } else { Content::Mesh };
+    let format = check_output(&args.output, content, &[&args.input], args.force)?;
     let imported = asset::load_with(&args.input, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
+    warn_if_rig_dropped(&args.output, format, &imported.asset);
     let options = ExportOptions { animate: args.animate, vertex_colors: !args.no_colors };
     asset::save(&args.output, &imported.asset, &options)?;
     let joints = imported.asset.skeleton.as_ref().map_or(0, |s| s.joints.len());

@@ -1,9 +1,9 @@
 //! `rigel pose`: deforms a rigged asset by a preset or seeded random pose (forward kinematics + linear
 //! blend skinning) and writes the posed asset, rig included, in the format of the output extension.
 
-use super::asset_args::{print_warnings, ImportArgs};
+use super::asset_args::{check_output, print_warnings, warn_if_rig_dropped, ImportArgs};
 use super::CliResult;
-use rigel::asset::{self, ExportOptions, RiggedAsset};
+use rigel::asset::{self, Content, ExportOptions, RiggedAsset};
 use rigel::geometry::pose::{pose_asset, Pose};
 use std::path::PathBuf;
 
@@ -66,6 +66,9 @@ pub struct Args {
     /// Pose to apply (default: swing).
     #[command(flatten)]
     pose: PoseArgs,
+    /// Overwrite the input when the output is the same file.
+    #[arg(long)]
+    force: bool,
     #[command(flatten)]
     import: ImportArgs,
 }
@@ -73,8 +76,10 @@ pub struct Args {
 pub fn run(args: Args) -> CliResult {
     let mut pose = args.pose;
     pose.pose.get_or_insert(PosePreset::Swing);
+    let format = check_output(&args.output, Content::Mesh, &[&args.file], args.force)?;
     let imported = asset::load_with(&args.file, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
+    warn_if_rig_dropped(&args.output, format, &imported.asset);
     let asset = pose.apply(imported.asset)?;
     asset::save(&args.output, &asset, &ExportOptions::default())?;
     Ok(())

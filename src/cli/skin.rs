@@ -6,8 +6,9 @@
 //! them) receives weight, so helper joints (IK targets, prop sockets) stay unweighted; `--all-joints` heats
 //! every joint. The output keeps SKEL's whole skeleton.
 
+use super::asset_args::check_output;
 use super::CliResult;
-use rigel::asset::{load, save, ExportOptions, Influence, Skin};
+use rigel::asset::{load, save, Content, ExportOptions, Influence, Skin};
 use rigel::geometry::Bvh;
 use rigel::rig::heat::{bone_heat, HeatOptions};
 use std::path::PathBuf;
@@ -19,9 +20,12 @@ pub struct Args {
     /// Skeleton source: a RigNet .txt (with its OBJ beside it) or a rigged .glb/.gltf.
     #[arg(long)]
     skeleton: PathBuf,
-    /// Output file (.glb or .gltf).
+    /// Output file (.glb, .gltf or RigNet .txt).
     #[arg(short, long)]
     output: PathBuf,
+    /// Overwrite an input when the output is the same file.
+    #[arg(long)]
+    force: bool,
     /// Give weight to every joint, helpers included.
     #[arg(long)]
     all_joints: bool,
@@ -31,6 +35,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> CliResult {
+    check_output(&args.output, Content::Rig, &[&args.mesh, &args.skeleton], args.force)?;
     let source = load(&args.skeleton)?;
     let Some(skeleton) = source.skeleton.clone() else {
         return Err(format!("{} has no skeleton", args.skeleton.display()).into());

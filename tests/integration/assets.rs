@@ -12,6 +12,8 @@ use rigel::asset::{self, AssetError, ExportOptions, ImportOptions, RiggedAsset};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod files;
+
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 /// Every `.glb` in the shared data, sorted, with its manifest row.
@@ -409,18 +411,14 @@ fn strip_rig_round_trips_through_glb_gltf_rignet_and_validates() {
     assert_eq!(back.mesh.colors.len(), rig.mesh.colors.len());
     assert_eq!(back.mesh.uvs, rig.mesh.uvs);
     assert_eq!(back.mesh.base_color_texture, rig.mesh.base_color_texture);
-    // glTF JSON with its buffer in a `.bin` beside it (the name percent-encoded in the URI).
+    // glTF JSON with its buffer in a content-named `.bin` beside it (`files::pair_outputs_...` checks the name).
     let gltf = dir.path().join("strip rig.gltf");
     asset::save(&gltf, &rig, &ExportOptions::default()).unwrap();
-    assert!(dir.path().join("strip rig.bin").is_file());
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&gltf).unwrap()).unwrap();
-    assert_eq!(json["buffers"][0]["uri"], "strip%20rig.bin");
     assert_same_rig(&rig, &asset::load(&gltf).unwrap(), 1e-6, "gltf + bin");
     assert!(asset::load_glb_bytes(&std::fs::read(&gltf).unwrap()).is_err(), "the buffer is external");
     // RigNet text + OBJ: positions at 8 decimals, weights at 4.
     let txt = dir.path().join("strip_rig.txt");
     asset::save(&txt, &rig, &ExportOptions::default()).unwrap();
-    assert!(dir.path().join("strip.obj").is_file());
     let rignet = asset::load(&txt).unwrap();
     assert_same_rig(&rig, &rignet, 1e-6, "rignet");
     // No temporary files are left behind.
@@ -789,7 +787,6 @@ fn cli_convert_round_trips_and_refuses_bad_input_without_output() {
     assert_same_rig(&asset::load(&path).unwrap(), &asset::load(&glb).unwrap(), 1e-5, "cli glb");
     let out = rigel().arg("convert").arg(&glb).arg("-o").arg(&txt).arg("--deform").output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(dir.path().join("again.obj").is_file());
     let deform = asset::load(&txt).unwrap();
     assert_eq!(deform.skeleton.unwrap().joints.len(), asset::load(&path).unwrap().deform_joints().len());
     assert_valid(&[glb]);
