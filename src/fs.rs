@@ -412,13 +412,10 @@ mod tests {
         for escape in ["../secret", "sub/../../secret", "link", "zero"] {
             assert!(matches!(read(escape), Err(ReadRefused::Escapes(_))), "{escape}");
         }
-        for special in ["sub", "socket", "."] {
-            assert!(
-                matches!(read(special), Err(ReadRefused::NotRegular(_) | ReadRefused::Escapes(_))),
-                "{special}"
-            );
+        for special in ["sub", "socket"] {
+            assert!(matches!(read(special), Err(ReadRefused::NotRegular(_))), "{special}");
         }
-        assert!(matches!(read("sub"), Err(ReadRefused::NotRegular(_))));
+        assert!(matches!(read("."), Err(ReadRefused::Escapes(_))), "the folder itself");
         let missing = read("absent.bin").unwrap_err().to_string();
         assert!(missing.contains("absent.bin"), "{missing}");
     }

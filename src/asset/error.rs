@@ -45,7 +45,7 @@ pub enum AssetError {
     Parse { format: &'static str, line: usize, reason: String },
     #[error("cannot export: {0}")]
     Export(String),
-    #[error("{file}: refers to a file it may not read: {reason}")]
+    #[error("{file}: cannot use the file it refers to: {reason}")]
     ExternalFile { file: PathBuf, reason: String },
     #[error("{path}: a {format} file cannot hold {what}; write {formats}")]
     CannotHold { path: PathBuf, format: &'static str, what: &'static str, formats: String },

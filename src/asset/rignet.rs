@@ -9,9 +9,9 @@
 //!
 //! Pairs Rigel writes are `NAME_rig.txt` + `NAME_rig.HASH.obj`: the OBJ is named by its content and the rig
 //! text names it in a first line `mesh URI` (percent-encoded, relative to the rig's folder; RigNet's
-//! `rig_parser.py` matches only its four record names), so renaming the rig text is the single commit point and a reader
-//! never sees a rig beside another write's OBJ ([`crate::fs`]). A rig without a `mesh` line is paired with
-//! `NAME.obj` ([`obj_path_for`]).
+//! `rig_parser.py` matches only its four record names), so renaming the rig text is the single commit point
+//! and a reader never sees a rig beside another write's OBJ ([`crate::fs`]). A rig without a `mesh` line is
+//! paired with `NAME.obj` ([`obj_path_for`]).
 
 use super::container::percent_encode;
 use super::sanity::{check_asset, check_hierarchy, Limits};

@@ -4,7 +4,8 @@
 //!
 //! When SKEL carries a skin, only its deform skeleton (joints that carry weight, and the joints connecting
 //! them) receives weight, so helper joints (IK targets, prop sockets) stay unweighted; `--all-joints` heats
-//! every joint. The output keeps SKEL's whole skeleton.
+//! every joint. The output keeps SKEL's whole skeleton. An output that cannot hold a skin (`.obj`) or that is
+//! an input (without `--force`) is refused before any work.
 
 use super::asset_args::check_output;
 use super::CliResult;
