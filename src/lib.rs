@@ -3,6 +3,7 @@
 //!
 //! Layers, bottom to top (a layer never imports one above it):
 //! `rigel_kernels` -> tensor / autodiff / nn -> sparse voxels, geometry, rig, assets -> models -> pipelines.
+//! `fs` (committing files, reading file references) and `rng` sit below them all.
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top. Every `unsafe` block lives in `rigel_kernels`;
 //! this crate forbids them.
 
@@ -12,6 +13,7 @@ pub mod asset;
 pub mod dataset;
 pub mod features;
 pub mod flexicubes;
+pub mod fs;
 pub mod geometry;
 pub mod nn;
 pub mod optim;

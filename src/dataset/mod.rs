@@ -37,13 +37,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::asset::{RiggedAsset, Skeleton, Skin};
 use crate::features::{FeatureBackbone, LiftConfig, LiftTimings, Lifter};
+use crate::fs::fnv1a;
 use crate::geometry::pose::{pose_asset, Pose};
 use crate::geometry::voxel::voxel_centre;
 use crate::geometry::{rasterize_bones, sample_surface, voxelize_surface, GeometryError};
 use crate::nn::io::{parse_tensors, save_tensors, IoError, StoredTensor};
 use crate::render::RenderError;
 use crate::rig::tokenizer::{EncodeError, Tokenizer};
-use crate::rng::{fnv1a, Rng};
+use crate::rng::Rng;
 use crate::tensor::Tensor;
 pub use split::Split;
 

@@ -13,7 +13,7 @@
 //!    `TEST_PERCENT + VAL_PERCENT` val, else train. The hash is stable across platforms and releases, so
 //!    adding assets never moves an existing one between splits (except through rule 2).
 
-use crate::rng::fnv1a;
+use crate::fs::fnv1a;
 
 /// Percent of the hash range that goes to test.
 pub const TEST_PERCENT: u64 = 15;

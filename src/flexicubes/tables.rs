@@ -157,7 +157,6 @@ pub fn case_tables() -> &'static CaseTables {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::fnv1a;
 
     // Published constants of `MaxtirError/FlexiCubes tables.py` (NVIDIA, Apache-2.0): `num_vd_table`
     // verbatim, the flagged rows of `check_table` as (case, [dx, dy, dz], replacement), and an FNV-1a
@@ -224,7 +223,7 @@ mod tests {
             masks.sort_unstable();
             masks.into_iter().flat_map(u16::to_le_bytes)
         });
-        assert_eq!(fnv1a(bytes), PUBLISHED_DMC_FNV1A);
+        assert_eq!(crate::fs::fnv1a(bytes), PUBLISHED_DMC_FNV1A);
         // Spot rows of dmc_table, as listed there.
         let rows: [(usize, &[&[usize]]); 4] = [
             (1, &[&[0, 3, 8]]),
