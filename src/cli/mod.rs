@@ -7,6 +7,7 @@ use std::process::ExitCode;
 mod asset_args;
 mod bench;
 mod convert;
+mod dataset;
 mod eval;
 mod info;
 mod inspect;
@@ -46,6 +47,8 @@ enum Command {
     Render(render::Args),
     /// Pose a rigged asset (preset or random) and write the posed asset.
     Pose(pose::Args),
+    /// Build training records of the rig-aware autoencoder from rigged assets and synthetic creatures.
+    Dataset(dataset::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -69,6 +72,7 @@ pub fn main() -> ExitCode {
         Command::Convert(args) => convert::run(args),
         Command::Render(args) => render::run(args),
         Command::Pose(args) => pose::run(args),
+        Command::Dataset(args) => dataset::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

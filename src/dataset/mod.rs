@@ -27,6 +27,7 @@
 //! pose (every non-root joint rotated by up to `max_pose_degrees`) and then stretches each axis by a
 //! factor in `1 ± aspect_jitter`, both seeded by (seed, source id, a).
 
+pub mod build;
 pub mod split;
 
 use std::collections::HashMap;
@@ -176,7 +177,8 @@ pub fn build_record(
 ) -> Result<Record, DatasetError> {
     let source_id = || source.id.clone();
     let geometry = |e: GeometryError| DatasetError::Geometry { source_id: source_id(), source: e };
-    let rigged = source.asset.deform_skeleton();
+    let mut rigged = source.asset.deform_skeleton();
+    rigged.skeleton = rigged.skeleton.as_ref().map(joined_into_one_tree);
     let (Some(skeleton), Some(skin)) = (&rigged.skeleton, &rigged.skin) else {
         return Err(DatasetError::Unrigged { source_id: source_id() });
     };
@@ -261,6 +263,56 @@ pub fn build_record(
         sample_weights,
         lift_timings,
     })
+}
+
+/// A forest joined into one tree, as the tokenizer needs (some recovered hierarchies of the shared data
+/// are forests): the largest tree keeps its root, and every other root, nearest first, takes as parent
+/// the nearest joint already in the tree (ties to the lower indices).
+pub fn joined_into_one_tree(skeleton: &Skeleton) -> Skeleton {
+    let roots = skeleton.roots();
+    if roots.len() <= 1 {
+        return skeleton.clone();
+    }
+    let joints = &skeleton.joints;
+    // The root of each joint's tree; parent links that loop leave a joint without one.
+    let root_of: Vec<Option<usize>> = (0..joints.len())
+        .map(|mut j| {
+            for _ in 0..=joints.len() {
+                match joints[j].parent {
+                    None => return Some(j),
+                    Some(p) if p < joints.len() => j = p,
+                    Some(_) => return None,
+                }
+            }
+            None
+        })
+        .collect();
+    let size = |r: usize| root_of.iter().filter(|&&x| x == Some(r)).count();
+    let main = *roots.iter().max_by_key(|&&r| (size(r), std::cmp::Reverse(r))).expect("several roots");
+    let mut in_tree: Vec<bool> = root_of.iter().map(|&r| r == Some(main)).collect();
+    let mut pending: Vec<usize> = roots.into_iter().filter(|&r| r != main).collect();
+    let mut joined = skeleton.clone();
+    while !pending.is_empty() {
+        let (k, parent) = pending
+            .iter()
+            .enumerate()
+            .flat_map(|(k, &r)| {
+                let in_tree = &in_tree;
+                (0..joints.len()).filter(move |&j| in_tree[j]).map(move |j| (k, r, j))
+            })
+            .map(|(k, r, j)| (joints[r].rest_position.distance_squared(joints[j].rest_position), r, j, k))
+            .min_by(|a, b| a.0.total_cmp(&b.0).then((a.1, a.2).cmp(&(b.1, b.2))))
+            .map(|(_, _, j, k)| (k, j))
+            .expect("the main tree is not empty");
+        let root = pending.remove(k);
+        joined.joints[root].parent = Some(parent);
+        for (j, r) in root_of.iter().enumerate() {
+            if *r == Some(root) {
+                in_tree[j] = true;
+            }
+        }
+    }
+    joined
 }
 
 /// The skeleton and skin with joint `k` being input joint `order[k]` (parents and influences remapped).

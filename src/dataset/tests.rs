@@ -106,3 +106,30 @@ fn an_unrigged_asset_is_refused_with_its_name() {
     let err = build_record(&source, 0, &small_config(), &GeometricBackbone, "geometric").unwrap_err();
     assert!(err.to_string().starts_with("synth/fish/1:"), "{err}");
 }
+
+#[test]
+fn a_forest_joins_into_one_tree_at_the_nearest_joints() {
+    use crate::asset::Joint;
+    let joint = |name: &str, parent, x: f32| Joint {
+        name: name.into(),
+        parent,
+        rest_position: Vec3::new(x, 0.0, 0.0),
+        rest_rotation: None,
+        tail: None,
+    };
+    // Trees {0, 1, 2} (the largest), {3}, {4, 5}: 3 sits nearest 2, and 4 nearest 3 once 3 has joined.
+    let forest = Skeleton {
+        joints: vec![
+            joint("a", None, 0.0),
+            joint("b", Some(0), 1.0),
+            joint("c", Some(1), 2.0),
+            joint("d", None, 2.4),
+            joint("e", None, 2.9),
+            joint("f", Some(4), 3.5),
+        ],
+    };
+    let tree = joined_into_one_tree(&forest);
+    let parents: Vec<Option<usize>> = tree.joints.iter().map(|j| j.parent).collect();
+    assert_eq!(parents, [None, Some(0), Some(1), Some(2), Some(3), Some(4)]);
+    assert_eq!(joined_into_one_tree(&tree), tree);
+}
