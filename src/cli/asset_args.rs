@@ -24,6 +24,6 @@ impl ImportArgs {
 /// Prints the importer's warnings to stderr.
 pub fn print_warnings(warnings: &[String]) {
     for warning in warnings {
-        eprintln!("warning: {warning}");
+        errln!("warning: {warning}");
     }
 }

@@ -633,7 +633,7 @@ pub fn run(args: Args) -> CliResult {
     let threads = rayon::current_num_threads();
     let isa = isa::active().name();
     if !args.json {
-        println!("{} ({isa}, {threads} thread{})", kernel.name, if threads == 1 { "" } else { "s" });
+        outln!("{} ({isa}, {threads} thread{})", kernel.name, if threads == 1 { "" } else { "s" })?;
     }
     for mut p in prepared {
         let timing = measure(&mut p, args.repeats);
@@ -662,18 +662,18 @@ pub fn run(args: Args) -> CliResult {
             for (key, value) in &extra {
                 report[key.as_str()] = value.clone();
             }
-            println!("{report}");
+            outln!("{report}")?;
         } else {
             let extra: Vec<String> = extra.iter().map(|(k, v)| format!("{k}={v}")).collect();
             let (unit, scale) = kernel.rate;
             let per_core =
                 gflops_per_cpu_s.map_or(String::new(), |g| format!(" ({:.1} per CPU-second)", g * scale));
-            println!(
+            outln!(
                 "  {:<24} {median_ms:>10.3} ms {:>9.1} {unit}{per_core}  {}",
                 p.shape,
                 gflops * scale,
                 extra.join(" ")
-            );
+            )?;
         }
     }
     Ok(())

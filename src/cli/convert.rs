@@ -34,7 +34,7 @@ pub fn run(args: Args) -> CliResult {
     let options = ExportOptions { animate: args.animate, vertex_colors: !args.no_colors };
     asset::save(&args.output, &imported.asset, &options)?;
     let joints = imported.asset.skeleton.as_ref().map_or(0, |s| s.joints.len());
-    eprintln!(
+    errln!(
         "wrote {} ({} vertices, {} triangles, {joints} joints)",
         args.output.display(),
         imported.asset.mesh.positions.len(),

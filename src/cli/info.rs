@@ -21,11 +21,11 @@ pub fn run(args: Args) -> CliResult {
             "supported_isas": supported,
             "threads": threads,
         });
-        println!("{report}");
+        outln!("{report}")?;
     } else {
-        println!("rigel {}", env!("CARGO_PKG_VERSION"));
-        println!("isa: {active} (supported: {})", supported.join(", "));
-        println!("threads: {threads}");
+        outln!("rigel {}", env!("CARGO_PKG_VERSION"))?;
+        outln!("isa: {active} (supported: {})", supported.join(", "))?;
+        outln!("threads: {threads}")?;
     }
     Ok(())
 }

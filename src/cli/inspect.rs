@@ -89,7 +89,7 @@ pub fn run(args: Args) -> CliResult {
             "parents": parents,
             "warnings": imported.warnings,
         });
-        return write_stdout(&format!("{report}\n"));
+        return outln!("{report}");
     }
     print_warnings(&imported.warnings);
     let yes_no = |empty: bool| if empty { "no" } else { "yes" };
@@ -107,7 +107,7 @@ pub fn run(args: Args) -> CliResult {
     let _ = writeln!(out, "bounds: {lo} .. {hi}");
     if asset.skeleton.is_none() {
         let _ = writeln!(out, "skeleton: none (static mesh)");
-        return write_stdout(&out);
+        return outln!("{}", out.trim_end());
     }
     let _ = writeln!(
         out,
@@ -122,14 +122,5 @@ pub fn run(args: Args) -> CliResult {
     for line in tree_lines(asset) {
         let _ = writeln!(out, "  {line}");
     }
-    write_stdout(&out)
-}
-
-/// Writes the report; a closed pipe (`rigel inspect ... | head`) is not an error.
-fn write_stdout(text: &str) -> CliResult {
-    use std::io::Write;
-    match std::io::stdout().lock().write_all(text.as_bytes()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
-        _ => Ok(()),
-    }
+    outln!("{}", out.trim_end())
 }

@@ -1,9 +1,12 @@
 //! Command-line front end: one module per subcommand, each with an `Args` struct and a `run` function.
-//! Errors are printed as `error: ...` and give exit code 1; output files are written atomically.
+//! Errors are printed as `error: ...` and give exit code 1; output files are written atomically. Terminal
+//! output goes through [`output`]'s `outln!` / `errln!`: a closed stdout ends a command normally.
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+#[macro_use]
+mod output;
 mod asset_args;
 mod bench;
 mod convert;
@@ -55,7 +58,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     if let Some(threads) = cli.threads {
         if let Err(err) = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build_global() {
-            eprintln!("error: cannot set up {threads} threads: {err}");
+            errln!("error: cannot set up {threads} threads: {err}");
             return ExitCode::FAILURE;
         }
     }
@@ -72,8 +75,9 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(err) if err.is::<output::StdoutClosed>() => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err}");
+            errln!("error: {err}");
             ExitCode::FAILURE
         }
     }

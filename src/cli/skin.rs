@@ -46,14 +46,10 @@ pub fn run(args: Args) -> CliResult {
     let options = HeatOptions { max_influences: args.max_influences.clamp(1, 4), ..HeatOptions::default() };
     let (skin, report) = bone_heat(&asset.mesh, &heated, &bvh, &options)?;
     if report.unconverged > 0 {
-        eprintln!(
-            "warning: {} of {} joint solves stopped before the tolerance",
-            report.unconverged,
-            kept.len()
-        );
+        errln!("warning: {} of {} joint solves stopped before the tolerance", report.unconverged, kept.len());
     }
     if report.fallback_vertices > 0 {
-        eprintln!("warning: {} vertices saw no bone and took the nearest one", report.fallback_vertices);
+        errln!("warning: {} vertices saw no bone and took the nearest one", report.fallback_vertices);
     }
     let influences = skin
         .influences
