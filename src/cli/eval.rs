@@ -1,17 +1,26 @@
 //! `rigel eval --pred DIR [--pred DIR ...] --gt DIR [--json FILE] [--markdown FILE]`: every rig metric of
 //! each prediction directory against the reference directory (protocol in `rigel::rig::evaluate`).
 //!
-//! Files are matched by their path relative to the directory (then by bare file name). Categories come from
-//! `manifest.jsonl` in the reference directory (`path` and `category` per line), else the first folder. The
-//! JSON report has, per method, the per-asset metrics, the mean over assets of every metric (over assets
-//! where it could be computed), the failure count per metric, and the means per category. Output files are
-//! written atomically.
+//! A prediction pairs with a reference by its path relative to the directory without the extension (then
+//! by bare file stem), as `.glb` or `.gltf`, so either format stands for the other. Categories come from
+//! `manifest.jsonl` in the reference directory (`path` and `category` per line), else the first folder.
+//!
+//! Coverage is part of the result: a prediction that is missing, unreadable or unrigged (no skeleton or
+//! no skin) is listed with its reason under `missing` and lowers `coverage` (scored / references); the
+//! means are over the scored assets only, so they are read beside it. Any such prediction makes the command
+//! fail (nothing written) unless `--allow-missing` is given; a method none of whose files pairs with a
+//! reference always fails.
+//!
+//! The JSON report has, per method, the per-asset metrics, the mean over scored assets of every metric
+//! (over assets where it could be computed), the failure count per metric, the count of assets where a
+//! metric does not apply (`ot_w1` where the skeletons coincide and no transport was needed, see `notes`),
+//! and the means per category. Output files are written atomically, before the table is printed.
 
 use super::CliResult;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use rigel::asset::{load, write_atomic};
-use rigel::rig::evaluate::{evaluate_asset, AssetMetrics};
+use rigel::rig::evaluate::{evaluate_asset, AssetMetrics, SkinAlignment};
 use serde_json::{json, Map, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -30,7 +39,13 @@ pub struct Args {
     /// Write the Markdown tables here.
     #[arg(long)]
     markdown: Option<PathBuf>,
+    /// Report (and exit 0) even when predictions are missing or unusable; they lower `coverage`.
+    #[arg(long)]
+    allow_missing: bool,
 }
+
+/// Extensions a prediction may have, tried in this order.
+const PREDICTION_EXTENSIONS: [&str; 2] = ["glb", "gltf"];
 
 /// Metrics shown in the printed and Markdown tables, in order.
 const TABLE_KEYS: [&str; 10] = [
@@ -68,20 +83,68 @@ fn categories(gt: &Path) -> BTreeMap<String, String> {
         .collect()
 }
 
-/// Mean of every numeric key over the rows where it is a number, and the count of rows where it is not.
-fn summarise(rows: &[&Map<String, Value>], keys: &[String]) -> (Map<String, Value>, Map<String, Value>) {
-    let (mut mean, mut failures) = (Map::new(), Map::new());
+/// The prediction paired with reference `relative` (see the module docs), if there is one.
+fn prediction_for(dir: &Path, relative: &Path) -> Option<PathBuf> {
+    let bare = PathBuf::from(relative.file_name()?);
+    [relative.to_path_buf(), bare]
+        .iter()
+        .flat_map(|base| PREDICTION_EXTENSIONS.map(|ext| dir.join(base.with_extension(ext))))
+        .find(|path| path.is_file())
+}
+
+/// Per-metric figures over the scored rows.
+struct Summary {
+    /// Mean of every metric over the rows where it is a number.
+    mean: Map<String, Value>,
+    /// Rows where the metric is present but not a number.
+    failures: Map<String, Value>,
+    /// Rows where the metric is absent: it does not apply to them.
+    not_applicable: Map<String, Value>,
+}
+
+fn summarise(rows: &[&Map<String, Value>], keys: &[String]) -> Summary {
+    let mut summary = Summary { mean: Map::new(), failures: Map::new(), not_applicable: Map::new() };
     for key in keys {
-        let values: Vec<f64> = rows.iter().filter_map(|r| r.get(key).and_then(Value::as_f64)).collect();
+        let present: Vec<&Value> = rows.iter().filter_map(|r| r.get(key)).collect();
+        let values: Vec<f64> = present.iter().filter_map(|v| v.as_f64()).collect();
         let m = if values.is_empty() {
             Value::Null
         } else {
             json!(values.iter().sum::<f64>() / values.len() as f64)
         };
-        mean.insert(key.clone(), m);
-        failures.insert(key.clone(), json!(rows.len() - values.len()));
+        summary.mean.insert(key.clone(), m);
+        summary.failures.insert(key.clone(), json!(present.len() - values.len()));
+        if present.len() < rows.len() {
+            summary.not_applicable.insert(key.clone(), json!(rows.len() - present.len()));
+        }
     }
-    (mean, failures)
+    summary
+}
+
+/// One reference's row for one method: its metrics, or why the prediction could not be scored.
+fn evaluate_row(gt_path: &Path, pred_dir: &Path, relative: &Path) -> Result<Map<String, Value>, String> {
+    let gt = load(gt_path).map_err(|e| format!("reference unreadable: {e}"))?;
+    let Some(pred_path) = prediction_for(pred_dir, relative) else {
+        let stem = relative.with_extension("");
+        return Err(format!("no prediction: none of {}.{{glb,gltf}} exists", pred_dir.join(stem).display()));
+    };
+    let pred = load(&pred_path).map_err(|e| format!("prediction unreadable: {e}"))?;
+    let metrics = evaluate_asset(&pred, &gt).map_err(|e| format!("{}: {e}", pred_path.display()))?;
+    let not_applicable = metrics.skin_alignment == Some(SkinAlignment::Index);
+    let Ok(Value::Object(mut row)) = serde_json::to_value(metrics) else {
+        return Err("the metrics do not serialise".into());
+    };
+    if not_applicable {
+        row.remove("ot_w1");
+    }
+    row.insert("pred_file".into(), json!(pred_path.display().to_string()));
+    Ok(row)
+}
+
+/// The scored fraction of `rows` as a JSON number (1 for none).
+fn coverage(rows: &[&Map<String, Value>]) -> Value {
+    let scored = rows.iter().filter(|r| !r.contains_key("error")).count();
+    json!(if rows.is_empty() { 1.0 } else { scored as f64 / rows.len() as f64 })
 }
 
 fn cell(value: &Value) -> String {
@@ -99,6 +162,17 @@ pub fn run(args: Args) -> CliResult {
         if !dir.is_dir() {
             return Err(format!("{} is not a directory", dir.display()).into());
         }
+        if !files.iter().any(|relative| prediction_for(dir, relative).is_some()) {
+            return Err(format!(
+                "no file in {} pairs with a reference in {}: a prediction pairs by its relative path or \
+                 file name without the extension, as .glb or .gltf (e.g. {} for {})",
+                dir.display(),
+                args.gt.display(),
+                dir.join(files[0].with_extension("glb")).display(),
+                args.gt.join(&files[0]).display()
+            )
+            .into());
+        }
     }
     let category_of = categories(&args.gt);
     let progress = ProgressBar::new((files.len() * args.pred.len()) as u64);
@@ -110,9 +184,10 @@ pub fn run(args: Args) -> CliResult {
     let mut markdown = String::new();
     let numeric_keys: Vec<String> = serde_json::to_value(AssetMetrics::default())?
         .as_object()
-        .map(|m| m.keys().cloned().collect())
+        .map(|m| m.keys().filter(|k| *k != "skin_alignment").cloned().collect())
         .unwrap_or_default();
     let mut summary_rows = Vec::new();
+    let mut missing_lines = Vec::new();
     for pred_dir in &args.pred {
         progress.set_message(pred_dir.display().to_string());
         let rows: Vec<Map<String, Value>> = files
@@ -133,22 +208,8 @@ pub fn run(args: Args) -> CliResult {
                 let mut row = Map::new();
                 row.insert("asset".into(), json!(name));
                 row.insert("category".into(), json!(category));
-                let gt_path = args.gt.join(relative);
-                let mut pred_path = pred_dir.join(relative);
-                if !pred_path.exists() {
-                    pred_path = pred_dir.join(relative.file_name().unwrap_or_default());
-                }
-                let result = match (load(&gt_path), load(&pred_path)) {
-                    (Ok(gt), Ok(pred)) => Ok(evaluate_asset(&pred, &gt)),
-                    (Err(e), _) => Err(format!("reference: {e}")),
-                    (_, Err(e)) => Err(format!("prediction: {e}")),
-                };
-                match result {
-                    Ok(metrics) => {
-                        if let Ok(Value::Object(m)) = serde_json::to_value(metrics) {
-                            row.extend(m);
-                        }
-                    }
+                match evaluate_row(&args.gt.join(relative), pred_dir, relative) {
+                    Ok(metrics) => row.extend(metrics),
                     Err(e) => {
                         row.insert("error".into(), json!(e));
                     }
@@ -157,42 +218,92 @@ pub fn run(args: Args) -> CliResult {
                 row
             })
             .collect();
+        let scored: Vec<&Map<String, Value>> = rows.iter().filter(|r| !r.contains_key("error")).collect();
+        let missing: Vec<Value> = rows
+            .iter()
+            .filter(|r| r.contains_key("error"))
+            .map(|r| json!({ "asset": r["asset"], "reason": r["error"] }))
+            .collect();
+        for m in &missing {
+            let (asset, reason) = (m["asset"].as_str().unwrap_or(""), m["reason"].as_str().unwrap_or(""));
+            missing_lines.push(format!("{}: {asset}: {reason}", pred_dir.display()));
+        }
+        let summary = summarise(&scored, &numeric_keys);
         let all: Vec<&Map<String, Value>> = rows.iter().collect();
-        let (mean, failures) = summarise(&all, &numeric_keys);
+        let cover = coverage(&all);
         let mut per_category = Map::new();
         let names: std::collections::BTreeSet<String> =
             rows.iter().filter_map(|r| r["category"].as_str().map(str::to_string)).collect();
         for name in names {
             let members: Vec<&Map<String, Value>> =
                 rows.iter().filter(|r| r["category"] == json!(name)).collect();
-            let (m, _) = summarise(&members, &numeric_keys);
-            per_category.insert(name, json!({ "assets": members.len(), "mean": m }));
+            let scored_members: Vec<&Map<String, Value>> =
+                members.iter().copied().filter(|r| !r.contains_key("error")).collect();
+            per_category.insert(
+                name,
+                json!({
+                    "assets": members.len(),
+                    "scored": scored_members.len(),
+                    "coverage": coverage(&members),
+                    "mean": summarise(&scored_members, &numeric_keys).mean,
+                }),
+            );
         }
-        let errors = rows.iter().filter(|r| r.contains_key("error")).count();
-        summary_rows.push((pred_dir.display().to_string(), mean.clone(), errors, per_category.clone()));
+        let mut notes = Vec::new();
+        if let Some(n) = summary.not_applicable.get("ot_w1") {
+            notes.push(format!(
+                "ot_w1 not computed for {n} assets: their skeletons coincide with the reference's, so weight \
+                 columns correspond by joint index and no optimal transport is needed"
+            ));
+        }
+        summary_rows.push((
+            pred_dir.display().to_string(),
+            summary.mean.clone(),
+            cover.clone(),
+            per_category.clone(),
+        ));
         methods.push(json!({
             "pred": pred_dir.display().to_string(),
             "assets": rows.len(),
-            "unreadable": errors,
-            "mean": mean,
-            "failures": failures,
+            "scored": scored.len(),
+            "coverage": cover,
+            "missing": missing,
+            "mean": summary.mean,
+            "failures": summary.failures,
+            "not_applicable": summary.not_applicable,
+            "notes": notes,
             "per_category": per_category,
             "per_asset": rows,
         }));
     }
     progress.finish_and_clear();
+    if !missing_lines.is_empty() && !args.allow_missing {
+        return Err(format!(
+            "{} predictions missing or unusable, so the means would not cover every reference (nothing \
+             written; --allow-missing reports them with their coverage):\n  {}",
+            missing_lines.len(),
+            missing_lines.join("\n  ")
+        )
+        .into());
+    }
+    for line in &missing_lines {
+        errln!("warning: not scored: {line}");
+    }
 
-    let header =
-        format!("| method | {} |\n|---|{}\n", TABLE_KEYS.join(" | "), "---|".repeat(TABLE_KEYS.len()));
-    markdown.push_str("## Mean over assets\n\n");
+    let header = format!(
+        "| method | coverage | {} |\n|---|---|{}\n",
+        TABLE_KEYS.join(" | "),
+        "---|".repeat(TABLE_KEYS.len())
+    );
+    markdown.push_str("## Mean over scored assets\n\n");
     markdown.push_str(&header);
-    for (name, mean, _, _) in &summary_rows {
+    for (name, mean, cover, _) in &summary_rows {
         let cells: Vec<String> = TABLE_KEYS.iter().map(|k| cell(&mean[*k])).collect();
-        markdown.push_str(&format!("| {name} | {} |\n", cells.join(" | ")));
+        markdown.push_str(&format!("| {name} | {} | {} |\n", cell(cover), cells.join(" | ")));
     }
     markdown.push_str("\n## Per category\n\n");
     markdown.push_str(&format!(
-        "| category | assets | method | {} |\n|---|---|---|{}\n",
+        "| category | assets | method | coverage | {} |\n|---|---|---|---|{}\n",
         TABLE_KEYS.join(" | "),
         "---|".repeat(TABLE_KEYS.len())
     ));
@@ -202,8 +313,9 @@ pub fn run(args: Args) -> CliResult {
                 let entry = &per_category[category];
                 let cells: Vec<String> = TABLE_KEYS.iter().map(|k| cell(&entry["mean"][*k])).collect();
                 markdown.push_str(&format!(
-                    "| {category} | {} | {name} | {} |\n",
+                    "| {category} | {} | {name} | {} | {} |\n",
                     entry["assets"],
+                    cell(&entry["coverage"]),
                     cells.join(" | ")
                 ));
             }
@@ -227,21 +339,36 @@ pub fn run(args: Args) -> CliResult {
             ));
         }
     }
-
-    println!("{:<40}{}", "method", TABLE_KEYS.map(|k| format!(" {k:>15}")).join(""));
-    for (name, mean, errors, _) in &summary_rows {
-        let cells: String = TABLE_KEYS.iter().map(|k| format!(" {:>15}", cell(&mean[*k]))).collect();
-        println!("{name:<40}{cells}");
-        if *errors > 0 {
-            println!("  ({errors} assets could not be read; see the JSON report)");
+    if !missing_lines.is_empty() {
+        markdown.push_str("\n## Not scored\n\n");
+        for line in &missing_lines {
+            markdown.push_str(&format!("- {line}\n"));
         }
     }
+    let notes: Vec<String> = methods
+        .iter()
+        .flat_map(|m| {
+            let name = m["pred"].as_str().unwrap_or("");
+            m["notes"].as_array().into_iter().flatten().filter_map(Value::as_str).map(move |n| (name, n))
+        })
+        .map(|(name, note)| format!("- {name}: {note}\n"))
+        .collect();
+    if !notes.is_empty() {
+        markdown.push_str("\n## Notes\n\n");
+        markdown.push_str(&notes.concat());
+    }
+
     let report = json!({ "gt": args.gt.display().to_string(), "methods": methods });
     if let Some(path) = &args.json {
         write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }
     if let Some(path) = &args.markdown {
         write_atomic(path, markdown.as_bytes())?;
+    }
+    outln!("{:<40} {:>9}{}", "method", "coverage", TABLE_KEYS.map(|k| format!(" {k:>15}")).join(""))?;
+    for (name, mean, cover, _) in &summary_rows {
+        let cells: String = TABLE_KEYS.iter().map(|k| format!(" {:>15}", cell(&mean[*k]))).collect();
+        outln!("{name:<40} {:>9}{cells}", cell(cover))?;
     }
     Ok(())
 }

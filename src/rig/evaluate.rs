@@ -9,12 +9,15 @@
 //! 3. Skinning on the reference vertices. Weights of a prediction on a different mesh (other vertex count or
 //!    positions) are transferred first by closest surface point. When the two full skeletons coincide (count
 //!    and positions within [`SAME_POSITION_TOLERANCE`], e.g. a re-skin of the reference rig) columns
-//!    correspond by index, over the reference's deform joints plus any joint the prediction weights, and
-//!    `ot_w1` is absent. Otherwise the predicted deform weights are aligned to the reference deform joints
-//!    by optimal transport and `ot_w1` is its cost.
+//!    correspond by index ([`SkinAlignment::Index`]), over the reference's deform joints plus any joint the
+//!    prediction weights, and `ot_w1` does not apply (no transport was needed). Otherwise the predicted
+//!    deform weights are aligned to the reference deform joints by optimal transport
+//!    ([`SkinAlignment::OptimalTransport`]) and `ot_w1` is its cost.
 //! 4. Mesh: Chamfer distance and F-score at [`MESH_FSCORE_THRESHOLD`] from [`MESH_SAMPLES`] samples per mesh.
 //!
-//! Metrics that cannot be computed (no skeleton, no bones, no skin) are `None`, counted as failures.
+//! A prediction or reference without a skeleton or skin is an [`EvalError`]: its rig metrics fail, they are
+//! not left out. Metrics that cannot be computed on a rig (no bones, weights that cannot be compared) are
+//! `None`, counted as failures.
 
 use super::metrics::{
     align_weights_ot, match_joints, mesh_distance, skeleton_distances, skin_metrics, transfer_weights,
@@ -30,6 +33,42 @@ pub const SAME_POSITION_TOLERANCE: f32 = 1e-5;
 pub const MESH_SAMPLES: usize = 10_000;
 /// F-score distance threshold in the longest-side-1 frame (the paper leaves it open).
 pub const MESH_FSCORE_THRESHOLD: f32 = 0.01;
+
+/// Why a pair of assets cannot be scored as rigs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum EvalError {
+    #[error("the {0} has no skeleton (a static mesh), so every rig metric fails")]
+    NoSkeleton(Side),
+    #[error("the {0} has a skeleton but no skin weights, so the skinning metrics fail")]
+    NoSkin(Side),
+}
+
+/// Which asset of the pair an [`EvalError`] concerns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    Prediction,
+    Reference,
+}
+
+impl std::fmt::Display for Side {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Side::Prediction => "prediction",
+            Side::Reference => "reference",
+        })
+    }
+}
+
+/// How predicted weight columns were matched to reference joints (step 3 of the protocol).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum SkinAlignment {
+    /// The skeletons coincide: columns correspond by joint index and `ot_w1` does not apply.
+    #[serde(rename = "index")]
+    Index,
+    /// Columns aligned by optimal transport; `ot_w1` is its cost.
+    #[serde(rename = "ot")]
+    OptimalTransport,
+}
 
 /// Metrics of one asset; field names are the JSON report's keys.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -57,8 +96,10 @@ pub struct AssetMetrics {
     pub skin_recall: Option<f64>,
     /// Mean distance between the skin-weighted joint centroids of each vertex (no correspondence needed).
     pub skin_centroid: Option<f64>,
-    /// W1 cost of the OT alignment, when the skeletons differ.
+    /// W1 cost of the OT alignment; only defined when `skin_alignment` is OT.
     pub ot_w1: Option<f64>,
+    /// How the skin columns were matched; `None` when the skins could not be compared.
+    pub skin_alignment: Option<SkinAlignment>,
     /// Whether predicted weights were moved onto the reference mesh by closest point.
     pub weights_transferred: bool,
     pub mesh_chamfer: Option<f64>,
@@ -78,8 +119,22 @@ fn centroids(weights: &DenseWeights, joints: &[Vec3]) -> Vec<Vec3> {
     (0..weights.points).map(|p| weights.row(p).iter().zip(joints).map(|(&w, &j)| j * w).sum()).collect()
 }
 
-/// Evaluates `pred` against `gt` (both in their import space) by the protocol in the module docs.
-pub fn evaluate_asset(pred: &RiggedAsset, gt: &RiggedAsset) -> AssetMetrics {
+/// The first reason `asset` cannot be scored as a rig, if any.
+fn check_rigged(asset: &RiggedAsset, side: Side) -> Result<(), EvalError> {
+    if asset.skeleton.as_ref().is_none_or(|s| s.joints.is_empty()) {
+        return Err(EvalError::NoSkeleton(side));
+    }
+    if asset.skin.is_none() {
+        return Err(EvalError::NoSkin(side));
+    }
+    Ok(())
+}
+
+/// Evaluates `pred` against `gt` (both in their import space) by the protocol in the module docs; an
+/// unrigged side is an error (the reference's first).
+pub fn evaluate_asset(pred: &RiggedAsset, gt: &RiggedAsset) -> Result<AssetMetrics, EvalError> {
+    check_rigged(gt, Side::Reference)?;
+    check_rigged(pred, Side::Prediction)?;
     let (mut gt_full, mut pred_full) = (gt.clone(), pred.clone());
     let frame = gt_full.normalize();
     pred_full.transform(frame);
@@ -113,9 +168,11 @@ pub fn evaluate_asset(pred: &RiggedAsset, gt: &RiggedAsset) -> AssetMetrics {
         out.skin_recall = Some(skin.metrics.recall);
         out.skin_centroid = Some(skin.centroid);
         out.ot_w1 = skin.ot_w1;
+        out.skin_alignment =
+            Some(if same_skeleton { SkinAlignment::Index } else { SkinAlignment::OptimalTransport });
         out.weights_transferred = skin.transferred;
     }
-    out
+    Ok(out)
 }
 
 struct SkinComparison {

@@ -26,9 +26,10 @@ fn skeleton_token_fuzz_corpus_replays() {
 }
 
 use rigel::asset::{load, ImportOptions};
-use rigel::rig::evaluate::evaluate_asset;
+use rigel::rig::evaluate::{evaluate_asset, EvalError, Side, SkinAlignment};
 use rigel::rig::metrics::{skin_metrics, DenseWeights};
 use rigel::rig::tokenizer::{dequantise, quantise, Tokenizer};
+use serde_json::json;
 use std::process::Command;
 
 /// A file of the shared rigged data.
@@ -76,7 +77,7 @@ fn rigel() -> Command {
 #[test]
 fn evaluate_asset_is_zero_on_itself_and_sees_moved_joints() {
     let gt = load(real("0ad/skeletal__Croc.glb")).unwrap();
-    let same = evaluate_asset(&gt, &gt);
+    let same = evaluate_asset(&gt, &gt).unwrap();
     for (name, value) in
         [("j2j", same.j2j), ("j2b", same.j2b), ("b2b", same.b2b), ("l1", same.skin_l1), ("kl", same.skin_kl)]
     {
@@ -84,6 +85,7 @@ fn evaluate_asset_is_zero_on_itself_and_sees_moved_joints() {
     }
     assert_eq!((same.joint_iou, same.skin_precision, same.skin_recall), (Some(1.0), Some(1.0), Some(1.0)));
     assert!(same.ot_w1.is_none() && !same.weights_transferred);
+    assert_eq!(same.skin_alignment, Some(SkinAlignment::Index));
     let mut moved = gt.clone();
     let extent = {
         let (lo, hi) = gt.bounds().unwrap();
@@ -94,7 +96,8 @@ fn evaluate_asset_is_zero_on_itself_and_sees_moved_joints() {
     for joint in &mut moved.skeleton.as_mut().unwrap().joints {
         joint.rest_position += shift;
     }
-    let d = evaluate_asset(&moved, &gt);
+    let d = evaluate_asset(&moved, &gt).unwrap();
+    assert_eq!(d.skin_alignment, Some(SkinAlignment::OptimalTransport));
     assert!((d.j2j.unwrap() - 1.0).abs() < 0.2, "{d:?}"); // every joint 0.01 away, nearest neighbours mostly themselves
     assert!(d.ot_w1.unwrap() > 0.0 && d.skin_l1.unwrap() < 0.05, "{d:?}");
 }
@@ -184,13 +187,95 @@ fn eval_cli_reports_zeros_on_itself_and_errors_on_a_perturbed_copy() {
     for key in ["skin_precision", "skin_recall", "joint_iou"] {
         assert_eq!(itself["mean"][key], 1.0, "{key}");
     }
+    // Identical skeletons need no transport: ot_w1 does not apply there, and the report says so.
+    assert_eq!((&itself["failures"]["ot_w1"], &itself["not_applicable"]["ot_w1"]), (&json!(0), &json!(2)));
+    assert!(itself["notes"][0].as_str().unwrap().contains("joint index"), "{}", itself["notes"]);
+    assert_eq!((&itself["coverage"], &itself["missing"]), (&json!(1.0), &json!([])));
     assert!(perturbed["mean"]["j2j"].as_f64().unwrap() > 0.5);
+    assert_eq!(perturbed["failures"]["ot_w1"], 0);
     assert!(perturbed["mean"]["ot_w1"].as_f64().unwrap() > 0.0);
     assert_eq!(perturbed["per_category"]["fish"]["assets"], 1);
     let table = std::fs::read_to_string(&md).unwrap();
     assert!(table.contains("| quadruped | 1 |") && table.contains("skeletal__animal_tuna.glb"));
     let missing = rigel().args(["eval", "--pred", "/no/such/dir", "--gt"]).arg(&gt).output().unwrap();
     assert!(!missing.status.success());
+}
+
+/// A static mesh scores no rig metric: it is an error naming the side, not a row of nulls.
+#[test]
+fn evaluate_asset_refuses_unrigged_sides() {
+    let gt = load(real("0ad/skeletal__animal_tuna.glb")).unwrap();
+    let mut unrigged = gt.clone();
+    unrigged.skin = None;
+    assert_eq!(evaluate_asset(&unrigged, &gt), Err(EvalError::NoSkin(Side::Prediction)));
+    unrigged.skeleton = None;
+    assert_eq!(evaluate_asset(&unrigged, &gt), Err(EvalError::NoSkeleton(Side::Prediction)));
+    assert_eq!(evaluate_asset(&gt, &unrigged), Err(EvalError::NoSkeleton(Side::Reference)));
+    assert!(EvalError::NoSkeleton(Side::Prediction).to_string().contains("prediction has no skeleton"));
+}
+
+/// Coverage is part of `rigel eval`'s result: a missing or unrigged prediction is listed and fails the run
+/// unless `--allow-missing`, then lowers `coverage`; a `.gltf` prediction pairs with a `.glb` reference by
+/// stem; a method where nothing pairs is an error that says how files pair.
+#[test]
+fn eval_cli_reports_coverage_of_missing_and_unrigged_predictions() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gt, partial, static_dir, unpaired) = (
+        dir.path().join("gt"),
+        dir.path().join("partial"),
+        dir.path().join("static"),
+        dir.path().join("other"),
+    );
+    let names = ["0ad/skeletal__animal_tuna.glb", "0ad/skeletal__Croc.glb"];
+    for d in [&gt, &partial, &static_dir, &unpaired] {
+        std::fs::create_dir_all(d.join("0ad")).unwrap();
+    }
+    for name in names {
+        std::fs::copy(real(name), gt.join(name)).unwrap();
+    }
+    // partial: tuna as .gltf (pairs by stem), Croc missing. static: tuna unrigged, Croc as is.
+    let tuna = load(real(names[0])).unwrap();
+    rigel::asset::save(partial.join("0ad/skeletal__animal_tuna.gltf"), &tuna, &Default::default()).unwrap();
+    let mut unrigged = tuna.clone();
+    (unrigged.skeleton, unrigged.skin) = (None, None);
+    rigel::asset::save(static_dir.join(names[0]), &unrigged, &Default::default()).unwrap();
+    std::fs::copy(real(names[1]), static_dir.join(names[1])).unwrap();
+    std::fs::copy(real(names[1]), unpaired.join("0ad/croc_v2.glb")).unwrap();
+
+    let json = dir.path().join("report.json");
+    let eval = |pred: &Path, extra: &[&str]| {
+        rigel()
+            .args(["eval", "--pred"])
+            .arg(pred)
+            .arg("--gt")
+            .arg(&gt)
+            .arg("--json")
+            .arg(&json)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    for (pred, reason) in [(&partial, "no prediction"), (&static_dir, "no skeleton")] {
+        let out = eval(pred, &[]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && !json.exists(), "{}: {stderr}", pred.display());
+        assert!(stderr.contains("--allow-missing") && stderr.contains(reason), "{stderr}");
+        let out = eval(pred, &["--allow-missing"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        let method = &report["methods"][0];
+        assert_eq!((&method["coverage"], &method["scored"]), (&json!(0.5), &json!(1)), "{method}");
+        let missing = method["missing"].as_array().unwrap();
+        assert_eq!(missing.len(), 1);
+        assert!(missing[0]["reason"].as_str().unwrap().contains(reason), "{missing:?}");
+        // The one scored asset is the reference (or its re-export): a perfect score, beside coverage 0.5.
+        assert!(method["mean"]["j2j"].as_f64().unwrap() < 1e-4, "{method}");
+        assert!(String::from_utf8_lossy(&out.stdout).contains("0.5000"));
+        std::fs::remove_file(&json).unwrap();
+    }
+    let out = eval(&unpaired, &["--allow-missing"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("pairs") && stderr.contains(".gltf"), "{stderr}");
 }
 
 /// `rigel synth` writes one valid rigged GLB per family sample plus a manifest, byte-identical for the same
