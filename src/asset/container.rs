@@ -1,6 +1,7 @@
 //! Byte-level containers around glTF: the GLB chunk layout (12-byte header, JSON chunk, optional BIN
 //! chunk, all little-endian and 4-byte aligned), base64 data URIs and percent-encoded relative URIs.
-//! Parsing checks every length against the input, so truncated or corrupt data gives an error.
+//! Parsing checks every length against the input, so truncated or corrupt data gives an error, and bytes
+//! that are neither a GLB nor JSON are said to be no glTF at all ([`gltf_parts`]).
 
 use super::AssetError;
 
@@ -68,6 +69,27 @@ pub fn parse_glb(bytes: &[u8]) -> Result<Glb<'_>, AssetError> {
     }
     let json = json.ok_or_else(|| corrupt("no JSON chunk".into()))?;
     Ok(Glb { json, bin })
+}
+
+/// The JSON and optional BIN chunk of a GLB file, or the whole input as glTF JSON. Input that starts with
+/// neither the GLB magic nor a JSON object (after whitespace and a byte-order mark) is not glTF.
+pub fn gltf_parts(bytes: &[u8]) -> Result<(&[u8], Option<&[u8]>), AssetError> {
+    if is_glb(bytes) {
+        let glb = parse_glb(bytes)?;
+        return Ok((glb.json, glb.bin));
+    }
+    let text = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    match text.iter().find(|b| !b.is_ascii_whitespace()) {
+        Some(b'{') => Ok((bytes, None)),
+        None => Err(AssetError::NotGltf("the file is empty".into())),
+        Some(_) => {
+            let start: Vec<String> = bytes.iter().take(4).map(|b| format!("{b:02x}")).collect();
+            Err(AssetError::NotGltf(format!(
+                "it starts with bytes {}, neither the GLB magic 'glTF' (67 6c 54 46) nor a JSON object",
+                start.join(" ")
+            )))
+        }
+    }
 }
 
 /// Assembles a GLB file; the JSON chunk is padded with spaces and the BIN chunk with zeros.
@@ -195,6 +217,17 @@ mod tests {
         for cut in 0..glb.len() {
             assert!(parse_glb(&glb[..cut]).is_err(), "cut at {cut}");
         }
+    }
+
+    #[test]
+    fn neither_glb_nor_json_is_not_gltf() {
+        for bytes in [&b"PK\x03\x04rest"[..], b"glTf\x02\0\0\0", b"  \n", b""] {
+            assert!(matches!(gltf_parts(bytes), Err(AssetError::NotGltf(_))), "{bytes:?}");
+        }
+        let err = gltf_parts(b"PK\x03\x04").err().unwrap().to_string();
+        assert!(err.contains("not a GLB or glTF file") && err.contains("50 4b 03 04"), "{err}");
+        assert_eq!(gltf_parts(b" {\"asset\": 1}").unwrap(), (&b" {\"asset\": 1}"[..], None));
+        assert!(matches!(gltf_parts(b"glTF\x01\0\0\0\x0c\0\0\0"), Err(AssetError::CorruptGlb(_))));
     }
 
     #[test]

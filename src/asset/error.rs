@@ -1,7 +1,8 @@
 //! The one error type of asset import and export. Every variant names the problem and where it is
-//! (file, accessor, vertex, joint, line), so the CLI can print it as is.
+//! (accessor, vertex, joint, line); `load` and `save` add the file ([`AssetError::InFile`]), so the CLI can
+//! print it as is.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
 pub enum AssetError {
@@ -11,6 +12,8 @@ pub enum AssetError {
     UnknownFormat(PathBuf),
     #[error("corrupt GLB container: {0}")]
     CorruptGlb(String),
+    #[error("not a GLB or glTF file: {0}")]
+    NotGltf(String),
     #[error("invalid glTF document: {0}")]
     InvalidGltf(String),
     #[error("buffer {index} is missing: {reason}")]
@@ -43,12 +46,34 @@ pub enum AssetError {
     DisconnectedHierarchy(String),
     #[error("{format} parse error at line {line}: {reason}")]
     Parse { format: &'static str, line: usize, reason: String },
+    /// A problem of the whole file rather than of one line.
+    #[error("invalid {format} file: {reason}")]
+    InvalidFile { format: &'static str, reason: String },
     #[error("cannot export: {0}")]
     Export(String),
+    /// Any other error, with the file it concerns (what `load` and `save` return).
+    #[error("{}: {source}", path.display())]
+    InFile { path: PathBuf, source: Box<AssetError> },
 }
 
 impl AssetError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         AssetError::Io { path: path.into(), source }
+    }
+
+    /// The error with `path` named, unless it names a file already.
+    pub(crate) fn in_file(self, path: &Path) -> Self {
+        match self {
+            AssetError::Io { .. } | AssetError::UnknownFormat(_) | AssetError::InFile { .. } => self,
+            other => AssetError::InFile { path: path.to_path_buf(), source: Box::new(other) },
+        }
+    }
+
+    /// The error without the file it concerns: what went wrong.
+    pub fn cause(&self) -> &AssetError {
+        match self {
+            AssetError::InFile { source, .. } => source.cause(),
+            other => other,
+        }
     }
 }

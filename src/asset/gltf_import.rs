@@ -17,7 +17,7 @@
 //!   their nearest ancestor joint, or to the first root joint (with a warning).
 
 use super::accessor::Buffers;
-use super::container::{decode_data_uri, is_glb, parse_glb, percent_decode};
+use super::container::{decode_data_uri, gltf_parts, percent_decode};
 use super::sanity::{check_asset, find_cycle, Limits};
 use super::{AssetError, Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
@@ -34,12 +34,7 @@ pub fn import(
     limits: &Limits,
     warnings: &mut Vec<String>,
 ) -> Result<RiggedAsset, AssetError> {
-    let (json, bin) = if is_glb(bytes) {
-        let glb = parse_glb(bytes)?;
-        (glb.json, glb.bin)
-    } else {
-        (bytes, None)
-    };
+    let (json, bin) = gltf_parts(bytes)?;
     let root: gltf::json::Root = gltf::json::deserialize::from_slice(json)
         .map_err(|e| AssetError::InvalidGltf(format!("JSON: {e}")))?;
     check_references(&root)?;

@@ -52,9 +52,13 @@ pub fn load(path: impl AsRef<Path>) -> Result<RiggedAsset, AssetError> {
     Ok(load_with(path, &ImportOptions::default())?.asset)
 }
 
-/// Loads any supported file.
+/// Loads any supported file; errors name it.
 pub fn load_with(path: impl AsRef<Path>, options: &ImportOptions) -> Result<Imported, AssetError> {
     let path = path.as_ref();
+    read_asset(path, options).map_err(|e| e.in_file(path))
+}
+
+fn read_asset(path: &Path, options: &ImportOptions) -> Result<Imported, AssetError> {
     let mut warnings = Vec::new();
     let read = |p: &Path| std::fs::read(p).map_err(|e| AssetError::io(p, e));
     let mut asset = match Format::from_path(path)? {
@@ -94,9 +98,14 @@ pub fn load_gltf_bytes(
 
 pub use gltf_export::ExportOptions;
 
-/// Saves in the format of the extension, in the asset's source space (`to_source` applied), atomically.
+/// Saves in the format of the extension, in the asset's source space (`to_source` applied), atomically;
+/// errors name the file.
 pub fn save(path: impl AsRef<Path>, asset: &RiggedAsset, options: &ExportOptions) -> Result<(), AssetError> {
     let path = path.as_ref();
+    write_asset(path, asset, options).map_err(|e| e.in_file(path))
+}
+
+fn write_asset(path: &Path, asset: &RiggedAsset, options: &ExportOptions) -> Result<(), AssetError> {
     let format = Format::from_path(path)?;
     let mut source = asset.clone();
     if source.to_source != glam::Mat4::IDENTITY {

@@ -59,7 +59,8 @@ impl CornerAttribute {
 
 /// Parses OBJ text into an unrigged asset, checked against `limits`.
 pub fn import(bytes: &[u8], limits: &Limits, warnings: &mut Vec<String>) -> Result<RiggedAsset, AssetError> {
-    let text = std::str::from_utf8(bytes).map_err(|e| parse_error(0, format!("not UTF-8 text: {e}")))?;
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| AssetError::InvalidFile { format: "OBJ", reason: format!("not UTF-8 text: {e}") })?;
     let mut mesh = Mesh::default();
     let mut uvs = Vec::new();
     let mut normals = Vec::new();

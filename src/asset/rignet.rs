@@ -46,7 +46,8 @@ pub fn import(
     limits: &Limits,
     warnings: &mut Vec<String>,
 ) -> Result<RiggedAsset, AssetError> {
-    let text = std::str::from_utf8(bytes).map_err(|e| parse_error(0, format!("not UTF-8 text: {e}")))?;
+    let invalid = |reason: String| AssetError::InvalidFile { format: "RigNet", reason };
+    let text = std::str::from_utf8(bytes).map_err(|e| invalid(format!("not UTF-8 text: {e}")))?;
     let vertices = mesh.mesh.positions.len();
     let mut joints: Vec<Joint> = Vec::new();
     let mut index_of: HashMap<&str, usize> = HashMap::new();
@@ -121,7 +122,9 @@ pub fn import(
     let lookup = |line: usize, name: &str| {
         index_of.get(name).copied().ok_or_else(|| parse_error(line, format!("unknown joint {name}")))
     };
-    let Some((root_line, root_name)) = root else { return Err(parse_error(0, "no root record")) };
+    let Some((root_line, root_name)) = root else {
+        return Err(invalid("no root record (add `root NAME` naming the top joint)".into()));
+    };
     let root = lookup(root_line, root_name)?;
     for &(line, parent, child) in &edges {
         let (p, c) = (lookup(line, parent)?, lookup(line, child)?);

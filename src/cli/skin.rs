@@ -31,9 +31,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> CliResult {
-    let source = load(&args.skeleton)?;
+    let source = load(&args.skeleton).map_err(|e| format!("--skeleton input: {e}"))?;
     let Some(skeleton) = source.skeleton.clone() else {
-        return Err(format!("{} has no skeleton", args.skeleton.display()).into());
+        return Err(format!("--skeleton input {} has no skeleton", args.skeleton.display()).into());
     };
     let (heated, kept) = if args.all_joints || source.skin.is_none() {
         (skeleton.clone(), (0..skeleton.joints.len()).collect::<Vec<_>>())
@@ -41,10 +41,11 @@ pub fn run(args: Args) -> CliResult {
         let deform = source.deform_skeleton();
         (deform.skeleton.unwrap_or_default(), source.deform_joints())
     };
-    let mut asset = load(&args.mesh)?;
-    let bvh = Bvh::build(&asset.mesh.positions, &asset.mesh.triangles)?;
+    let mut asset = load(&args.mesh).map_err(|e| format!("mesh input: {e}"))?;
+    let mesh_error = |e: &dyn std::fmt::Display| format!("mesh input {}: {e}", args.mesh.display());
+    let bvh = Bvh::build(&asset.mesh.positions, &asset.mesh.triangles).map_err(|e| mesh_error(&e))?;
     let options = HeatOptions { max_influences: args.max_influences.clamp(1, 4), ..HeatOptions::default() };
-    let (skin, report) = bone_heat(&asset.mesh, &heated, &bvh, &options)?;
+    let (skin, report) = bone_heat(&asset.mesh, &heated, &bvh, &options).map_err(|e| mesh_error(&e))?;
     if report.unconverged > 0 {
         errln!("warning: {} of {} joint solves stopped before the tolerance", report.unconverged, kept.len());
     }

@@ -394,7 +394,8 @@ fn gltf_export_with_a_non_utf8_name_fails_without_output() {
     let dir = tempfile::tempdir().unwrap();
     // A `.gltf` whose `.bin` name cannot go into a URI: an error, and neither file.
     let bad_name = dir.path().join(std::ffi::OsStr::from_bytes(b"strip\xff.gltf"));
-    assert!(matches!(asset::save(&bad_name, &rig, &ExportOptions::default()), Err(AssetError::Export(_))));
+    let err = asset::save(&bad_name, &rig, &ExportOptions::default()).unwrap_err();
+    assert!(matches!(err.cause(), AssetError::Export(_)), "{err}");
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no file, temporary or final, is left");
 }
 
@@ -465,7 +466,7 @@ fn external_buffers_with_escaped_uris_load_and_bytes_alone_report_them_missing()
     std::fs::remove_file(dir.path().join("strip data.bin")).unwrap();
     let err = asset::load(&gltf).unwrap_err();
     assert!(
-        matches!(err, AssetError::MissingBuffer { .. }) && err.to_string().contains("strip data.bin"),
+        matches!(err.cause(), AssetError::MissingBuffer { .. }) && err.to_string().contains("strip data.bin"),
         "{err}"
     );
 }
@@ -624,7 +625,7 @@ fn truncated_and_corrupt_glbs_give_errors_not_panics() {
     );
     assert!(matches!(import_error(b"glTF\x02\0\0\0\x04\0\0\0"), AssetError::CorruptGlb(_)));
     assert!(matches!(import_error(b"{\"asset\": "), AssetError::InvalidGltf(_)));
-    assert!(matches!(import_error(b""), AssetError::InvalidGltf(_)));
+    assert!(matches!(import_error(b""), AssetError::NotGltf(_)));
 }
 
 #[test]
@@ -686,6 +687,74 @@ fn weights_off_one_are_renormalised_with_a_warning_and_negative_or_zero_weights_
         parts.set_f32("WEIGHTS_0", 6, c, 4, 0.0);
     }
     assert!(matches!(import_error(&parts.bytes()), AssetError::UnweightedVertex { vertex: 6 }));
+}
+
+/// Load errors name the file; bytes that are neither GLB nor JSON are "not a GLB or glTF file", not a JSON
+/// parse error.
+#[test]
+fn load_errors_name_the_file_and_non_gltf_bytes_say_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let zip = dir.path().join("model.glb");
+    std::fs::write(&zip, b"PK\x03\x04 a zip archive, not a GLB").unwrap();
+    let err = asset::load(&zip).unwrap_err();
+    let text = err.to_string();
+    assert!(matches!(err.cause(), AssetError::NotGltf(_)), "{text}");
+    assert!(
+        text.starts_with(&zip.display().to_string()) && text.contains("not a GLB or glTF file"),
+        "{text}"
+    );
+    let truncated = dir.path().join("cut.glb");
+    std::fs::write(&truncated, &GlbParts::of(&strip_rig()).bytes()[..40]).unwrap();
+    let err = asset::load(&truncated).unwrap_err();
+    assert!(matches!(err.cause(), AssetError::CorruptGlb(_)) && err.to_string().contains("cut.glb"), "{err}");
+    // Save errors name the output; read errors keep their one mention of the path.
+    let mut empty = strip_rig();
+    empty.mesh.triangles.clear();
+    let err = asset::save(dir.path().join("empty.glb"), &empty, &ExportOptions::default()).unwrap_err();
+    assert!(matches!(err.cause(), AssetError::EmptyMesh) && err.to_string().contains("empty.glb"), "{err}");
+    let err = asset::load(dir.path().join("absent.glb")).unwrap_err().to_string();
+    assert_eq!(err.matches("absent.glb").count(), 1, "{err}");
+}
+
+/// A problem of the whole RigNet or OBJ file (no root record, not UTF-8) names no line.
+#[test]
+fn whole_file_errors_have_no_line_number() {
+    let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+    let rig = |text: &[u8]| asset::rignet::import_pair(obj, text, &Default::default(), &mut Vec::new());
+    for (text, reason) in [(&b"joints a 0 0 0\n"[..], "no root record"), (b"joints \xff 0 0 0\n", "UTF-8")] {
+        let err = rig(text).unwrap_err();
+        assert!(matches!(err, AssetError::InvalidFile { format: "RigNet", .. }), "{err}");
+        assert!(err.to_string().contains(reason) && !err.to_string().contains("line"), "{err}");
+    }
+    let err = asset::obj::import(b"v 0 0 \xff\n", &Default::default(), &mut Vec::new()).unwrap_err();
+    assert!(matches!(err, AssetError::InvalidFile { format: "OBJ", .. }), "{err}");
+}
+
+/// `rigel skin` says which input is bad, and names it.
+#[test]
+fn cli_skin_names_the_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.glb");
+    std::fs::write(&bad, b"not a model").unwrap();
+    let good = rigged_data_dir().join("0ad/skeletal__Croc.glb");
+    let output = dir.path().join("out.glb");
+    for (mesh, skeleton, which) in [(&good, &bad, "--skeleton input"), (&bad, &good, "mesh input")] {
+        let out = rigel()
+            .arg("skin")
+            .arg(mesh)
+            .arg("--skeleton")
+            .arg(skeleton)
+            .arg("-o")
+            .arg(&output)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && !output.exists(), "{which}: {stderr}");
+        assert!(
+            stderr.contains(which) && stderr.contains("bad.glb") && stderr.contains("not a GLB"),
+            "{stderr}"
+        );
+    }
 }
 
 #[test]
