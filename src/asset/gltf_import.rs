@@ -439,7 +439,22 @@ impl Rig {
                 None => vec![None; joints.len()],
             };
             let mut mapping = Vec::with_capacity(joints.len());
+            let mut first_entry: HashMap<usize, usize> = HashMap::new();
             for (k, &node) in joints.iter().enumerate() {
+                // The same node listed twice is one joint only if both entries bind it the same way (the
+                // same matrix, as a writer repeating one joint writes it); otherwise either could be meant.
+                if let Some(&first) = first_entry.get(&node) {
+                    if binds[first] != binds[k] {
+                        return Err(AssetError::InvalidGltf(format!(
+                            "skin {s} lists node {node} twice (joints {first} and {k}) with different inverse bind matrices"
+                        )));
+                    }
+                    warnings.push(format!(
+                        "skin {s} lists node {node} twice (joints {first} and {k}); they are one joint"
+                    ));
+                } else {
+                    first_entry.insert(node, k);
+                }
                 let joint = *joint_of_node.entry(node).or_insert_with(|| {
                     joint_nodes.push(node);
                     bind.push(binds[k].unwrap_or(nodes.global[node]));
@@ -590,7 +605,16 @@ impl MeshBuilder {
             Mode::TriangleFan => {
                 (2..indices.len()).map(|i| [indices[0], indices[i - 1], indices[i]]).collect()
             }
-            _ => indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+            _ => {
+                let extra = indices.len() % 3;
+                if extra != 0 {
+                    warnings.push(format!(
+                        "a primitive of node {node} has {} indices, not a multiple of 3; left out the last {extra}",
+                        indices.len()
+                    ));
+                }
+                indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect()
+            }
         };
         for tri in corners {
             if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {

@@ -1,8 +1,9 @@
 //! Checks every importer runs on what it read (and the exporters on what they write): a non-empty mesh
 //! within the size limit, finite positions, triangle indices in range, an acyclic joint hierarchy with
 //! parents in range and finite joints, and a skin with one entry per vertex, joints in range and
-//! non-negative weights. Weights are repaired where that is safe: duplicates merged, zeros dropped, and
-//! sums renormalised to 1 (with a warning when a sum was off by more than [`WEIGHT_SUM_TOLERANCE`]).
+//! non-negative weights. Weights are repaired where that is safe: a joint listed twice on a vertex merged
+//! (weights added, with a warning), zeros dropped, and sums renormalised to 1 (with a warning when a sum
+//! was off by more than [`WEIGHT_SUM_TOLERANCE`]).
 
 use super::{AssetError, Influence, RiggedAsset, Skeleton};
 
@@ -135,12 +136,22 @@ pub fn check_asset(
         }
         let mut renormalised = 0usize;
         let mut worst = 0.0f32;
+        let mut repeated = Vec::new();
         for (vertex, influences) in skin.influences.iter_mut().enumerate() {
-            let sum = repair_influences(vertex, influences, joints)?;
+            let (sum, merged) = repair_influences(vertex, influences, joints)?;
+            if merged {
+                repeated.push(vertex);
+            }
             if (sum - 1.0).abs() > WEIGHT_SUM_TOLERANCE {
                 renormalised += 1;
                 worst = worst.max((sum - 1.0).abs());
             }
+        }
+        if let Some(first) = repeated.first() {
+            warnings.push(format!(
+                "{} vertices (first: vertex {first}) list a joint more than once; its weights were added",
+                repeated.len()
+            ));
         }
         if renormalised > 0 {
             warnings.push(format!(
@@ -154,12 +165,12 @@ pub fn check_asset(
 }
 
 /// Checks one vertex's influences, merges repeated joints, drops zeros, sorts by decreasing weight and
-/// renormalises. Returns the sum before renormalising.
+/// renormalises. Returns the sum before renormalising and whether a joint with weight was listed twice.
 fn repair_influences(
     vertex: usize,
     influences: &mut Vec<Influence>,
     joints: usize,
-) -> Result<f32, AssetError> {
+) -> Result<(f32, bool), AssetError> {
     for inf in influences.iter() {
         if inf.joint as usize >= joints {
             return Err(AssetError::JointIndexOutOfRange { vertex, joint: inf.joint as u64, joints });
@@ -170,6 +181,7 @@ fn repair_influences(
     }
     influences.retain(|inf| inf.weight > 0.0);
     influences.sort_by_key(|inf| inf.joint);
+    let listed = influences.len();
     influences.dedup_by(|later, kept| {
         let same = later.joint == kept.joint;
         if same {
@@ -188,8 +200,9 @@ fn repair_influences(
         inf.weight = (inf.weight as f64 / sum) as f32;
     }
     // A weight tiny next to the others can round to 0 here; it carries nothing.
+    let merged = influences.len() < listed;
     influences.retain(|inf| inf.weight > 0.0);
-    Ok(sum as f32)
+    Ok((sum as f32, merged))
 }
 
 #[cfg(test)]
@@ -200,11 +213,11 @@ mod tests {
     fn repair_merges_sorts_renormalises_and_drops_weights_that_round_to_zero() {
         let inf = |joint, weight| Influence { joint, weight };
         let mut influences = vec![inf(2, 0.25), inf(1, 0.5), inf(2, 0.25), inf(0, 0.0)];
-        assert_eq!(repair_influences(0, &mut influences, 3).unwrap(), 1.0);
+        assert_eq!(repair_influences(0, &mut influences, 3).unwrap(), (1.0, true));
         assert_eq!(influences, vec![inf(1, 0.5), inf(2, 0.5)]);
         // Found by the fuzzer: a weight tiny next to a huge one becomes 0 after dividing.
         let mut influences = vec![inf(0, 3e38), inf(1, 3e38), inf(2, 1e-30)];
-        repair_influences(0, &mut influences, 3).unwrap();
+        assert!(!repair_influences(0, &mut influences, 3).unwrap().1);
         assert_eq!(influences, vec![inf(0, 0.5), inf(1, 0.5)]);
         assert!(matches!(
             repair_influences(4, &mut vec![inf(0, 0.0)], 3),

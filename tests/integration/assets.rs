@@ -716,6 +716,58 @@ fn load_errors_name_the_file_and_non_gltf_bytes_say_so() {
     assert_eq!(err.matches("absent.glb").count(), 1, "{err}");
 }
 
+/// Data the importer used to repair or truncate silently now says so: an index count that is not a
+/// multiple of 3, a vertex listing a joint twice, a skin listing a node twice (an error when the two
+/// entries bind it differently, since either could be meant).
+#[test]
+fn truncated_indices_and_repeated_joints_are_reported() {
+    let warnings = |parts: &GlbParts| {
+        asset::load_gltf_bytes(&parts.bytes(), None, &ImportOptions::default()).map(|i| (i.warnings, i.asset))
+    };
+    let mut parts = GlbParts::of(&strip_rig());
+    let indices = parts.json["meshes"][0]["primitives"][0]["indices"].as_u64().unwrap() as usize;
+    parts.json["accessors"][indices]["count"] = serde_json::json!(23);
+    let (w, asset) = warnings(&parts).unwrap();
+    assert_eq!(asset.mesh.triangles.len(), 7);
+    assert!(w.iter().any(|w| w.contains("23 indices") && w.contains("last 2")), "{w:?}");
+
+    let mut parts = GlbParts::of(&strip_rig());
+    let at = parts.attribute_offset("JOINTS_0", 3, 0, 2, 4);
+    for (k, joint) in [1u16, 1, 0, 0].iter().enumerate() {
+        parts.bin[at + 2 * k..at + 2 * k + 2].copy_from_slice(&joint.to_le_bytes());
+    }
+    for (c, weight) in [0.5f32, 0.5, 0.0, 0.0].into_iter().enumerate() {
+        parts.set_f32("WEIGHTS_0", 3, c, 4, weight);
+    }
+    let (w, asset) = warnings(&parts).unwrap();
+    assert_eq!(asset.skin.unwrap().influences[3], vec![asset::Influence { joint: 1, weight: 1.0 }]);
+    assert!(
+        w.iter().any(|w| w.contains("1 vertices (first: vertex 3) list a joint more than once")),
+        "{w:?}"
+    );
+
+    // Node 2 (joint "mid") listed again at the end of the skin, with its own or another bind matrix.
+    for (ibm_of_mid, ok) in [(1usize, true), (0, false)] {
+        let mut parts = GlbParts::of(&strip_rig());
+        let ibm = parts.json["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize;
+        let view = parts.json["accessors"][ibm]["bufferView"].as_u64().unwrap() as usize;
+        let start = parts.json["bufferViews"][view]["byteOffset"].as_u64().unwrap() as usize;
+        let mut bytes = parts.bin[start..start + 4 * 64].to_vec();
+        bytes.extend_from_slice(&parts.bin[start + ibm_of_mid * 64..start + (ibm_of_mid + 1) * 64]);
+        let twice = parts.add_accessor(&bytes, 5126, "MAT4", 5, false);
+        parts.json["skins"][0]["inverseBindMatrices"] = serde_json::json!(twice);
+        parts.json["skins"][0]["joints"].as_array_mut().unwrap().push(serde_json::json!(2));
+        match warnings(&parts) {
+            Ok((w, asset)) => {
+                assert!(ok);
+                assert_eq!(asset.skeleton.unwrap().joints.len(), 4);
+                assert!(w.iter().any(|w| w.contains("lists node 2 twice")), "{w:?}");
+            }
+            Err(err) => assert!(!ok && err.to_string().contains("different inverse bind matrices"), "{err}"),
+        }
+    }
+}
+
 /// A problem of the whole RigNet or OBJ file (no root record, not UTF-8) names no line.
 #[test]
 fn whole_file_errors_have_no_line_number() {
