@@ -5,6 +5,8 @@
 //!   identity otherwise), under one root: the single root joint, or a `VirtualRoot` node (not a joint)
 //!   when the skeleton has several roots; `skin.skeleton` names that root;
 //! - each inverse bind matrix is the exact affine inverse of the joint's global transform;
+//! - a skeleton without skin weights (a RigNet rig without `skin` lines) is written the same way, but with
+//!   the mesh static and the skin used by no node, which is how the importer recognises it;
 //! - `JOINTS_0` u16 + `WEIGHTS_0` f32 hold the top 4 influences renormalised to sum to 1 (the residual
 //!   folded into the largest so the f32 sum is 1 to within half an ulp); unused slots are joint 0, weight 0;
 //! - optional vertex colours (`COLOR_0`, clamped to [0, 1]), the base-colour texture (as an embedded PNG,
@@ -147,8 +149,8 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
     let unlimited = Limits { max_vertices: usize::MAX, max_triangles: usize::MAX };
     check_asset(&mut asset, &unlimited, &mut Vec::new())?;
     let vertices = asset.mesh.positions.len();
-    if asset.skeleton.is_some() != asset.skin.is_some() {
-        return Err(AssetError::Export("a skeleton needs a skin and a skin needs a skeleton".into()));
+    if asset.skin.is_some() && asset.skeleton.is_none() {
+        return Err(AssetError::Export("a skin needs a skeleton".into()));
     }
     let joint_count = asset.skeleton.as_ref().map_or(0, |s| s.joints.len());
     if joint_count > u16::MAX as usize {
@@ -302,7 +304,9 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
             "inverseBindMatrices": ibm,
             "skeleton": skeleton_root,
         }));
-        mesh_node["skin"] = json!(0);
+        if asset.skin.is_some() {
+            mesh_node["skin"] = json!(0);
+        }
         if options.animate {
             let times = buffers.floats(&SWING_TIMES, "SCALAR", SWING_TIMES.len(), None);
             buffers.accessors[times]["min"] = json!([SWING_TIMES[0]]);

@@ -9,9 +9,10 @@
 //!   global transform baked in; skinned meshes are already in bind space (the glTF rules say the skinned
 //!   mesh node's transform is ignored).
 //! - the skeleton of the skins those meshes use: skins sharing a node tree are merged, otherwise the skin
-//!   with the most joints wins (with a warning) and meshes bound to the others are left out. Joint `k`'s rest
-//!   frame is the inverse of its inverse bind matrix (its global node transform when the skin has none);
-//!   its parent is the nearest ancestor node that is also a joint.
+//!   with the most joints wins (with a warning) and meshes bound to the others are left out. When no mesh
+//!   is skinned, the skins of the scene give a skeleton without skin weights (how Rigel writes one).
+//!   Joint `k`'s rest frame is the inverse of its inverse bind matrix (its global node transform when the
+//!   skin has none); its parent is the nearest ancestor node that is also a joint.
 //! - the base-colour texture of the first textured material (PNG or JPEG), decoded to RGBA8.
 //! - the skin from JOINTS_n / WEIGHTS_n (all sets). Static meshes in a rigged scene are bound rigidly to
 //!   their nearest ancestor joint, or to the first root joint (with a warning).
@@ -343,6 +344,8 @@ struct Rig {
     /// For each selected skin, the joint index of each of its `joints` entries.
     skin_joints: HashMap<usize, Vec<usize>>,
     skeleton: Skeleton,
+    /// Whether a mesh is skinned to it; an unbound skeleton leaves the meshes static and the asset unskinned.
+    bound: bool,
 }
 
 impl Rig {
@@ -363,6 +366,14 @@ impl Rig {
                     used.push(skin.index());
                 }
             }
+        }
+        // No skinned mesh: a skin whose joints are in the scene is a skeleton without weights (what Rigel
+        // writes for one).
+        let bound = !used.is_empty();
+        if !bound {
+            used = (0..joint_nodes_of_skin.len())
+                .filter(|&s| joint_nodes_of_skin[s].first().is_some_and(|j| scene_nodes.contains(j)))
+                .collect();
         }
         let mut groups: Vec<(usize, Vec<usize>)> = Vec::new(); // (tree root, skins)
         for &s in &used {
@@ -485,7 +496,7 @@ impl Rig {
                 tail: None,
             });
         }
-        Ok(Some(Rig { skins, joint_of_node, skin_joints, skeleton }))
+        Ok(Some(Rig { skins, joint_of_node, skin_joints, skeleton, bound }))
     }
 
     /// The joint a static mesh node is carried by: its nearest ancestor joint (itself included).
@@ -628,7 +639,7 @@ impl MeshBuilder {
             self.mesh.triangles.push(if flip { [a, c, b] } else { [a, b, c] });
         }
 
-        let Some(rig) = rig else { return Ok(()) };
+        let Some(rig) = rig.filter(|r| r.bound) else { return Ok(()) };
         if skinned {
             let mapping = skin.and_then(|s| rig.skin_joints.get(&s)).map(Vec::as_slice).unwrap_or_default();
             let mut influences = vec![Vec::new(); count];
@@ -703,7 +714,10 @@ impl MeshBuilder {
             self.mesh.colors.clear();
         }
         let (skeleton, skin) = match rig {
-            Some(rig) => (Some(rig.skeleton), Some(Skin { influences: self.influences })),
+            Some(rig) => {
+                let skin = rig.bound.then_some(Skin { influences: self.influences });
+                (Some(rig.skeleton), skin)
+            }
             None => (None, None),
         };
         RiggedAsset { mesh: self.mesh, skeleton, skin, to_source: Mat4::IDENTITY }

@@ -83,6 +83,7 @@ pub fn run(args: Args) -> CliResult {
             "roots": roots,
             "weighted_joints": weighted,
             "deform_joints": deform,
+            "has_skin": asset.skin.is_some(),
             "max_influences": max_influences,
             "vertices_over_4_influences": over_four,
             "joint_names": joint_names,
@@ -114,10 +115,14 @@ pub fn run(args: Args) -> CliResult {
         "skeleton: {} joints, {roots} root(s), {weighted} weighted, deform skeleton {deform} joints",
         joint_names.len()
     );
-    let _ = writeln!(
-        out,
-        "weights: every vertex sums to 1, max {max_influences} influences per vertex, {over_four} with more than 4"
-    );
+    if asset.skin.is_none() {
+        let _ = writeln!(out, "weights: none (a skeleton without skin weights)");
+    } else {
+        let _ = writeln!(
+            out,
+            "weights: every vertex sums to 1, max {max_influences} influences per vertex, {over_four} with more than 4"
+        );
+    }
     let _ = writeln!(out, "hierarchy:");
     for line in tree_lines(asset) {
         let _ = writeln!(out, "  {line}");

@@ -768,6 +768,31 @@ fn truncated_indices_and_repeated_joints_are_reported() {
     }
 }
 
+/// A RigNet rig without `skin` lines converts to a valid GLB holding the skeleton without weights (read
+/// back as such, and `inspect` says there are none).
+#[test]
+fn rignet_skeleton_without_skin_converts_to_glb() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 4\nf 1 4 3\n";
+    std::fs::write(dir.path().join("bone.obj"), obj).unwrap();
+    let rig = dir.path().join("bone_rig.txt");
+    std::fs::write(&rig, "joints hips 0.5 0 0\njoints chest 0.5 1 0\nroot hips\nhier hips chest\n").unwrap();
+    let glb = dir.path().join("bone.glb");
+    let out = rigel().arg("convert").arg(&rig).arg("-o").arg(&glb).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Valid; the one remark is the point: a skin no mesh uses is the skeleton without weights.
+    for r in validate(std::slice::from_ref(&glb)).into_iter().flatten() {
+        let expected = ["info UNUSED_OBJECT /skins/0"];
+        assert!(r.errors == 0 && r.warnings == 0 && r.codes == expected, "{}: {:?}", r.path, r.codes);
+    }
+    let back = asset::load(&glb).unwrap();
+    let names: Vec<&str> = back.skeleton.as_ref().unwrap().joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!((names, back.skin.is_some()), (vec!["hips", "chest"], false));
+    let text = rigel().arg("inspect").arg(&glb).output().unwrap();
+    let text = String::from_utf8(text.stdout).unwrap();
+    assert!(text.contains("weights: none") && !text.contains("max 0 influences"), "{text}");
+}
+
 /// A problem of the whole RigNet or OBJ file (no root record, not UTF-8) names no line.
 #[test]
 fn whole_file_errors_have_no_line_number() {
