@@ -12,9 +12,10 @@
 //! reference always fails.
 //!
 //! The JSON report has, per method, the per-asset metrics, the mean over scored assets of every metric
-//! (over assets where it could be computed), the failure count per metric, the count of assets where a
-//! metric does not apply (`ot_w1` where the skeletons coincide and no transport was needed, see `notes`),
-//! and the means per category. Output files are written atomically, before the table is printed.
+//! (over assets where it could be computed), the failure count per metric (an asset that could not be
+//! scored fails every metric), the count of assets where a metric does not apply (`ot_w1` where the
+//! skeletons coincide and no transport was needed, explained under `notes`), and the means per category.
+//! Output files are written atomically, before the table is printed.
 
 use super::CliResult;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -92,30 +93,30 @@ fn prediction_for(dir: &Path, relative: &Path) -> Option<PathBuf> {
         .find(|path| path.is_file())
 }
 
-/// Per-metric figures over the scored rows.
+/// Per-metric figures over a method's rows.
 struct Summary {
-    /// Mean of every metric over the rows where it is a number.
+    /// Mean of every metric over the rows where it is a number (scored rows only, by construction).
     mean: Map<String, Value>,
-    /// Rows where the metric is present but not a number.
+    /// Rows where the metric applies but is not a number; a row that could not be scored fails them all.
     failures: Map<String, Value>,
-    /// Rows where the metric is absent: it does not apply to them.
+    /// Scored rows where the metric is absent: it does not apply to them.
     not_applicable: Map<String, Value>,
 }
 
 fn summarise(rows: &[&Map<String, Value>], keys: &[String]) -> Summary {
     let mut summary = Summary { mean: Map::new(), failures: Map::new(), not_applicable: Map::new() };
     for key in keys {
-        let present: Vec<&Value> = rows.iter().filter_map(|r| r.get(key)).collect();
-        let values: Vec<f64> = present.iter().filter_map(|v| v.as_f64()).collect();
+        let applies = rows.iter().filter(|r| r.contains_key(key) || r.contains_key("error")).count();
+        let values: Vec<f64> = rows.iter().filter_map(|r| r.get(key).and_then(Value::as_f64)).collect();
         let m = if values.is_empty() {
             Value::Null
         } else {
             json!(values.iter().sum::<f64>() / values.len() as f64)
         };
         summary.mean.insert(key.clone(), m);
-        summary.failures.insert(key.clone(), json!(present.len() - values.len()));
-        if present.len() < rows.len() {
-            summary.not_applicable.insert(key.clone(), json!(rows.len() - present.len()));
+        summary.failures.insert(key.clone(), json!(applies - values.len()));
+        if applies < rows.len() {
+            summary.not_applicable.insert(key.clone(), json!(rows.len() - applies));
         }
     }
     summary
@@ -218,7 +219,7 @@ pub fn run(args: Args) -> CliResult {
                 row
             })
             .collect();
-        let scored: Vec<&Map<String, Value>> = rows.iter().filter(|r| !r.contains_key("error")).collect();
+        let scored = rows.iter().filter(|r| !r.contains_key("error")).count();
         let missing: Vec<Value> = rows
             .iter()
             .filter(|r| r.contains_key("error"))
@@ -228,8 +229,8 @@ pub fn run(args: Args) -> CliResult {
             let (asset, reason) = (m["asset"].as_str().unwrap_or(""), m["reason"].as_str().unwrap_or(""));
             missing_lines.push(format!("{}: {asset}: {reason}", pred_dir.display()));
         }
-        let summary = summarise(&scored, &numeric_keys);
         let all: Vec<&Map<String, Value>> = rows.iter().collect();
+        let summary = summarise(&all, &numeric_keys);
         let cover = coverage(&all);
         let mut per_category = Map::new();
         let names: std::collections::BTreeSet<String> =
@@ -237,15 +238,12 @@ pub fn run(args: Args) -> CliResult {
         for name in names {
             let members: Vec<&Map<String, Value>> =
                 rows.iter().filter(|r| r["category"] == json!(name)).collect();
-            let scored_members: Vec<&Map<String, Value>> =
-                members.iter().copied().filter(|r| !r.contains_key("error")).collect();
             per_category.insert(
                 name,
                 json!({
                     "assets": members.len(),
-                    "scored": scored_members.len(),
                     "coverage": coverage(&members),
-                    "mean": summarise(&scored_members, &numeric_keys).mean,
+                    "mean": summarise(&members, &numeric_keys).mean,
                 }),
             );
         }
@@ -265,7 +263,7 @@ pub fn run(args: Args) -> CliResult {
         methods.push(json!({
             "pred": pred_dir.display().to_string(),
             "assets": rows.len(),
-            "scored": scored.len(),
+            "scored": scored,
             "coverage": cover,
             "missing": missing,
             "mean": summary.mean,

@@ -29,7 +29,7 @@ fn closed_stdout() -> std::io::PipeWriter {
 
 /// A closed stdout (`rigel info | head -0`) is a normal end, not a panic (exit 101).
 #[test]
-fn closed_stdout_ends_info_inspect_and_bench_normally() {
+fn closed_stdout_ends_info_inspect_bench_and_eval_normally() {
     let asset = crate::rigged_data_dir().join("0ad/skeletal__Croc.glb");
     let mut inspect = rigel();
     inspect.arg("inspect").arg(&asset);
@@ -37,7 +37,11 @@ fn closed_stdout_ends_info_inspect_and_bench_normally() {
     info.arg("info");
     let mut bench = rigel();
     bench.args(["bench", "gemm", "--size", "8", "--repeats", "1"]);
-    for command in [&mut info, &mut inspect, &mut bench] {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(&asset, dir.path().join("croc.glb")).unwrap();
+    let mut eval = rigel();
+    eval.args(["eval", "--pred"]).arg(dir.path()).arg("--gt").arg(dir.path());
+    for command in [&mut info, &mut inspect, &mut bench, &mut eval] {
         let out = command.stdout(closed_stdout()).stderr(std::process::Stdio::piped()).output().unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(

@@ -268,6 +268,8 @@ fn eval_cli_reports_coverage_of_missing_and_unrigged_predictions() {
         let missing = method["missing"].as_array().unwrap();
         assert_eq!(missing.len(), 1);
         assert!(missing[0]["reason"].as_str().unwrap().contains(reason), "{missing:?}");
+        // The unscored asset fails every metric, in the counts beside the means.
+        assert_eq!((&method["failures"]["j2j"], &method["failures"]["skin_l1"]), (&json!(1), &json!(1)));
         // The one scored asset is the reference (or its re-export): a perfect score, beside coverage 0.5.
         assert!(method["mean"]["j2j"].as_f64().unwrap() < 1e-4, "{method}");
         assert!(String::from_utf8_lossy(&out.stdout).contains("0.5000"));
