@@ -75,7 +75,7 @@ pub fn run(args: Args) -> CliResult {
     pose.pose.get_or_insert(PosePreset::Swing);
     let imported = asset::load_with(&args.file, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
-    let asset = pose.apply(imported.asset)?;
+    let asset = pose.apply(imported.asset).map_err(|e| format!("{}: {e}", args.file.display()))?;
     asset::save(&args.output, &asset, &ExportOptions::default())?;
     Ok(())
 }

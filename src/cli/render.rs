@@ -44,11 +44,13 @@ pub fn run(args: Args) -> CliResult {
     }
     let imported = asset::load_with(&args.file, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
-    let asset = args.pose.apply(imported.asset)?;
-    let image = preview_image(&asset, args.size, args.names)?;
+    let in_input = |e: &dyn std::fmt::Display| format!("{}: {e}", args.file.display());
+    let asset = args.pose.apply(imported.asset).map_err(|e| in_input(&e))?;
+    let image = preview_image(&asset, args.size, args.names).map_err(|e| in_input(&e))?;
     let mut png = Vec::new();
     image::DynamicImage::ImageRgba8(image)
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| format!("{}: cannot encode the PNG: {e}", args.output.display()))?;
     asset::write_atomic(&args.output, &png)?;
     Ok(())
 }

@@ -894,7 +894,10 @@ mod previews_and_posing_cli {
         for args in cases {
             let run = rigel(&args);
             assert!(!run.status.success(), "{args:?}");
-            assert!(String::from_utf8_lossy(&run.stderr).starts_with("error: "), "{args:?}");
+            let stderr = String::from_utf8_lossy(&run.stderr);
+            assert!(stderr.starts_with("error: "), "{args:?}");
+            // An unrigged input is named in the message.
+            assert!(!args.contains(&obj.as_os_str()) || stderr.contains("tri.obj"), "{stderr}");
         }
         let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(left, vec![std::ffi::OsString::from("tri.obj")]);
