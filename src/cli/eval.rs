@@ -48,6 +48,9 @@ pub struct Args {
 /// Extensions a prediction may have, tried in this order.
 const PREDICTION_EXTENSIONS: [&str; 2] = ["glb", "gltf"];
 
+/// Per-asset facts that are not metrics: they get no mean and no failure count.
+const DESCRIPTIVE_KEYS: [&str; 2] = ["skin_alignment", "weights_transferred"];
+
 /// Metrics shown in the printed and Markdown tables, in order.
 const TABLE_KEYS: [&str; 10] = [
     "j2j",
@@ -185,7 +188,7 @@ pub fn run(args: Args) -> CliResult {
     let mut markdown = String::new();
     let numeric_keys: Vec<String> = serde_json::to_value(AssetMetrics::default())?
         .as_object()
-        .map(|m| m.keys().filter(|k| *k != "skin_alignment").cloned().collect())
+        .map(|m| m.keys().filter(|k| !DESCRIPTIVE_KEYS.contains(&k.as_str())).cloned().collect())
         .unwrap_or_default();
     let mut summary_rows = Vec::new();
     let mut missing_lines = Vec::new();

@@ -191,6 +191,9 @@ fn eval_cli_reports_zeros_on_itself_and_errors_on_a_perturbed_copy() {
     assert_eq!((&itself["failures"]["ot_w1"], &itself["not_applicable"]["ot_w1"]), (&json!(0), &json!(2)));
     assert!(itself["notes"][0].as_str().unwrap().contains("joint index"), "{}", itself["notes"]);
     assert_eq!((&itself["coverage"], &itself["missing"]), (&json!(1.0), &json!([])));
+    // Nothing fails on a set against itself; facts like weights_transferred are no metric.
+    assert!(itself["failures"].as_object().unwrap().values().all(|v| v == 0), "{}", itself["failures"]);
+    assert!(itself["mean"].get("weights_transferred").is_none());
     assert!(perturbed["mean"]["j2j"].as_f64().unwrap() > 0.5);
     assert_eq!(perturbed["failures"]["ot_w1"], 0);
     assert!(perturbed["mean"]["ot_w1"].as_f64().unwrap() > 0.0);
