@@ -12,15 +12,16 @@
 //!   global transform baked in; skinned meshes are already in bind space (the glTF rules say the skinned
 //!   mesh node's transform is ignored).
 //! - the skeleton of the skins those meshes use: skins sharing a node tree are merged, otherwise the skin
-//!   with the most joints wins (with a warning) and meshes bound to the others are left out. Joint `k`'s rest
-//!   frame is the inverse of its inverse bind matrix (its global node transform when the skin has none);
-//!   its parent is the nearest ancestor node that is also a joint.
+//!   with the most joints wins (with a warning) and meshes bound to the others are left out. When no mesh
+//!   is skinned, the skins of the scene give a skeleton without skin weights (how Rigel writes one).
+//!   Joint `k`'s rest frame is the inverse of its inverse bind matrix (its global node transform when the
+//!   skin has none); its parent is the nearest ancestor node that is also a joint.
 //! - the base-colour texture of the first textured material (PNG or JPEG), decoded to RGBA8.
 //! - the skin from JOINTS_n / WEIGHTS_n (all sets). Static meshes in a rigged scene are bound rigidly to
 //!   their nearest ancestor joint, or to the first root joint (with a warning).
 
 use super::accessor::Buffers;
-use super::container::{decode_data_uri, is_glb, parse_glb, percent_decode};
+use super::container::{decode_data_uri, gltf_parts, percent_decode};
 use super::sanity::{check_asset, find_cycle, Limits};
 use super::{AssetError, Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
 use crate::fs::{self, Oversize};
@@ -39,12 +40,7 @@ pub fn import(
     limits: &Limits,
     warnings: &mut Vec<String>,
 ) -> Result<RiggedAsset, AssetError> {
-    let (json, bin) = if is_glb(bytes) {
-        let glb = parse_glb(bytes)?;
-        (glb.json, glb.bin)
-    } else {
-        (bytes, None)
-    };
+    let (json, bin) = gltf_parts(bytes)?;
     let root: gltf::json::Root = gltf::json::deserialize::from_slice(json)
         .map_err(|e| AssetError::InvalidGltf(format!("JSON: {e}")))?;
     check_references(&root)?;
@@ -363,6 +359,8 @@ struct Rig {
     /// For each selected skin, the joint index of each of its `joints` entries.
     skin_joints: HashMap<usize, Vec<usize>>,
     skeleton: Skeleton,
+    /// Whether a mesh is skinned to it; an unbound skeleton leaves the meshes static and the asset unskinned.
+    bound: bool,
 }
 
 impl Rig {
@@ -383,6 +381,14 @@ impl Rig {
                     used.push(skin.index());
                 }
             }
+        }
+        // No skinned mesh: a skin whose joints are in the scene is a skeleton without weights (what Rigel
+        // writes for one).
+        let bound = !used.is_empty();
+        if !bound {
+            used = (0..joint_nodes_of_skin.len())
+                .filter(|&s| joint_nodes_of_skin[s].first().is_some_and(|j| scene_nodes.contains(j)))
+                .collect();
         }
         let mut groups: Vec<(usize, Vec<usize>)> = Vec::new(); // (tree root, skins)
         for &s in &used {
@@ -459,7 +465,22 @@ impl Rig {
                 None => vec![None; joints.len()],
             };
             let mut mapping = Vec::with_capacity(joints.len());
+            let mut first_entry: HashMap<usize, usize> = HashMap::new();
             for (k, &node) in joints.iter().enumerate() {
+                // The same node listed twice is one joint only if both entries bind it the same way (the
+                // same matrix, as a writer repeating one joint writes it); otherwise either could be meant.
+                if let Some(&first) = first_entry.get(&node) {
+                    if binds[first] != binds[k] {
+                        return Err(AssetError::InvalidGltf(format!(
+                            "skin {s} lists node {node} twice (joints {first} and {k}) with different inverse bind matrices"
+                        )));
+                    }
+                    warnings.push(format!(
+                        "skin {s} lists node {node} twice (joints {first} and {k}); they are one joint"
+                    ));
+                } else {
+                    first_entry.insert(node, k);
+                }
                 let joint = *joint_of_node.entry(node).or_insert_with(|| {
                     joint_nodes.push(node);
                     bind.push(binds[k].unwrap_or(nodes.global[node]));
@@ -490,7 +511,7 @@ impl Rig {
                 tail: None,
             });
         }
-        Ok(Some(Rig { skins, joint_of_node, skin_joints, skeleton }))
+        Ok(Some(Rig { skins, joint_of_node, skin_joints, skeleton, bound }))
     }
 
     /// The joint a static mesh node is carried by: its nearest ancestor joint (itself included).
@@ -610,7 +631,16 @@ impl MeshBuilder {
             Mode::TriangleFan => {
                 (2..indices.len()).map(|i| [indices[0], indices[i - 1], indices[i]]).collect()
             }
-            _ => indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+            _ => {
+                let extra = indices.len() % 3;
+                if extra != 0 {
+                    warnings.push(format!(
+                        "a primitive of node {node} has {} indices, not a multiple of 3; left out the last {extra}",
+                        indices.len()
+                    ));
+                }
+                indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect()
+            }
         };
         for tri in corners {
             if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
@@ -624,7 +654,7 @@ impl MeshBuilder {
             self.mesh.triangles.push(if flip { [a, c, b] } else { [a, b, c] });
         }
 
-        let Some(rig) = rig else { return Ok(()) };
+        let Some(rig) = rig.filter(|r| r.bound) else { return Ok(()) };
         if skinned {
             let mapping = skin.and_then(|s| rig.skin_joints.get(&s)).map(Vec::as_slice).unwrap_or_default();
             let mut influences = vec![Vec::new(); count];
@@ -699,7 +729,10 @@ impl MeshBuilder {
             self.mesh.colors.clear();
         }
         let (skeleton, skin) = match rig {
-            Some(rig) => (Some(rig.skeleton), Some(Skin { influences: self.influences })),
+            Some(rig) => {
+                let skin = rig.bound.then_some(Skin { influences: self.influences });
+                (Some(rig.skeleton), skin)
+            }
             None => (None, None),
         };
         RiggedAsset { mesh: self.mesh, skeleton, skin, to_source: Mat4::IDENTITY }

@@ -26,7 +26,7 @@ impl ImportArgs {
 /// Prints the importer's warnings to stderr.
 pub fn print_warnings(warnings: &[String]) {
     for warning in warnings {
-        eprintln!("warning: {warning}");
+        errln!("warning: {warning}");
     }
 }
 
@@ -57,6 +57,6 @@ pub fn check_output(
 /// Warns when the output format leaves out the asset's rig (an `.obj` of a rigged asset).
 pub fn warn_if_rig_dropped(output: &Path, format: Format, asset: &asset::RiggedAsset) {
     if asset.skeleton.is_some() && !format.holds(Content::Rig) {
-        eprintln!("warning: {} holds no skeleton or skin weights; they are left out", output.display());
+        errln!("warning: {} holds no skeleton or skin weights; they are left out", output.display());
     }
 }

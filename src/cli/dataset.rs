@@ -110,26 +110,26 @@ pub fn run(args: Args) -> CliResult {
         bar.set_position(done as u64);
     })?;
     bar.finish_and_clear();
-    println!(
+    outln!(
         "{} records written, {} up to date, {} sources failed; manifest {}",
         report.written,
         report.up_to_date,
         report.failures.len(),
         report.manifest.display()
-    );
+    )?;
     if report.written > 0 {
         let per = |ms: f64| ms / report.written as f64;
         let l = &report.lift;
-        println!(
+        outln!(
             "feature lifting per record (mean): prepare {:.1} ms, render {:.1} ms, backbone {:.1} ms, sample {:.1} ms",
             per(l.prepare_ms),
             per(l.render_ms),
             per(l.backbone_ms),
             per(l.sample_ms)
-        );
+        )?;
     }
     for (source, reason) in &report.failures {
-        eprintln!("failed: {source}: {reason}");
+        errln!("failed: {source}: {reason}");
     }
     if report.written + report.up_to_date == 0 {
         return Err("no record could be built".into());

@@ -83,13 +83,14 @@ pub fn run(args: Args) -> CliResult {
             "roots": roots,
             "weighted_joints": weighted,
             "deform_joints": deform,
+            "has_skin": asset.skin.is_some(),
             "max_influences": max_influences,
             "vertices_over_4_influences": over_four,
             "joint_names": joint_names,
             "parents": parents,
             "warnings": imported.warnings,
         });
-        return write_stdout(&format!("{report}\n"));
+        return outln!("{report}");
     }
     print_warnings(&imported.warnings);
     let yes_no = |empty: bool| if empty { "no" } else { "yes" };
@@ -107,29 +108,24 @@ pub fn run(args: Args) -> CliResult {
     let _ = writeln!(out, "bounds: {lo} .. {hi}");
     if asset.skeleton.is_none() {
         let _ = writeln!(out, "skeleton: none (static mesh)");
-        return write_stdout(&out);
+        return outln!("{}", out.trim_end());
     }
     let _ = writeln!(
         out,
         "skeleton: {} joints, {roots} root(s), {weighted} weighted, deform skeleton {deform} joints",
         joint_names.len()
     );
-    let _ = writeln!(
-        out,
-        "weights: every vertex sums to 1, max {max_influences} influences per vertex, {over_four} with more than 4"
-    );
+    if asset.skin.is_none() {
+        let _ = writeln!(out, "weights: none (a skeleton without skin weights)");
+    } else {
+        let _ = writeln!(
+            out,
+            "weights: every vertex sums to 1, max {max_influences} influences per vertex, {over_four} with more than 4"
+        );
+    }
     let _ = writeln!(out, "hierarchy:");
     for line in tree_lines(asset) {
         let _ = writeln!(out, "  {line}");
     }
-    write_stdout(&out)
-}
-
-/// Writes the report; a closed pipe (`rigel inspect ... | head`) is not an error.
-fn write_stdout(text: &str) -> CliResult {
-    use std::io::Write;
-    match std::io::stdout().lock().write_all(text.as_bytes()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
-        _ => Ok(()),
-    }
+    outln!("{}", out.trim_end())
 }

@@ -80,7 +80,7 @@ pub fn run(args: Args) -> CliResult {
     let imported = asset::load_with(&args.file, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
     warn_if_rig_dropped(&args.output, format, &imported.asset);
-    let asset = pose.apply(imported.asset)?;
+    let asset = pose.apply(imported.asset).map_err(|e| format!("{}: {e}", args.file.display()))?;
     asset::save(&args.output, &asset, &ExportOptions::default())?;
     Ok(())
 }

@@ -401,7 +401,8 @@ fn gltf_export_with_a_non_utf8_name_fails_without_output() {
     let dir = tempfile::tempdir().unwrap();
     // A `.gltf` whose `.bin` name cannot go into a URI: an error, and neither file.
     let bad_name = dir.path().join(std::ffi::OsStr::from_bytes(b"strip\xff.gltf"));
-    assert!(matches!(asset::save(&bad_name, &rig, &ExportOptions::default()), Err(AssetError::Export(_))));
+    let err = asset::save(&bad_name, &rig, &ExportOptions::default()).unwrap_err();
+    assert!(matches!(err.cause(), AssetError::Export(_)), "{err}");
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no file, temporary or final, is left");
 }
 
@@ -468,7 +469,7 @@ fn external_buffers_with_escaped_uris_load_and_bytes_alone_report_them_missing()
     std::fs::remove_file(dir.path().join("strip data.bin")).unwrap();
     let err = asset::load(&gltf).unwrap_err();
     assert!(
-        matches!(err, AssetError::MissingBuffer { .. }) && err.to_string().contains("strip data.bin"),
+        matches!(err.cause(), AssetError::MissingBuffer { .. }) && err.to_string().contains("strip data.bin"),
         "{err}"
     );
 }
@@ -627,7 +628,7 @@ fn truncated_and_corrupt_glbs_give_errors_not_panics() {
     );
     assert!(matches!(import_error(b"glTF\x02\0\0\0\x04\0\0\0"), AssetError::CorruptGlb(_)));
     assert!(matches!(import_error(b"{\"asset\": "), AssetError::InvalidGltf(_)));
-    assert!(matches!(import_error(b""), AssetError::InvalidGltf(_)));
+    assert!(matches!(import_error(b""), AssetError::NotGltf(_)));
 }
 
 #[test]
@@ -689,6 +690,151 @@ fn weights_off_one_are_renormalised_with_a_warning_and_negative_or_zero_weights_
         parts.set_f32("WEIGHTS_0", 6, c, 4, 0.0);
     }
     assert!(matches!(import_error(&parts.bytes()), AssetError::UnweightedVertex { vertex: 6 }));
+}
+
+/// Load errors name the file; bytes that are neither GLB nor JSON are "not a GLB or glTF file", not a JSON
+/// parse error.
+#[test]
+fn load_errors_name_the_file_and_non_gltf_bytes_say_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let zip = dir.path().join("model.glb");
+    std::fs::write(&zip, b"PK\x03\x04 a zip archive, not a GLB").unwrap();
+    let err = asset::load(&zip).unwrap_err();
+    let text = err.to_string();
+    assert!(matches!(err.cause(), AssetError::NotGltf(_)), "{text}");
+    assert!(
+        text.starts_with(&zip.display().to_string()) && text.contains("not a GLB or glTF file"),
+        "{text}"
+    );
+    let truncated = dir.path().join("cut.glb");
+    std::fs::write(&truncated, &GlbParts::of(&strip_rig()).bytes()[..40]).unwrap();
+    let err = asset::load(&truncated).unwrap_err();
+    assert!(matches!(err.cause(), AssetError::CorruptGlb(_)) && err.to_string().contains("cut.glb"), "{err}");
+    // Save errors name the output; read errors keep their one mention of the path.
+    let mut empty = strip_rig();
+    empty.mesh.triangles.clear();
+    let err = asset::save(dir.path().join("empty.glb"), &empty, &ExportOptions::default()).unwrap_err();
+    assert!(matches!(err.cause(), AssetError::EmptyMesh) && err.to_string().contains("empty.glb"), "{err}");
+    let err = asset::load(dir.path().join("absent.glb")).unwrap_err().to_string();
+    assert_eq!(err.matches("absent.glb").count(), 1, "{err}");
+}
+
+/// Data the importer used to repair or truncate silently now says so: an index count that is not a
+/// multiple of 3, a vertex listing a joint twice, a skin listing a node twice (an error when the two
+/// entries bind it differently, since either could be meant).
+#[test]
+fn truncated_indices_and_repeated_joints_are_reported() {
+    let warnings = |parts: &GlbParts| {
+        asset::load_gltf_bytes(&parts.bytes(), None, &ImportOptions::default()).map(|i| (i.warnings, i.asset))
+    };
+    let mut parts = GlbParts::of(&strip_rig());
+    let indices = parts.json["meshes"][0]["primitives"][0]["indices"].as_u64().unwrap() as usize;
+    parts.json["accessors"][indices]["count"] = serde_json::json!(23);
+    let (w, asset) = warnings(&parts).unwrap();
+    assert_eq!(asset.mesh.triangles.len(), 7);
+    assert!(w.iter().any(|w| w.contains("23 indices") && w.contains("last 2")), "{w:?}");
+
+    let mut parts = GlbParts::of(&strip_rig());
+    let at = parts.attribute_offset("JOINTS_0", 3, 0, 2, 4);
+    for (k, joint) in [1u16, 1, 0, 0].iter().enumerate() {
+        parts.bin[at + 2 * k..at + 2 * k + 2].copy_from_slice(&joint.to_le_bytes());
+    }
+    for (c, weight) in [0.5f32, 0.5, 0.0, 0.0].into_iter().enumerate() {
+        parts.set_f32("WEIGHTS_0", 3, c, 4, weight);
+    }
+    let (w, asset) = warnings(&parts).unwrap();
+    assert_eq!(asset.skin.unwrap().influences[3], vec![asset::Influence { joint: 1, weight: 1.0 }]);
+    assert!(
+        w.iter().any(|w| w.contains("1 vertices (first: vertex 3) list a joint more than once")),
+        "{w:?}"
+    );
+
+    // Node 2 (joint "mid") listed again at the end of the skin, with its own or another bind matrix.
+    for (ibm_of_mid, ok) in [(1usize, true), (0, false)] {
+        let mut parts = GlbParts::of(&strip_rig());
+        let ibm = parts.json["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize;
+        let view = parts.json["accessors"][ibm]["bufferView"].as_u64().unwrap() as usize;
+        let start = parts.json["bufferViews"][view]["byteOffset"].as_u64().unwrap() as usize;
+        let mut bytes = parts.bin[start..start + 4 * 64].to_vec();
+        bytes.extend_from_slice(&parts.bin[start + ibm_of_mid * 64..start + (ibm_of_mid + 1) * 64]);
+        let twice = parts.add_accessor(&bytes, 5126, "MAT4", 5, false);
+        parts.json["skins"][0]["inverseBindMatrices"] = serde_json::json!(twice);
+        parts.json["skins"][0]["joints"].as_array_mut().unwrap().push(serde_json::json!(2));
+        match warnings(&parts) {
+            Ok((w, asset)) => {
+                assert!(ok);
+                assert_eq!(asset.skeleton.unwrap().joints.len(), 4);
+                assert!(w.iter().any(|w| w.contains("lists node 2 twice")), "{w:?}");
+            }
+            Err(err) => assert!(!ok && err.to_string().contains("different inverse bind matrices"), "{err}"),
+        }
+    }
+}
+
+/// A RigNet rig without `skin` lines converts to a valid GLB holding the skeleton without weights (read
+/// back as such, and `inspect` says there are none).
+#[test]
+fn rignet_skeleton_without_skin_converts_to_glb() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 4\nf 1 4 3\n";
+    std::fs::write(dir.path().join("bone.obj"), obj).unwrap();
+    let rig = dir.path().join("bone_rig.txt");
+    std::fs::write(&rig, "joints hips 0.5 0 0\njoints chest 0.5 1 0\nroot hips\nhier hips chest\n").unwrap();
+    let glb = dir.path().join("bone.glb");
+    let out = rigel().arg("convert").arg(&rig).arg("-o").arg(&glb).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Valid; the one remark is the point: a skin no mesh uses is the skeleton without weights.
+    for r in validate(std::slice::from_ref(&glb)).into_iter().flatten() {
+        let expected = ["info UNUSED_OBJECT /skins/0"];
+        assert!(r.errors == 0 && r.warnings == 0 && r.codes == expected, "{}: {:?}", r.path, r.codes);
+    }
+    let back = asset::load(&glb).unwrap();
+    let names: Vec<&str> = back.skeleton.as_ref().unwrap().joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!((names, back.skin.is_some()), (vec!["hips", "chest"], false));
+    let text = rigel().arg("inspect").arg(&glb).output().unwrap();
+    let text = String::from_utf8(text.stdout).unwrap();
+    assert!(text.contains("weights: none") && !text.contains("max 0 influences"), "{text}");
+}
+
+/// A problem of the whole RigNet or OBJ file (no root record, not UTF-8) names no line.
+#[test]
+fn whole_file_errors_have_no_line_number() {
+    let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+    let rig = |text: &[u8]| asset::rignet::import_pair(obj, text, &Default::default(), &mut Vec::new());
+    for (text, reason) in [(&b"joints a 0 0 0\n"[..], "no root record"), (b"joints \xff 0 0 0\n", "UTF-8")] {
+        let err = rig(text).unwrap_err();
+        assert!(matches!(err, AssetError::InvalidFile { format: "RigNet", .. }), "{err}");
+        assert!(err.to_string().contains(reason) && !err.to_string().contains("line"), "{err}");
+    }
+    let err = asset::obj::import(b"v 0 0 \xff\n", &Default::default(), &mut Vec::new()).unwrap_err();
+    assert!(matches!(err, AssetError::InvalidFile { format: "OBJ", .. }), "{err}");
+}
+
+/// `rigel skin` says which input is bad, and names it.
+#[test]
+fn cli_skin_names_the_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.glb");
+    std::fs::write(&bad, b"not a model").unwrap();
+    let good = rigged_data_dir().join("0ad/skeletal__Croc.glb");
+    let output = dir.path().join("out.glb");
+    for (mesh, skeleton, which) in [(&good, &bad, "--skeleton input"), (&bad, &good, "mesh input")] {
+        let out = rigel()
+            .arg("skin")
+            .arg(mesh)
+            .arg("--skeleton")
+            .arg(skeleton)
+            .arg("-o")
+            .arg(&output)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && !output.exists(), "{which}: {stderr}");
+        assert!(
+            stderr.contains(which) && stderr.contains("bad.glb") && stderr.contains("not a GLB"),
+            "{stderr}"
+        );
+    }
 }
 
 #[test]

@@ -32,7 +32,7 @@ fn external_buffers_outside_the_asset_folder_are_refused() {
         ("folder.bin", "not a regular file"),
     ] {
         let err = asset::load(gltf_with_buffer_uri(&dir, &parts, uri)).unwrap_err();
-        assert!(matches!(err, AssetError::MissingBuffer { index: 0, .. }), "{uri}: {err}");
+        assert!(matches!(err.cause(), AssetError::MissingBuffer { index: 0, .. }), "{uri}: {err}");
         assert!(err.to_string().contains(reason), "{uri}: {err}");
     }
     std::fs::write(dir.join("inside.bin"), &parts.bin).unwrap();
