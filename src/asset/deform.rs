@@ -3,9 +3,11 @@
 //! Real rigs carry helpers without weight (IK targets, weapon and prop sockets, ground targets). Within
 //! each tree of the skeleton, a joint is kept when it is weighted or lies on the path between two weighted
 //! joints (it has weighted joints below it in two child subtrees, or below it and elsewhere in its tree).
-//! Kept joints keep their relative order; each one's parent becomes its nearest kept ancestor.
+//! Kept joints keep their relative order; each one's parent becomes its nearest kept ancestor. Clips follow:
+//! channels of dropped joints are left out (listed by [`RiggedAsset::deform_skeleton_reporting`]).
 
-use super::{RiggedAsset, Skeleton};
+use super::{Joint, RiggedAsset, Similarity, Skeleton};
+use glam::Mat4;
 
 impl RiggedAsset {
     /// Whether each joint carries any skin weight.
@@ -31,8 +33,15 @@ impl RiggedAsset {
         deform_subset(skeleton, &self.weighted_joints())
     }
 
-    /// A copy restricted to the deform skeleton, with the skin's joint indices remapped.
+    /// A copy restricted to the deform skeleton, with the skin's and the clips' joint indices remapped.
     pub fn deform_skeleton(&self) -> RiggedAsset {
+        self.deform_skeleton_reporting(&mut Vec::new())
+    }
+
+    /// [`RiggedAsset::deform_skeleton`], noting in `warnings` the clip channels it drops: those of dropped
+    /// joints (their motion is lost). A kept joint whose parent changes has its channels re-expressed
+    /// against the new parent's rest frame (exact when the dropped joints between are not animated).
+    pub fn deform_skeleton_reporting(&self, warnings: &mut Vec<String>) -> RiggedAsset {
         let mut out = self.clone();
         let (Some(skeleton), Some(skin)) = (&mut out.skeleton, &mut out.skin) else { return out };
         let keep = deform_subset(skeleton, &self.weighted_joints());
@@ -64,6 +73,32 @@ impl RiggedAsset {
                 inf.joint = new_index[inf.joint as usize].unwrap_or(0) as u32;
             }
         }
+        let rest: Vec<Mat4> = skeleton.joints.iter().map(Joint::rest_frame).collect();
+        let names: Vec<String> = skeleton.joints.iter().map(|j| j.name.clone()).collect();
+        for animation in &mut out.animations {
+            for channel in &mut animation.channels {
+                let j = channel.joint;
+                let (old, new) = (skeleton.joints[j].parent, nearest_kept(skeleton.joints[j].parent));
+                // A kept joint's parent changes exactly when its old parent is dropped.
+                if let Some(p) = old.filter(|&p| new_index[j].is_some() && new_index[p].is_none()) {
+                    let new_rest = new.map_or(Mat4::IDENTITY, |k| rest[keep[k]]);
+                    // Rest frames are rigid, so the change of parent frame is a similarity.
+                    let frame = Similarity::from_mat4(new_rest.inverse() * rest[p]);
+                    if let Some(frame) = frame.filter(|f| !f.is_identity()) {
+                        channel.premultiply(&frame, true);
+                    }
+                }
+            }
+            let dropped = animation.remap_joints(&new_index, &names);
+            if !dropped.is_empty() {
+                warnings.push(format!(
+                    "animation {:?}: left out the channels of joints outside the deform skeleton: {}",
+                    animation.name,
+                    dropped.join(", ")
+                ));
+            }
+        }
+        out.animations.retain(|a| !a.channels.is_empty());
         *skeleton = Skeleton { joints };
         out
     }
@@ -131,6 +166,7 @@ mod tests {
             mesh: Mesh { positions: vec![Vec3::ZERO; 2], ..Default::default() },
             skeleton: Some(skeleton),
             skin: Some(skin),
+            animations: Vec::new(),
             to_source: glam::Mat4::IDENTITY,
         };
         assert_eq!(asset.deform_joints(), vec![1, 2, 3, 4]);

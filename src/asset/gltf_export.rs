@@ -8,15 +8,17 @@
 //! - `JOINTS_0` u16 + `WEIGHTS_0` f32 hold the top 4 influences renormalised to sum to 1 (the residual
 //!   folded into the largest so the f32 sum is 1 to within half an ulp); unused slots are joint 0, weight 0;
 //! - optional vertex colours (`COLOR_0`, clamped to [0, 1]), the base-colour texture (as an embedded PNG,
-//!   when the mesh has UVs), and an optional 2-second clip swinging every joint about its local X axis so
-//!   viewers show the rig moving.
+//!   when the mesh has UVs);
+//! - the asset's clips ([`super::Animation`], already in the joint frames written here) as glTF
+//!   animations, and optionally a 2-second clip swinging every joint about its local X axis so viewers show
+//!   the rig moving (named `swing`, or `swing_2`, ... when a clip already has that name).
 //!
 //! The asset is checked first ([`super::sanity::check_asset`]); anything that would make an invalid file
 //! (NaN, empty mesh, bad weights, a cyclic hierarchy) is an error and nothing is written.
 
 use super::container::{percent_encode, write_glb};
 use super::sanity::{check_asset, Limits};
-use super::{AssetError, RiggedAsset};
+use super::{unique_name, Animation, AssetError, RiggedAsset};
 use glam::{Affine3A, Mat4, Quat, Vec3};
 use serde_json::{json, Value};
 
@@ -237,16 +239,7 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
     if let Some(skeleton) = &asset.skeleton {
         let roots = skeleton.roots();
         let children = skeleton.children();
-        // A missing or degenerate rest rotation exports as identity.
-        let world_rotation: Vec<Quat> = skeleton
-            .joints
-            .iter()
-            .map(|j| {
-                j.rest_rotation
-                    .filter(|q| q.is_finite() && q.length() > 1e-6)
-                    .map_or(Quat::IDENTITY, Quat::normalize)
-            })
-            .collect();
+        let world_rotation: Vec<Quat> = skeleton.joints.iter().map(|j| j.rest_orientation()).collect();
         let mut local = vec![(Vec3::ZERO, Quat::IDENTITY); joint_count];
         for (j, joint) in skeleton.joints.iter().enumerate() {
             let (parent_position, parent_rotation) = match joint.parent {
@@ -303,6 +296,9 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
             "skeleton": skeleton_root,
         }));
         mesh_node["skin"] = json!(0);
+        for animation in &asset.animations {
+            animations.push(clip_json(animation, &mut buffers, joint_count)?);
+        }
         if options.animate {
             let times = buffers.floats(&SWING_TIMES, "SCALAR", SWING_TIMES.len(), None);
             buffers.accessors[times]["min"] = json!([SWING_TIMES[0]]);
@@ -320,8 +316,13 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
                 );
                 samplers.push(json!({ "input": times, "output": output, "interpolation": "LINEAR" }));
             }
-            animations.push(json!({ "name": "swing", "samplers": samplers, "channels": channels }));
+            let taken: Vec<&str> = asset.animations.iter().map(|a| a.name.as_str()).collect();
+            let name = unique_name("swing", &taken);
+            animations.push(json!({ "name": name, "samplers": samplers, "channels": channels }));
         }
+    }
+    if asset.skeleton.is_none() && !asset.animations.is_empty() {
+        return Err(AssetError::Export(format!("{} clips but no skeleton to drive", asset.animations.len())));
     }
     nodes.insert(0, mesh_node);
 
@@ -346,6 +347,54 @@ fn build(asset: &RiggedAsset, options: &ExportOptions) -> Result<(Value, Vec<u8>
         }
     }
     Ok((root, buffers.bin))
+}
+
+/// One clip as a glTF animation: a sampler per channel (channels with equal key times share the input
+/// accessor), joint `j` being node `j + 1`. Checked first, so a bad clip is an error, not an invalid file.
+fn clip_json(animation: &Animation, buffers: &mut BufferBuilder, joints: usize) -> Result<Value, AssetError> {
+    let mut samplers = Vec::with_capacity(animation.channels.len());
+    let mut channels = Vec::with_capacity(animation.channels.len());
+    let mut targets = Vec::new();
+    let mut last_times: Option<(&[f32], usize)> = None;
+    for (c, channel) in animation.channels.iter().enumerate() {
+        let bad =
+            |reason: String| AssetError::Export(format!("clip {:?} channel {c} {reason}", animation.name));
+        if let Some(reason) = channel.invalid_reason(joints) {
+            return Err(bad(reason));
+        }
+        if targets.contains(&(channel.joint, channel.property)) {
+            return Err(bad(format!(
+                "drives joint {} {} a second time",
+                channel.joint,
+                channel.property.gltf_name()
+            )));
+        }
+        targets.push((channel.joint, channel.property));
+        let input = match last_times {
+            Some((times, accessor)) if times == channel.times.as_slice() => accessor,
+            _ => {
+                let keys = channel.times.len();
+                let accessor = buffers.floats(&channel.times, "SCALAR", keys, None);
+                buffers.accessors[accessor]["min"] = json!([channel.times[0]]);
+                buffers.accessors[accessor]["max"] = json!([channel.times[keys - 1]]);
+                last_times = Some((&channel.times, accessor));
+                accessor
+            }
+        };
+        let width = channel.property.width();
+        let kind = if width == 4 { "VEC4" } else { "VEC3" };
+        let output = buffers.floats(&channel.values, kind, channel.values.len() / width, None);
+        channels.push(json!({
+            "sampler": samplers.len(),
+            "target": { "node": channel.joint + 1, "path": channel.property.gltf_name() },
+        }));
+        samplers.push(json!({
+            "input": input,
+            "output": output,
+            "interpolation": channel.interpolation.gltf_name(),
+        }));
+    }
+    Ok(json!({ "name": animation.name, "samplers": samplers, "channels": channels }))
 }
 
 /// The asset as a GLB file.

@@ -13,13 +13,20 @@
 //!   frame is the inverse of its inverse bind matrix (its global node transform when the skin has none);
 //!   its parent is the nearest ancestor node that is also a joint.
 //! - the base-colour texture of the first textured material (PNG or JPEG), decoded to RGBA8.
+//! - the animations' translation / rotation / scale channels on the skeleton's joints, re-expressed in the
+//!   data model's joint frames ([`super::animation`]; unchanged when the file's node frames are the rest
+//!   frames). Channels on other nodes (the mesh node, non-joint group nodes) and morph-weight channels are
+//!   left out with a warning that lists them.
 //! - the skin from JOINTS_n / WEIGHTS_n (all sets). Static meshes in a rigged scene are bound rigidly to
 //!   their nearest ancestor joint, or to the first root joint (with a warning).
 
 use super::accessor::Buffers;
 use super::container::{decode_data_uri, is_glb, parse_glb, percent_decode};
 use super::sanity::{check_asset, find_cycle, Limits};
-use super::{AssetError, Influence, Joint, Mesh, RiggedAsset, Skeleton, Skin};
+use super::{
+    Animation, AssetError, Channel, Influence, Interpolation, Joint, Mesh, Property, RiggedAsset, Similarity,
+    Skeleton, Skin,
+};
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
 use gltf::accessor::Dimensions;
 use gltf::mesh::{Mode, Semantic};
@@ -94,7 +101,17 @@ pub fn import(
             )?;
         }
     }
+    let animations = match &rig {
+        Some(rig) => import_animations(&document, rig, &nodes, &buffers, warnings)?,
+        None => {
+            if !document.as_json().animations.is_empty() {
+                warnings.push("left out the animations: the file has no skinned skeleton to drive".into());
+            }
+            Vec::new()
+        }
+    };
     let mut asset = builder.finish(rig, warnings);
+    asset.animations = animations;
     check_asset(&mut asset, limits, warnings)?;
     Ok(asset)
 }
@@ -171,6 +188,25 @@ fn check_references(root: &gltf::json::Root) -> Result<(), AssetError> {
         if let Some(sparse) = &accessor.sparse {
             if matches!(sparse.indices.component_type, Checked::Invalid) {
                 return invalid(format!("{} sparse index componentType", at()));
+            }
+        }
+    }
+    for (a, animation) in root.animations.iter().enumerate() {
+        for (s, sampler) in animation.samplers.iter().enumerate() {
+            let at = || format!("animation {a} sampler {s}");
+            for accessor in [sampler.input, sampler.output] {
+                check("accessor", accessor.value(), root.accessors.len(), at())?;
+            }
+            if matches!(sampler.interpolation, Checked::Invalid) {
+                return invalid(format!("{} interpolation", at()));
+            }
+        }
+        for (c, channel) in animation.channels.iter().enumerate() {
+            let at = || format!("animation {a} channel {c}");
+            check("sampler", channel.sampler.value(), animation.samplers.len(), at())?;
+            check("node", channel.target.node.value(), root.nodes.len(), at())?;
+            if matches!(channel.target.path, Checked::Invalid) {
+                return invalid(format!("{} target path", at()));
             }
         }
     }
@@ -347,6 +383,9 @@ struct Rig {
     joint_of_node: HashMap<usize, usize>,
     /// For each selected skin, the joint index of each of its `joints` entries.
     skin_joints: HashMap<usize, Vec<usize>>,
+    /// Per joint: its node and its bind frame (the inverse of its inverse bind matrix).
+    joint_nodes: Vec<usize>,
+    bind: Vec<Mat4>,
     skeleton: Skeleton,
 }
 
@@ -475,7 +514,7 @@ impl Rig {
                 tail: None,
             });
         }
-        Ok(Some(Rig { skins, joint_of_node, skin_joints, skeleton }))
+        Ok(Some(Rig { skins, joint_of_node, skin_joints, joint_nodes, bind, skeleton }))
     }
 
     /// The joint a static mesh node is carried by: its nearest ancestor joint (itself included).
@@ -487,6 +526,124 @@ impl Rig {
             node = nodes.parent[node]?;
         }
     }
+}
+
+/// How a joint's node-local channels become data-model channels ([`super::animation`]): the joint's local
+/// transform there is `A * L(t) * k`, with `L(t)` the node's animated local transform, `A` (a similarity)
+/// the fixed frames between the file's parent node and the parent joint's rest frame, and `k` a uniform
+/// scale the inverse bind matrix carries. `None`: not expressible channel by channel.
+fn channel_frames(rig: &Rig, nodes: &NodeGraph) -> Vec<Option<(Similarity, f32)>> {
+    let rest: Vec<Mat4> = rig.skeleton.joints.iter().map(Joint::rest_frame).collect();
+    (0..rig.joint_nodes.len())
+        .map(|j| {
+            let node = rig.joint_nodes[j];
+            let above = nodes.parent[node].map_or(Mat4::IDENTITY, |p| nodes.global[p]);
+            // bind_p * global_p^-1 maps the parent node's animated frame onto the parent joint's bind frame.
+            let a = match rig.skeleton.joints[j].parent {
+                Some(p) => {
+                    rest[p].inverse() * rig.bind[p] * nodes.global[rig.joint_nodes[p]].inverse() * above
+                }
+                None => above,
+            };
+            // The rest frame is the bind frame without its scale, so this is a pure scale unless the bind shears.
+            let k = Similarity::from_mat4(rig.bind[j].inverse() * rest[j])?;
+            let size = rest[j].w_axis.truncate().length().max(1.0);
+            if !k.rotation.abs_diff_eq(glam::Quat::IDENTITY, 1e-5) || k.offset.length() > 1e-5 * size {
+                return None;
+            }
+            Some((Similarity::from_mat4(a)?, k.scale))
+        })
+        .collect()
+}
+
+/// The file's animations as data-model clips. Channels on nodes that are not joints of the skeleton,
+/// morph-weight channels, repeated targets and channels of joints whose frames are not similarities are
+/// left out, each listed in a warning; a clip left with no channel is left out.
+fn import_animations(
+    document: &Document,
+    rig: &Rig,
+    nodes: &NodeGraph,
+    buffers: &Buffers,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Animation>, AssetError> {
+    use gltf::json::validation::Checked;
+    let json = document.as_json();
+    if json.animations.is_empty() {
+        return Ok(Vec::new());
+    }
+    let accessors: Vec<gltf::Accessor> = document.accessors().collect();
+    let frames = channel_frames(rig, nodes);
+    let joints = rig.skeleton.joints.len();
+    let mut clips = Vec::new();
+    for (a, animation) in json.animations.iter().enumerate() {
+        let name = animation.name.clone().unwrap_or_else(|| format!("animation_{a}"));
+        let mut dropped: Vec<String> = Vec::new();
+        let mut channels: Vec<Channel> = Vec::new();
+        for (c, channel) in animation.channels.iter().enumerate() {
+            let node = channel.target.node.value();
+            let property = match channel.target.path {
+                Checked::Valid(gltf::json::animation::Property::Translation) => Property::Translation,
+                Checked::Valid(gltf::json::animation::Property::Rotation) => Property::Rotation,
+                Checked::Valid(gltf::json::animation::Property::Scale) => Property::Scale,
+                _ => {
+                    dropped.push(format!("channel {c} (morph weights of node {node})"));
+                    continue;
+                }
+            };
+            let Some(&joint) = rig.joint_of_node.get(&node) else {
+                let label = document.nodes().nth(node).and_then(|n| n.name().map(str::to_string));
+                dropped.push(format!("channel {c} (node {node} {}, not a joint)", label.unwrap_or_default()));
+                continue;
+            };
+            let joint_name = &rig.skeleton.joints[joint].name;
+            let Some((frame, k)) = frames[joint] else {
+                dropped.push(format!("channel {c} (joint {joint_name}: its frames shear or scale unevenly)"));
+                continue;
+            };
+            if channels.iter().any(|x| x.joint == joint && x.property == property) {
+                dropped
+                    .push(format!("channel {c} (joint {joint_name} {} a second time)", property.gltf_name()));
+                continue;
+            }
+            let sampler = &animation.samplers[channel.sampler.value()];
+            let interpolation = match sampler.interpolation {
+                Checked::Valid(gltf::json::animation::Interpolation::Step) => Interpolation::Step,
+                Checked::Valid(gltf::json::animation::Interpolation::CubicSpline) => {
+                    Interpolation::CubicSpline
+                }
+                _ => Interpolation::Linear,
+            };
+            let (input, output) = (&accessors[sampler.input.value()], &accessors[sampler.output.value()]);
+            let dims = if property == Property::Rotation { Dimensions::Vec4 } else { Dimensions::Vec3 };
+            let mut keys = Channel {
+                joint,
+                property,
+                interpolation,
+                times: buffers.floats(input, &[Dimensions::Scalar])?,
+                values: buffers.floats(output, &[dims])?,
+            };
+            if let Some(reason) = keys.invalid_reason(joints) {
+                return Err(AssetError::InvalidAccessor {
+                    index: output.index(),
+                    reason: format!("animation {a} channel {c} (input accessor {}) {reason}", input.index()),
+                });
+            }
+            if !frame.is_identity() || (k - 1.0).abs() > 1e-5 {
+                keys.premultiply(&frame, true);
+                keys.postscale(k);
+            }
+            channels.push(keys);
+        }
+        if !dropped.is_empty() {
+            warnings.push(format!("animation {name:?}: left out {}", dropped.join(", ")));
+        }
+        if channels.is_empty() {
+            warnings.push(format!("left out animation {name:?}: no channel drives a joint"));
+        } else {
+            clips.push(Animation { name, channels });
+        }
+    }
+    Ok(clips)
 }
 
 /// Accumulates primitives into one mesh and skin.
@@ -687,6 +844,6 @@ impl MeshBuilder {
             Some(rig) => (Some(rig.skeleton), Some(Skin { influences: self.influences })),
             None => (None, None),
         };
-        RiggedAsset { mesh: self.mesh, skeleton, skin, to_source: Mat4::IDENTITY }
+        RiggedAsset { mesh: self.mesh, skeleton, skin, animations: Vec::new(), to_source: Mat4::IDENTITY }
     }
 }

@@ -68,7 +68,7 @@ pub fn load_with(path: impl AsRef<Path>, options: &ImportOptions) -> Result<Impo
         }
     };
     if options.deform_only {
-        asset = asset.deform_skeleton();
+        asset = asset.deform_skeleton_reporting(&mut warnings);
     }
     Ok(Imported { asset, warnings })
 }
@@ -87,7 +87,7 @@ pub fn load_gltf_bytes(
     let mut warnings = Vec::new();
     let mut asset = gltf_import::import(bytes, base_dir, &options.limits, &mut warnings)?;
     if options.deform_only {
-        asset = asset.deform_skeleton();
+        asset = asset.deform_skeleton_reporting(&mut warnings);
     }
     Ok(Imported { asset, warnings })
 }

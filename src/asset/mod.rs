@@ -3,11 +3,13 @@
 //! Frame: glTF's right-handed, +Y-up frame. Importers return assets in the file's own units with node
 //! transforms baked into the bind pose; [`RiggedAsset::normalize`] moves an asset into the TRELLIS frame
 //! (longest bounding-box side = 1, centred in [-0.5, 0.5]^3) and keeps the inverse in `to_source`, so
-//! results are written back in the user's units and placement.
+//! results are written back in the user's units and placement. Animation clips ([`Animation`]) target joints
+//! by index and follow the asset through [`RiggedAsset::transform`] and the deform-skeleton reduction.
 
 use glam::{Mat4, Quat, Vec2, Vec3, Vec4};
 
 mod accessor;
+mod animation;
 pub mod container;
 mod deform;
 mod error;
@@ -19,6 +21,7 @@ pub mod obj;
 pub mod rignet;
 pub mod sanity;
 
+pub use animation::{unique_name, Animation, Channel, Interpolation, Property, Similarity};
 pub use error::AssetError;
 pub use gltf_export::{to_glb, to_gltf};
 pub use io::{
@@ -80,8 +83,24 @@ pub struct RiggedAsset {
     pub mesh: Mesh,
     pub skeleton: Option<Skeleton>,
     pub skin: Option<Skin>,
+    /// Clips driving the skeleton's joints (empty without a skeleton).
+    pub animations: Vec<Animation>,
     /// Maps positions of this asset to the space of the file it came from (identity right after import).
     pub to_source: Mat4,
+}
+
+impl Joint {
+    /// The rest orientation, identity when missing or degenerate (as the exporter writes it).
+    pub fn rest_orientation(&self) -> Quat {
+        self.rest_rotation
+            .filter(|q| q.is_finite() && q.length() > 1e-6)
+            .map_or(Quat::IDENTITY, Quat::normalize)
+    }
+
+    /// The joint's model-space rest frame: its head position and rest orientation, no scale.
+    pub fn rest_frame(&self) -> Mat4 {
+        Mat4::from_rotation_translation(self.rest_orientation(), self.rest_position)
+    }
 }
 
 impl Skeleton {
@@ -107,7 +126,7 @@ impl Skeleton {
 impl RiggedAsset {
     /// An unrigged asset in its source space.
     pub fn from_mesh(mesh: Mesh) -> Self {
-        RiggedAsset { mesh, skeleton: None, skin: None, to_source: Mat4::IDENTITY }
+        RiggedAsset { mesh, skeleton: None, skin: None, animations: Vec::new(), to_source: Mat4::IDENTITY }
     }
 
     /// Axis-aligned bounds of the mesh positions, or `None` for an empty mesh.
@@ -116,11 +135,23 @@ impl RiggedAsset {
         Some(self.mesh.positions.iter().fold((first, first), |(lo, hi), &p| (lo.min(p), hi.max(p))))
     }
 
-    /// Applies an affine map to every position, normal, joint and tail, and updates `to_source`
-    /// so that `to_source` still maps this asset's space to the source file's.
+    /// Applies an affine map to every position, normal, joint, tail and clip, and updates `to_source`
+    /// so that `to_source` still maps this asset's space to the source file's. Clips are exact for
+    /// similarities (what [`RiggedAsset::normalize`] applies); for other maps they take the mean scale.
     pub fn transform(&mut self, m: Mat4) {
         let normal_m = m.inverse().transpose();
-        let (_, rot, _) = m.to_scale_rotation_translation();
+        let (scale, rot, offset) = m.to_scale_rotation_translation();
+        if let Some(skeleton) = &self.skeleton {
+            // Root channels are model-space transforms and take the whole map; below a root only the
+            // bone lengths grow (joint frames carry no scale).
+            let scale = (scale.x + scale.y + scale.z) / 3.0;
+            let root_frame = Similarity { scale, rotation: rot, offset };
+            let child_frame = Similarity { scale, ..Similarity::IDENTITY };
+            for channel in self.animations.iter_mut().flat_map(|a| a.channels.iter_mut()) {
+                let is_root = skeleton.joints.get(channel.joint).is_some_and(|j| j.parent.is_none());
+                channel.premultiply(if is_root { &root_frame } else { &child_frame }, false);
+            }
+        }
         for p in &mut self.mesh.positions {
             *p = m.transform_point3(*p);
         }

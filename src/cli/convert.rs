@@ -1,5 +1,6 @@
 //! `rigel convert IN -o OUT`: re-exports an asset through Rigel's data model, formats taken from the
-//! extensions (`.glb`, `.gltf`, `.obj`, RigNet `.txt` with a sibling `.obj`), in the input's own space.
+//! extensions (`.glb`, `.gltf`, `.obj`, RigNet `.txt` with a sibling `.obj`), in the input's own space,
+//! clips included (glTF outputs; OBJ and RigNet cannot hold them, which is warned about).
 //! Nothing is written when the input is bad.
 
 use super::asset_args::{print_warnings, ImportArgs};
@@ -31,6 +32,12 @@ pub fn run(args: Args) -> CliResult {
     asset::Format::from_path(&args.output)?;
     let imported = asset::load_with(&args.input, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
+    let clips = imported.asset.animations.len();
+    if clips > 0
+        && !matches!(asset::Format::from_path(&args.output)?, asset::Format::Glb | asset::Format::Gltf)
+    {
+        eprintln!("warning: {} cannot hold animations; left out {clips} clips", args.output.display());
+    }
     let options = ExportOptions { animate: args.animate, vertex_colors: !args.no_colors };
     asset::save(&args.output, &imported.asset, &options)?;
     let joints = imported.asset.skeleton.as_ref().map_or(0, |s| s.joints.len());

@@ -312,6 +312,7 @@ fn strip_rig() -> RiggedAsset {
         mesh,
         skeleton: Some(skeleton),
         skin: Some(asset::Skin { influences }),
+        animations: Vec::new(),
         to_source: Mat4::IDENTITY,
     }
 }
@@ -870,6 +871,7 @@ mod round_trip_properties {
                         mesh: asset::Mesh { positions, triangles, ..Default::default() },
                         skeleton: Some(asset::Skeleton { joints }),
                         skin: Some(asset::Skin { influences }),
+                        animations: Vec::new(),
                         to_source: Mat4::IDENTITY,
                     }
                 })

@@ -644,6 +644,7 @@ mod posing {
             mesh,
             skeleton: Some(Skeleton { joints }),
             skin: Some(Skin { influences }),
+            animations: Vec::new(),
             to_source: glam::Mat4::IDENTITY,
         }
     }

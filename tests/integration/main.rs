@@ -1,5 +1,6 @@
 //! The crate's one integration-test binary; each area of Rigel adds a module here.
 
+mod animation;
 mod assets;
 mod bench;
 mod cli;
