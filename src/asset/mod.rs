@@ -109,6 +109,14 @@ impl Skeleton {
         (0..self.joints.len()).filter(|&j| self.joints[j].parent.is_none()).collect()
     }
 
+    /// Where leaf joint `j`'s bone ends: its tail, else its parent's bone continued by the same length
+    /// (glTF joints carry no tails), else nothing (a lone root).
+    pub fn leaf_tail(&self, j: usize) -> Option<Vec3> {
+        let joint = &self.joints[j];
+        let head = joint.rest_position;
+        joint.tail.or_else(|| joint.parent.map(|p| 2.0 * head - self.joints[p].rest_position))
+    }
+
     /// `children[j]` lists the joints whose parent is `j`, in index order.
     pub fn children(&self) -> Vec<Vec<usize>> {
         let mut children = vec![Vec::new(); self.joints.len()];

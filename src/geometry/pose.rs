@@ -76,11 +76,8 @@ impl Pose {
                     return Quat::IDENTITY;
                 }
                 let head = joints[j].rest_position;
-                let toward = children[j]
-                    .first()
-                    .map(|&c| joints[c].rest_position)
-                    .or(joints[j].tail)
-                    .or_else(|| joints[j].parent.map(|p| 2.0 * head - joints[p].rest_position));
+                let toward =
+                    children[j].first().map(|&c| joints[c].rest_position).or_else(|| skeleton.leaf_tail(j));
                 let bone = toward.map_or(Vec3::Y, |t| t - head).try_normalize().unwrap_or(Vec3::Y);
                 let axis = bone.cross(Vec3::Z).try_normalize().unwrap_or(Vec3::X);
                 let sign = if depth[j].is_multiple_of(2) { 1.0 } else { -1.0 };

@@ -9,8 +9,11 @@
 //! not depend on the thread count. Since L_c 1 = 0 the weights of a vertex sum to 1 before pruning.
 //!
 //! Conventions and choices:
-//! - Joint j's bones are the segments from its head to each child's head; a leaf uses its tail when it has
-//!   one, else the point at its head. Joint j's weights move with joint j (glTF skin convention).
+//! - Joint j's bones are the segments from its head to each child's head; a leaf's bone runs from its head
+//!   to [`Skeleton::leaf_tail`] (its tail, else its parent's bone continued by the same length), a lone root
+//!   is the point at its head. A leaf without a tail must not be a point: that point is also the end of its
+//!   parent's bone, the parent wins the tie, and the leaf would get no weight (glTF leaves, which carry no
+//!   tails, all did). Joint j's weights move with joint j (glTF skin convention).
 //! - Cotangents are clamped to [0, [`MAX_COTANGENT`]], so the system is an M-matrix and weights stay
 //!   non-negative (the maximum principle), at a small accuracy cost on obtuse triangles.
 //! - Visibility: a vertex sees a bone when the segment from the vertex (nudged inwards along the segment) to
@@ -112,7 +115,7 @@ pub fn joint_bones(skeleton: &Skeleton) -> Vec<Vec<(Vec3, Vec3)>> {
         .map(|(j, joint)| {
             let head = joint.rest_position;
             if children[j].is_empty() {
-                vec![(head, joint.tail.unwrap_or(head))]
+                vec![(head, skeleton.leaf_tail(j).unwrap_or(head))]
             } else {
                 children[j].iter().map(|&c| (head, skeleton.joints[c].rest_position)).collect()
             }
@@ -380,6 +383,19 @@ mod tests {
         // Monotone along the cylinder: joint 0's weight falls from bottom to top.
         let column: Vec<f32> = (0..41).map(|r| weight(&skin, r * 16, 0)).collect();
         assert!(column.windows(2).all(|w| w[1] <= w[0] + 1e-4), "{column:?}");
+    }
+
+    #[test]
+    fn a_leaf_without_a_tail_gets_the_mesh_beyond_its_head() {
+        // The leaf sits inside the cylinder (y = 0.25, top at 0.5). As a point it tied with the end of its
+        // parent's bone for every vertex above it, lost the tie and got no weight.
+        let mesh = cylinder(41, 16);
+        let mut skeleton = chain();
+        skeleton.joints[2].rest_position.y = 0.25;
+        let (skin, _) = bone_heat(&mesh, &skeleton, &EverythingVisible, &HeatOptions::default()).unwrap();
+        check_valid(&skin, mesh.positions.len());
+        let top = 40 * 16; // ring 40, y = 0.5
+        assert!(weight(&skin, top, 2) > 0.8, "{:?}", skin.influences[top]);
     }
 
     #[test]
