@@ -10,6 +10,7 @@ pub mod flexicubes;
 pub mod geometry;
 pub mod nn;
 pub mod optim;
+pub mod pipeline;
 pub mod render;
 pub mod rig;
 pub mod rng;

@@ -4,12 +4,13 @@
 //!
 //! When SKEL carries a skin, only its deform skeleton (joints that carry weight, and the joints connecting
 //! them) receives weight, so helper joints (IK targets, prop sockets) stay unweighted; `--all-joints` heats
-//! every joint. The output keeps SKEL's whole skeleton.
+//! every joint. The output keeps SKEL's whole skeleton and its clips. The work is
+//! [`rigel::pipeline::skin::skin`]; this prints its report (joints left without weight, by name).
 
 use super::CliResult;
-use rigel::asset::{load, save, ExportOptions, Influence, Skin};
-use rigel::geometry::Bvh;
-use rigel::rig::heat::{bone_heat, HeatOptions};
+use rigel::asset::{load, save, ExportOptions};
+use rigel::pipeline::skin::{skin, SkinOptions};
+use rigel::rig::heat::HeatOptions;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -32,36 +33,34 @@ pub struct Args {
 
 pub fn run(args: Args) -> CliResult {
     let source = load(&args.skeleton)?;
-    let Some(skeleton) = source.skeleton.clone() else {
+    if source.skeleton.is_none() {
         return Err(format!("{} has no skeleton", args.skeleton.display()).into());
-    };
-    let (heated, kept) = if args.all_joints || source.skin.is_none() {
-        (skeleton.clone(), (0..skeleton.joints.len()).collect::<Vec<_>>())
-    } else {
-        let deform = source.deform_skeleton();
-        (deform.skeleton.unwrap_or_default(), source.deform_joints())
-    };
-    let mut asset = load(&args.mesh)?;
-    let bvh = Bvh::build(&asset.mesh.positions, &asset.mesh.triangles)?;
-    let options = HeatOptions { max_influences: args.max_influences.clamp(1, 4), ..HeatOptions::default() };
-    let (skin, report) = bone_heat(&asset.mesh, &heated, &bvh, &options)?;
-    if report.unconverged > 0 {
+    }
+    let mesh = load(&args.mesh)?;
+    let heat = HeatOptions { max_influences: args.max_influences.clamp(1, 4), ..HeatOptions::default() };
+    let (asset, report) = skin(&mesh, &source, &SkinOptions { all_joints: args.all_joints, heat })?;
+    if report.heat.unconverged > 0 {
         eprintln!(
             "warning: {} of {} joint solves stopped before the tolerance",
-            report.unconverged,
-            kept.len()
+            report.heat.unconverged,
+            report.heated.len()
         );
     }
-    if report.fallback_vertices > 0 {
-        eprintln!("warning: {} vertices saw no bone and took the nearest one", report.fallback_vertices);
+    if report.heat.fallback_vertices > 0 {
+        eprintln!("warning: {} vertices saw no bone and took the nearest one", report.heat.fallback_vertices);
     }
-    let influences = skin
-        .influences
-        .into_iter()
-        .map(|row| row.into_iter().map(|i| Influence { joint: kept[i.joint as usize] as u32, ..i }).collect())
-        .collect();
-    asset.skeleton = Some(skeleton);
-    asset.skin = Some(Skin { influences });
+    let names: Vec<&str> =
+        asset.skeleton.iter().flat_map(|s| s.joints.iter().map(|j| j.name.as_str())).collect();
+    for j in report.unweighted() {
+        eprintln!("warning: joint {j} ({}) moves no vertex (no weight above {})", names[j], heat.min_weight);
+    }
     save(&args.output, &asset, &ExportOptions { animate: false, ..ExportOptions::default() })?;
+    eprintln!(
+        "wrote {} ({} of {} heated joints weighted, {} clips)",
+        args.output.display(),
+        report.heated.len() - report.unweighted().len(),
+        report.heated.len(),
+        asset.animations.len()
+    );
     Ok(())
 }

@@ -395,3 +395,18 @@ fn deform_reduction_keeps_channels_on_their_joints_and_lists_the_dropped() {
     }
     assert_moves_as_the_file(deform, &Source::read(&path), &[0.0, 0.5], "deform");
 }
+
+#[test]
+fn skin_gives_the_mesh_the_skeletons_clips() {
+    let Some(dir) = motion_dir() else { return };
+    let skeleton = dir.join("0ad/skeletal__hawk__fly-glide.glb");
+    let mesh = crate::rigged_data_dir().join("0ad/skeletal__hawk.glb");
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = out_dir.path().join("hawk.glb");
+    let status =
+        rigel().arg("skin").arg(&mesh).arg("--skeleton").arg(&skeleton).arg("-o").arg(&out).status().unwrap();
+    assert!(status.success());
+    let names: Vec<String> = asset::load(&out).unwrap().animations.into_iter().map(|a| a.name).collect();
+    assert_eq!(names, ["hawk_flight", "hawk_glide"]);
+    assert_valid(&[out]);
+}

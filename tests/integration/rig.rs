@@ -25,6 +25,7 @@ fn skeleton_token_fuzz_corpus_replays() {
     assert!(files >= 10, "corpus has {files} files");
 }
 
+use glam::Vec3;
 use rigel::asset::{load, ImportOptions};
 use rigel::rig::evaluate::evaluate_asset;
 use rigel::rig::metrics::{skin_metrics, DenseWeights};
@@ -137,6 +138,48 @@ fn skin_cli_reskins_a_real_asset() {
         rigel().arg("skin").arg(&missing).arg("--skeleton").arg(&src).arg("-o").arg(&bad).output().unwrap();
     assert!(!output.status.success() && !bad.exists());
     assert!(String::from_utf8_lossy(&output.stderr).starts_with("error:"));
+}
+
+/// Bone heat used to starve leaf joints (glTF leaves have no tails): the hawk's Head, Tail and both Digit
+/// joints got no weight (5 of 9 weighted). Every joint now moves vertices, and a joint with no region of
+/// its own (far outside the mesh) is reported, by the library and by `rigel skin`.
+#[test]
+fn skin_pipeline_weights_every_hawk_joint_and_reports_a_starved_one() {
+    use rigel::pipeline::skin::{skin, SkinOptions};
+    let hawk = load(real("0ad/skeletal__hawk.glb")).unwrap();
+    let (_, report) = skin(&hawk, &hawk, &SkinOptions::default()).unwrap();
+    assert_eq!(report.heated.len(), 9);
+    assert!(report.vertices_per_joint.iter().all(|&n| n > 0), "{:?}", report.vertices_per_joint);
+    assert!(report.unweighted().is_empty());
+
+    let mut far = hawk.clone();
+    let skeleton = far.skeleton.as_mut().unwrap();
+    let body = skeleton.joints.iter().position(|j| j.name == "Body").unwrap();
+    let mut lost = skeleton.joints[body].clone();
+    (lost.name, lost.parent, lost.rest_position) = ("lost".into(), Some(body), Vec3::splat(100.0));
+    skeleton.joints.push(lost);
+    let (_, report) = skin(&hawk, &far, &SkinOptions { all_joints: true, ..Default::default() }).unwrap();
+    assert_eq!(report.unweighted(), [9]);
+
+    let dir = tempfile::tempdir().unwrap();
+    let (skeleton_file, out) = (dir.path().join("far.glb"), dir.path().join("out.glb"));
+    rigel::asset::save(&skeleton_file, &far, &Default::default()).unwrap();
+    let src = real("0ad/skeletal__hawk.glb");
+    let output = rigel()
+        .arg("skin")
+        .arg(&src)
+        .args(["--all-joints", "--skeleton"])
+        .arg(&skeleton_file)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("joint 9 (lost) moves no vertex") && stderr.contains("9 of 10 heated joints"),
+        "{stderr}"
+    );
 }
 
 /// `rigel eval` on a small real set: all zeros against itself, non-zero against a copy with moved joints,
