@@ -48,6 +48,13 @@ pub struct Imported {
 }
 
 /// Loads any supported file with default options, dropping warnings.
+///
+/// ```
+/// let rig = rigel::asset::load("tests/data/clip.gltf")?;
+/// assert_eq!(rig.skeleton.as_ref().map(|s| s.joints.len()), Some(3));
+/// assert_eq!(rig.animations[0].name, "handmade");
+/// # Ok::<(), rigel::asset::AssetError>(())
+/// ```
 pub fn load(path: impl AsRef<Path>) -> Result<RiggedAsset, AssetError> {
     Ok(load_with(path, &ImportOptions::default())?.asset)
 }
@@ -95,6 +102,15 @@ pub fn load_gltf_bytes(
 pub use gltf_export::ExportOptions;
 
 /// Saves in the format of the extension, in the asset's source space (`to_source` applied), atomically.
+///
+/// ```
+/// use rigel::asset::{load, save, ExportOptions};
+/// let rig = load("tests/data/clip.gltf")?;
+/// let dir = tempfile::tempdir()?;
+/// save(dir.path().join("rig.glb"), &rig, &ExportOptions::default())?;
+/// assert_eq!(load(dir.path().join("rig.glb"))?.animations, rig.animations);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn save(path: impl AsRef<Path>, asset: &RiggedAsset, options: &ExportOptions) -> Result<(), AssetError> {
     let path = path.as_ref();
     let format = Format::from_path(path)?;

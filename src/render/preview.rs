@@ -62,6 +62,13 @@ pub fn skin_colors(skin: &Skin, colors: &[Vec3], vertices: usize) -> Vec<Vec3> {
 }
 
 /// The preview image: two `size` x `size` views side by side.
+///
+/// ```
+/// let rig = rigel::asset::load("tests/data/clip.gltf")?;
+/// let image = rigel::render::preview::preview_image(&rig, 64, true)?;
+/// assert_eq!(image.dimensions(), (128, 64));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn preview_image(asset: &RiggedAsset, size: u32, names: bool) -> Result<RgbaImage, RenderError> {
     let mut normalized = asset.clone();
     normalized.normalize();

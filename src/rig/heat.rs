@@ -21,6 +21,9 @@
 //! - Fallbacks: a connected component (of the mesh graph) in which no vertex sees any bone, and a vertex in no
 //!   triangle, use the nearest bone regardless of visibility; so non-manifold, disconnected or open meshes
 //!   always get weights. Degenerate triangles add nothing.
+//! - A joint that is no vertex's nearest visible bone gets no weight at all (its system has a zero right
+//!   side): bones much shorter than the mesh's edges can end so (the synth quadruped's 0.017-long tail
+//!   bones at marching-cubes resolution 32); the skinning pipeline reports such joints by name.
 //! - Output: per vertex the `max_influences` largest weights at or above `min_weight`, renormalised to sum
 //!   to 1; non-negative and never NaN.
 
