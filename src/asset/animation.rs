@@ -114,7 +114,7 @@ impl Similarity {
         })
     }
 
-    /// Whether the map moves nothing (within [`FRAME_TOLERANCE`]): channels then pass through untouched.
+    /// Whether the map moves nothing (to a relative 1e-5): channels then pass through untouched.
     pub fn is_identity(&self) -> bool {
         (self.scale - 1.0).abs() <= FRAME_TOLERANCE
             && self.rotation.abs_diff_eq(Quat::IDENTITY, FRAME_TOLERANCE)
@@ -201,7 +201,7 @@ impl Animation {
 }
 
 /// `base`, or `base_2`, `base_3`, ... : the first not among `taken`.
-pub fn unique_name(base: &str, taken: &[&str]) -> String {
+pub(crate) fn unique_name(base: &str, taken: &[&str]) -> String {
     let mut name = base.to_string();
     let mut n = 1;
     while taken.contains(&name.as_str()) {

@@ -16,9 +16,10 @@
 //! The asset is checked first ([`super::sanity::check_asset`]); anything that would make an invalid file
 //! (NaN, empty mesh, bad weights, a cyclic hierarchy) is an error and nothing is written.
 
+use super::animation::unique_name;
 use super::container::{percent_encode, write_glb};
 use super::sanity::{check_asset, Limits};
-use super::{unique_name, Animation, AssetError, RiggedAsset};
+use super::{Animation, AssetError, RiggedAsset};
 use glam::{Affine3A, Mat4, Quat, Vec3};
 use serde_json::{json, Value};
 

@@ -21,7 +21,7 @@ pub mod obj;
 pub mod rignet;
 pub mod sanity;
 
-pub use animation::{unique_name, Animation, Channel, Interpolation, Property, Similarity};
+pub use animation::{Animation, Channel, Interpolation, Property, Similarity};
 pub use error::AssetError;
 pub use gltf_export::{to_glb, to_gltf};
 pub use io::{
