@@ -1,4 +1,5 @@
-//! `rigel inspect FILE`: counts, the joint hierarchy as a tree, weight sanity and the deform-skeleton size;
+//! `rigel inspect FILE`: counts, the joint hierarchy as a tree, weight sanity, the deform-skeleton size and
+//! the animation clips (name, channels, duration);
 //! `--json` prints the same as one JSON object.
 
 use super::asset_args::{print_warnings, ImportArgs};
@@ -70,6 +71,14 @@ pub fn run(args: Args) -> CliResult {
     let max_influences = influences.iter().map(Vec::len).max().unwrap_or(0);
     let over_four = influences.iter().filter(|i| i.len() > 4).count();
     let (lo, hi) = asset.bounds().unwrap_or_default();
+    let clips: Vec<(&str, usize, f32)> = asset
+        .animations
+        .iter()
+        .map(|a| {
+            let end = a.channels.iter().filter_map(|c| c.times.last().copied()).fold(0.0, f32::max);
+            (a.name.as_str(), a.channels.len(), end)
+        })
+        .collect();
     if args.json {
         let report = json!({
             "file": args.file.display().to_string(),
@@ -87,6 +96,10 @@ pub fn run(args: Args) -> CliResult {
             "vertices_over_4_influences": over_four,
             "joint_names": joint_names,
             "parents": parents,
+            "animations": clips
+                .iter()
+                .map(|&(name, channels, duration_s)| json!({ "name": name, "channels": channels, "duration_s": duration_s }))
+                .collect::<Vec<_>>(),
             "warnings": imported.warnings,
         });
         return write_stdout(&format!("{report}\n"));
@@ -117,6 +130,17 @@ pub fn run(args: Args) -> CliResult {
     let _ = writeln!(
         out,
         "weights: every vertex sums to 1, max {max_influences} influences per vertex, {over_four} with more than 4"
+    );
+    let listed: Vec<String> = clips
+        .iter()
+        .map(|(name, channels, end)| format!("{name} ({channels} channels, {end:.2} s)"))
+        .collect();
+    let _ = writeln!(
+        out,
+        "animations: {} clips{}{}",
+        clips.len(),
+        if clips.is_empty() { "" } else { ": " },
+        listed.join(", ")
     );
     let _ = writeln!(out, "hierarchy:");
     for line in tree_lines(asset) {

@@ -312,6 +312,16 @@ fn convert_keeps_clips_beside_the_synthetic_swing_and_pose_keeps_them() {
     assert!(status.success());
     let names: Vec<String> = asset::load(&out).unwrap().animations.into_iter().map(|a| a.name).collect();
     assert_eq!(names, ["handmade", "swing", "swing_2"]);
+    let report = rigel().args(["inspect", "--json"]).arg(&out).output().unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&report.stdout).unwrap();
+    assert_eq!(
+        report["animations"][0],
+        serde_json::json!({ "name": "handmade", "channels": 7, "duration_s": 1.0 })
+    );
+    let obj = dir.path().join("mesh.obj");
+    let output = rigel().args(["convert", CLIP, "-o"]).arg(&obj).output().unwrap();
+    assert!(output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("cannot hold animations; left out 2 clips"));
     let posed = dir.path().join("posed.glb");
     assert!(rigel().arg("pose").arg(&out).arg("-o").arg(&posed).status().unwrap().success());
     assert_eq!(asset::load(&posed).unwrap().animations.len(), 3);
