@@ -17,6 +17,7 @@ pub mod fs;
 pub mod geometry;
 pub mod nn;
 pub mod optim;
+pub mod pipeline;
 pub mod render;
 pub mod rig;
 pub mod rng;

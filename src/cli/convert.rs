@@ -1,5 +1,6 @@
 //! `rigel convert IN -o OUT`: re-exports an asset through Rigel's data model, formats taken from the
-//! extensions (`.glb`, `.gltf`, `.obj`, RigNet `.txt` with a sibling `.obj`), in the input's own space.
+//! extensions (`.glb`, `.gltf`, `.obj`, RigNet `.txt` with a sibling `.obj`), in the input's own space,
+//! clips included (glTF outputs; OBJ and RigNet cannot hold them, which is warned about).
 //! Nothing is written when the input is bad, when the output cannot hold what is asked (`--animate` needs
 //! glTF) or when the output is the input (unless `--force`).
 
@@ -37,6 +38,10 @@ pub fn run(args: Args) -> CliResult {
     let imported = asset::load_with(&args.input, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
     warn_if_rig_dropped(&args.output, format, &imported.asset);
+    let clips = imported.asset.animations.len();
+    if clips > 0 && !matches!(format, asset::Format::Glb | asset::Format::Gltf) {
+        errln!("warning: {} cannot hold animations; left out {clips} clips", args.output.display());
+    }
     let options = ExportOptions { animate: args.animate, vertex_colors: !args.no_colors };
     asset::save(&args.output, &imported.asset, &options)?;
     let joints = imported.asset.skeleton.as_ref().map_or(0, |s| s.joints.len());

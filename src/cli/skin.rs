@@ -4,14 +4,15 @@
 //!
 //! When SKEL carries a skin, only its deform skeleton (joints that carry weight, and the joints connecting
 //! them) receives weight, so helper joints (IK targets, prop sockets) stay unweighted; `--all-joints` heats
-//! every joint. The output keeps SKEL's whole skeleton. An output that cannot hold a skin (`.obj`) or that is
-//! an input (without `--force`) is refused before any work.
+//! every joint. The output keeps SKEL's whole skeleton and its clips. An output that cannot hold a skin
+//! (`.obj`) or that is an input (without `--force`) is refused before any work. The work is
+//! [`rigel::pipeline::skin::skin`]; this prints its report (joints left without weight, by name).
 
 use super::asset_args::check_output;
 use super::CliResult;
-use rigel::asset::{load, save, Content, ExportOptions, Influence, Skin};
-use rigel::geometry::Bvh;
-use rigel::rig::heat::{bone_heat, HeatOptions};
+use rigel::asset::{load, save, Content, ExportOptions};
+use rigel::pipeline::skin::{skin, SkinOptions};
+use rigel::rig::heat::HeatOptions;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -38,33 +39,35 @@ pub struct Args {
 pub fn run(args: Args) -> CliResult {
     check_output(&args.output, Content::Rig, &[&args.mesh, &args.skeleton], args.force)?;
     let source = load(&args.skeleton).map_err(|e| format!("--skeleton input: {e}"))?;
-    let Some(skeleton) = source.skeleton.clone() else {
+    if source.skeleton.is_none() {
         return Err(format!("--skeleton input {} has no skeleton", args.skeleton.display()).into());
-    };
-    let (heated, kept) = if args.all_joints || source.skin.is_none() {
-        (skeleton.clone(), (0..skeleton.joints.len()).collect::<Vec<_>>())
-    } else {
-        let deform = source.deform_skeleton();
-        (deform.skeleton.unwrap_or_default(), source.deform_joints())
-    };
-    let mut asset = load(&args.mesh).map_err(|e| format!("mesh input: {e}"))?;
-    let mesh_error = |e: &dyn std::fmt::Display| format!("mesh input {}: {e}", args.mesh.display());
-    let bvh = Bvh::build(&asset.mesh.positions, &asset.mesh.triangles).map_err(|e| mesh_error(&e))?;
-    let options = HeatOptions { max_influences: args.max_influences.clamp(1, 4), ..HeatOptions::default() };
-    let (skin, report) = bone_heat(&asset.mesh, &heated, &bvh, &options).map_err(|e| mesh_error(&e))?;
-    if report.unconverged > 0 {
-        errln!("warning: {} of {} joint solves stopped before the tolerance", report.unconverged, kept.len());
     }
-    if report.fallback_vertices > 0 {
-        errln!("warning: {} vertices saw no bone and took the nearest one", report.fallback_vertices);
+    let mesh = load(&args.mesh).map_err(|e| format!("mesh input: {e}"))?;
+    let heat = HeatOptions { max_influences: args.max_influences.clamp(1, 4), ..HeatOptions::default() };
+    let (asset, report) = skin(&mesh, &source, &SkinOptions { all_joints: args.all_joints, heat })
+        .map_err(|e| format!("mesh input {}: {e}", args.mesh.display()))?;
+    if report.heat.unconverged > 0 {
+        errln!(
+            "warning: {} of {} joint solves stopped before the tolerance",
+            report.heat.unconverged,
+            report.heated.len()
+        );
     }
-    let influences = skin
-        .influences
-        .into_iter()
-        .map(|row| row.into_iter().map(|i| Influence { joint: kept[i.joint as usize] as u32, ..i }).collect())
-        .collect();
-    asset.skeleton = Some(skeleton);
-    asset.skin = Some(Skin { influences });
+    if report.heat.fallback_vertices > 0 {
+        errln!("warning: {} vertices saw no bone and took the nearest one", report.heat.fallback_vertices);
+    }
+    let names: Vec<&str> =
+        asset.skeleton.iter().flat_map(|s| s.joints.iter().map(|j| j.name.as_str())).collect();
+    for j in report.unweighted() {
+        errln!("warning: joint {j} ({}) moves no vertex (no weight above {})", names[j], heat.min_weight);
+    }
     save(&args.output, &asset, &ExportOptions { animate: false, ..ExportOptions::default() })?;
+    errln!(
+        "wrote {} ({} of {} heated joints weighted, {} clips)",
+        args.output.display(),
+        report.heated.len() - report.unweighted().len(),
+        report.heated.len(),
+        asset.animations.len()
+    );
     Ok(())
 }
