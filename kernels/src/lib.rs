@@ -1,5 +1,6 @@
 //! Compute kernels of Rigel. Kernels see slices, dimensions and strides, never a tensor type; every
-//! `unsafe` block and `#[target_feature]` function of the project lives in this crate.
+//! `unsafe` block and `#[target_feature]` function of the project lives in this crate (with the one
+//! piece of operating-system FFI, the stop-signal handler of [`signal`]).
 //!
 //! Each kernel has a plain reference twin (`*_reference`) that the tests compare every SIMD path against.
 //! The instruction set is chosen once at run time ([`isa::active`]) and can be forced with the
@@ -14,6 +15,7 @@ pub mod par;
 pub mod peak;
 pub mod raster;
 pub mod shade;
+pub mod signal;
 mod simd;
 pub mod softmax;
 pub mod vecmath;

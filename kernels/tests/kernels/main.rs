@@ -9,5 +9,6 @@ mod norm;
 mod peak;
 mod raster;
 mod shade;
+mod signal;
 mod softmax;
 mod vecmath;
