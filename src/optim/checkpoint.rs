@@ -1,22 +1,25 @@
-//! Training checkpoints: model weights, AdamW moments, EMA weights, step and RNG state in one
-//! safetensors file (written atomically), so a resumed run continues bit-identically.
+//! Training checkpoints: model weights, optimiser state, EMA weights, step, RNG state and the caller's
+//! progress data in one safetensors file (written atomically), so a resumed run continues
+//! bit-identically.
 //!
-//! Layout: tensors `model.<param>`, `adamw.m.<param>`, `adamw.v.<param>`, `ema.<param>`; the string
-//! metadata key `rigel.checkpoint` holds JSON with the step, RNG state, AdamW config and per-parameter
-//! step counts, and the EMA decay.
+//! Layout: tensors `model.<param>`, `<optimizer kind>.<slot>.<param>` (AdamW: `adamw.m.<param>`,
+//! `adamw.v.<param>`), `ema.<param>`; the string metadata key `rigel.checkpoint` holds JSON with the
+//! format, step, RNG state, the optimiser's kind, metadata and slot list, the EMA decay, and `extra`
+//! (whatever the caller keeps there, e.g. the trainer's data position).
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::{AdamState, AdamW, AdamWConfig, Ema};
+use super::{Ema, Optimizer, OptimizerState, StateError};
 use crate::nn::io::{assign_checked, load_tensors, save_tensors, IoError, StoredTensor};
 use crate::nn::Module;
 use crate::rng::{Rng, RngState};
 use crate::tensor::Tensor;
 
 const METADATA_KEY: &str = "rigel.checkpoint";
+const FORMAT: u32 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -24,6 +27,16 @@ pub enum CheckpointError {
     Io(#[from] IoError),
     #[error("{path}: bad checkpoint: {detail}")]
     Invalid { path: PathBuf, detail: String },
+    #[error("{path}: {source}")]
+    Optimizer { path: PathBuf, source: StateError },
+}
+
+#[derive(Serialize, Deserialize)]
+struct OptimizerMeta {
+    kind: String,
+    meta: serde_json::Value,
+    /// `(slot, parameter)` of every stored state vector.
+    slots: Vec<(String, String)>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -31,17 +44,24 @@ struct Metadata {
     format: u32,
     step: u64,
     rng: RngState,
-    adamw: AdamWConfig,
-    adam_steps: BTreeMap<String, u64>,
+    optimizer: OptimizerMeta,
     ema_decay: Option<f32>,
+    extra: serde_json::Value,
 }
 
-/// What a checkpoint restores besides the model weights.
+/// Where a run stands besides its weights and optimiser: the step, its random stream and the
+/// caller's own data.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Resumed {
+pub struct Progress {
     pub step: u64,
     pub rng: Rng,
-    pub optimizer: AdamW,
+    pub extra: serde_json::Value,
+}
+
+/// What a checkpoint restores besides the model weights and the optimiser.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Resumed {
+    pub progress: Progress,
     pub ema: Option<Ema>,
 }
 
@@ -53,42 +73,50 @@ fn tensor(data: &[f32]) -> Tensor {
 pub fn save_checkpoint(
     path: &Path,
     model: &dyn Module,
-    optimizer: &AdamW,
+    optimizer: &dyn Optimizer,
     ema: Option<&Ema>,
-    step: u64,
-    rng: &Rng,
+    progress: &Progress,
 ) -> Result<(), CheckpointError> {
     let mut tensors: Vec<(String, Tensor)> = Vec::new();
     for (name, p) in model.named_params() {
         tensors.push((format!("model.{name}"), p.get()));
     }
-    for (name, st) in &optimizer.state {
-        tensors.push((format!("adamw.m.{name}"), tensor(&st.m)));
-        tensors.push((format!("adamw.v.{name}"), tensor(&st.v)));
+    let state = optimizer.save_state();
+    for (slot, name, values) in &state.slots {
+        tensors.push((format!("{}.{slot}.{name}", state.kind), tensor(values)));
     }
     if let Some(ema) = ema {
         tensors.extend(ema.shadow.iter().map(|(name, s)| (format!("ema.{name}"), tensor(s))));
     }
     let meta = Metadata {
-        format: 1,
-        step,
-        rng: rng.state(),
-        adamw: optimizer.config,
-        adam_steps: optimizer.state.iter().map(|(n, s)| (n.clone(), s.step)).collect(),
+        format: FORMAT,
+        step: progress.step,
+        rng: progress.rng.state(),
+        optimizer: OptimizerMeta {
+            slots: state.slots.iter().map(|(slot, name, _)| (slot.clone(), name.clone())).collect(),
+            kind: state.kind,
+            meta: state.meta,
+        },
         ema_decay: ema.map(|e| e.decay),
+        extra: progress.extra.clone(),
     };
     let json = serde_json::to_string(&meta).expect("metadata serialises");
     save_tensors(path, &tensors, HashMap::from([(METADATA_KEY.to_string(), json)]))?;
     Ok(())
 }
 
-/// Loads weights into `model` (names and shapes checked) and returns the rest of the state.
-pub fn load_checkpoint(path: &Path, model: &dyn Module) -> Result<Resumed, CheckpointError> {
+/// Loads weights into `model` and state into `optimizer` (names and sizes checked; on error
+/// neither changes) and returns the rest.
+pub fn load_checkpoint(
+    path: &Path,
+    model: &dyn Module,
+    optimizer: &mut dyn Optimizer,
+) -> Result<Resumed, CheckpointError> {
     let invalid = |detail: String| CheckpointError::Invalid { path: path.to_path_buf(), detail };
     let (stored, metadata) = load_tensors(path)?;
     let json = metadata.get(METADATA_KEY).ok_or_else(|| invalid(format!("no `{METADATA_KEY}` metadata")))?;
     let meta: Metadata = serde_json::from_str(json).map_err(|e| invalid(e.to_string()))?;
-    if meta.format != 1 {
+    if meta.format != FORMAT {
         return Err(invalid(format!("unknown format {}", meta.format)));
     }
     let sizes: HashMap<String, usize> =
@@ -102,21 +130,72 @@ pub fn load_checkpoint(path: &Path, model: &dyn Module) -> Result<Resumed, Check
             None => Err(invalid(format!("missing tensor `{key}`"))),
         }
     };
-    let mut optimizer = AdamW::new(meta.adamw);
-    for (name, &step) in &meta.adam_steps {
-        let (m, v) = (fetch(format!("adamw.m.{name}"), name)?, fetch(format!("adamw.v.{name}"), name)?);
-        optimizer.state.insert(name.clone(), AdamState { step, m, v });
-    }
+    let OptimizerMeta { kind, meta: optimizer_meta, slots } = meta.optimizer;
+    let slots = slots
+        .into_iter()
+        .map(|(slot, name)| Ok((slot.clone(), name.clone(), fetch(format!("{kind}.{slot}.{name}"), &name)?)))
+        .collect::<Result<_, CheckpointError>>()?;
     let ema = match meta.ema_decay {
         Some(decay) => {
-            let shadow = sizes
+            let shadow: BTreeMap<String, Vec<f32>> = stored
                 .keys()
-                .map(|n| Ok((n.clone(), fetch(format!("ema.{n}"), n)?)))
+                .filter_map(|key| key.strip_prefix("ema."))
+                .map(|n| Ok((n.to_string(), fetch(format!("ema.{n}"), n)?)))
                 .collect::<Result<_, CheckpointError>>()?;
             Some(Ema { decay, shadow })
         }
         None => None,
     };
-    assign_checked(model, &stored, "model.", true, path)?;
-    Ok(Resumed { step: meta.step, rng: Rng::from_state(meta.rng), optimizer, ema })
+    let before = optimizer.save_state();
+    optimizer
+        .load_state(OptimizerState { kind, meta: optimizer_meta, slots })
+        .map_err(|source| CheckpointError::Optimizer { path: path.to_path_buf(), source })?;
+    if let Err(e) = assign_checked(model, &stored, "model.", true, path) {
+        optimizer.load_state(before).expect("an optimizer loads the state it saved");
+        return Err(e.into());
+    }
+    let progress = Progress { step: meta.step, rng: Rng::from_state(meta.rng), extra: meta.extra };
+    Ok(Resumed { progress, ema })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::{Init, Linear};
+    use crate::optim::{AdamW, AdamWConfig, Sgd, SgdConfig};
+
+    fn linear(input: usize, output: usize, seed: u64) -> Linear {
+        Linear::with_init(input, output, false, Init::XavierUniform, &mut Rng::new(seed))
+    }
+
+    #[test]
+    fn a_checkpoint_restores_its_optimizer_and_refuses_a_misfit_without_changing_anything() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.safetensors");
+        let model = linear(2, 2, 0);
+        let x = Tensor::from_vec(vec![1.0, -2.0], &[1, 2]).unwrap();
+        model.forward(&x).unwrap().sum_all().backward().unwrap();
+        let mut adam = AdamW::new(AdamWConfig::default());
+        adam.step(&model, 0.1);
+        let progress = Progress { step: 1, rng: Rng::new(3), extra: serde_json::json!({ "position": 8 }) };
+        save_checkpoint(&path, &model, &adam, None, &progress).unwrap();
+
+        let other = linear(2, 2, 1);
+        let before = other.weight.get().to_vec();
+        let mut sgd = Sgd::new(SgdConfig { momentum: 0.9, weight_decay: 0.0 }, 0.1);
+        let err = load_checkpoint(&path, &other, &mut sgd).unwrap_err().to_string();
+        assert!(err.contains("run.safetensors") && err.contains("`adamw`"), "{err}");
+        assert_eq!(other.weight.get().to_vec(), before);
+
+        // Same sizes, other shape: the optimiser state fits, the weights do not; both stay as they were.
+        let transposed = linear(4, 1, 2);
+        let mut fresh = AdamW::new(AdamWConfig::default());
+        assert!(load_checkpoint(&path, &transposed, &mut fresh).is_err());
+        assert_eq!(fresh, AdamW::new(AdamWConfig::default()));
+
+        let mut restored = AdamW::new(AdamWConfig { weight_decay: 0.5, ..Default::default() });
+        let resumed = load_checkpoint(&path, &other, &mut restored).unwrap();
+        assert_eq!((restored, resumed.progress, resumed.ema), (adam, progress, None));
+        assert_eq!(other.weight.get().to_vec(), model.weight.get().to_vec());
+    }
 }

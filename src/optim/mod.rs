@@ -1,4 +1,5 @@
-//! Training utilities: AdamW with decoupled weight decay, cosine learning rate with linear warmup,
+//! Training utilities: the [`Optimizer`] trait with AdamW (decoupled weight decay) and SGD with
+//! momentum, parameter groups chosen by name ([`groups`]), cosine learning rate with linear warmup,
 //! global gradient-norm clipping, an EMA of weights, and checkpoints ([`checkpoint`]).
 //!
 //! Everything iterates parameters in the model's visiting order and accumulates in f64 where it
@@ -7,12 +8,72 @@
 //! `1 / micro_batches`) before one `step`, since gradients add up until zeroed.
 
 pub mod checkpoint;
+pub mod groups;
 
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+pub use groups::{GroupOptions, GroupRule, ParamGroups};
+
 use crate::nn::{Module, Param};
+
+/// What an optimiser keeps between steps, in the form a checkpoint stores.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimizerState {
+    /// Which optimiser wrote it (`"adamw"`, `"sgd"`); also the tensor-name prefix in checkpoints.
+    pub kind: String,
+    /// Hyper-parameters and per-parameter scalars.
+    pub meta: serde_json::Value,
+    /// Per-parameter vectors as `(slot, parameter name, values)`, e.g. `("m", "head.weight", ..)`.
+    pub slots: Vec<(String, String, Vec<f32>)>,
+}
+
+/// Why an [`OptimizerState`] does not load.
+#[derive(Debug, thiserror::Error)]
+pub enum StateError {
+    #[error("optimizer state of `{found}`, this optimizer is `{expected}`")]
+    Kind { expected: String, found: String },
+    #[error("bad {kind} state: {detail}")]
+    Invalid { kind: String, detail: String },
+}
+
+/// An optimiser over named parameter groups.
+pub trait Optimizer {
+    /// One update of every trainable parameter of `groups` that has a gradient, at the current
+    /// learning rate times its group's `lr_scale`; frozen groups are neither stepped nor given state.
+    fn step(&mut self, groups: &ParamGroups);
+
+    fn lr(&self) -> f32;
+
+    /// The base learning rate of the following steps (a schedule sets it before each).
+    fn set_lr(&mut self, lr: f32);
+
+    fn save_state(&self) -> OptimizerState;
+
+    /// Replaces the state by one [`Optimizer::save_state`] wrote; on error nothing changes.
+    fn load_state(&mut self, state: OptimizerState) -> Result<(), StateError>;
+}
+
+/// Per-parameter state vectors of `slot` from `state`, keyed by parameter name.
+fn take_slot(state: &mut OptimizerState, slot: &str) -> BTreeMap<String, Vec<f32>> {
+    let (taken, kept) = std::mem::take(&mut state.slots).into_iter().partition(|(s, _, _)| s == slot);
+    state.slots = kept;
+    taken.into_iter().map(|(_, name, values)| (name, values)).collect()
+}
+
+fn check_kind(state: &OptimizerState, expected: &str) -> Result<(), StateError> {
+    if state.kind == expected {
+        Ok(())
+    } else {
+        Err(StateError::Kind { expected: expected.to_string(), found: state.kind.clone() })
+    }
+}
+
+fn parse_meta<T: serde::de::DeserializeOwned>(state: &OptimizerState) -> Result<T, StateError> {
+    serde_json::from_value(state.meta.clone())
+        .map_err(|e| StateError::Invalid { kind: state.kind.clone(), detail: e.to_string() })
+}
 
 /// Per-parameter AdamW state: its own step count (a parameter without gradient is not stepped) and
 /// the first and second moments.
@@ -43,23 +104,43 @@ impl Default for AdamWConfig {
 #[derive(Clone, Debug, PartialEq)]
 pub struct AdamW {
     pub config: AdamWConfig,
+    pub lr: f32,
     pub state: BTreeMap<String, AdamState>,
 }
 
+/// AdamW's checkpoint metadata: hyper-parameters, learning rate and per-parameter step counts.
+#[derive(Serialize, Deserialize)]
+struct AdamMeta {
+    config: AdamWConfig,
+    lr: f32,
+    steps: BTreeMap<String, u64>,
+}
+
 impl AdamW {
+    /// At PyTorch's default learning rate 1e-3 until [`Optimizer::set_lr`].
     pub fn new(config: AdamWConfig) -> AdamW {
-        AdamW { config, state: BTreeMap::new() }
+        AdamW { config, lr: 1e-3, state: BTreeMap::new() }
     }
 
-    /// One update of every parameter of `model` that has a gradient, at learning rate `lr`.
+    /// One update of every parameter of `model` that has a gradient, at learning rate `lr`, as one
+    /// group with the configured weight decay.
     pub fn step(&mut self, model: &dyn Module, lr: f32) {
-        let AdamWConfig { beta1, beta2, eps, weight_decay } = self.config;
-        for (name, param) in model.named_params() {
+        self.lr = lr;
+        Optimizer::step(self, &ParamGroups::single(model.named_params()));
+    }
+}
+
+impl Optimizer for AdamW {
+    fn step(&mut self, groups: &ParamGroups) {
+        let AdamWConfig { beta1, beta2, eps, .. } = self.config;
+        for (name, param, options) in groups.trainable_params() {
+            let lr = self.lr * options.lr_scale;
+            let weight_decay = options.weight_decay.unwrap_or(self.config.weight_decay);
             let Some(grad) = param.grad() else { continue };
             let g = grad.values();
             let mut p = param.get().to_vec();
             let n = p.len();
-            let st = self.state.entry(name).or_insert_with(|| AdamState {
+            let st = self.state.entry(name.to_string()).or_insert_with(|| AdamState {
                 step: 0,
                 m: vec![0.0; n],
                 v: vec![0.0; n],
@@ -77,6 +158,141 @@ impl AdamW {
             }
             param.set(p).expect("same shape as the parameter");
         }
+    }
+
+    fn lr(&self) -> f32 {
+        self.lr
+    }
+
+    fn set_lr(&mut self, lr: f32) {
+        self.lr = lr;
+    }
+
+    fn save_state(&self) -> OptimizerState {
+        let meta = AdamMeta {
+            config: self.config,
+            lr: self.lr,
+            steps: self.state.iter().map(|(n, s)| (n.clone(), s.step)).collect(),
+        };
+        let mut slots = Vec::new();
+        for (name, st) in &self.state {
+            slots.push(("m".to_string(), name.clone(), st.m.clone()));
+            slots.push(("v".to_string(), name.clone(), st.v.clone()));
+        }
+        OptimizerState {
+            kind: "adamw".to_string(),
+            meta: serde_json::to_value(meta).expect("AdamW metadata serialises"),
+            slots,
+        }
+    }
+
+    fn load_state(&mut self, mut state: OptimizerState) -> Result<(), StateError> {
+        check_kind(&state, "adamw")?;
+        let meta: AdamMeta = parse_meta(&state)?;
+        let (mut m, mut v) = (take_slot(&mut state, "m"), take_slot(&mut state, "v"));
+        let invalid = |detail: String| StateError::Invalid { kind: "adamw".to_string(), detail };
+        let mut restored = BTreeMap::new();
+        for (name, step) in meta.steps {
+            let (Some(m), Some(v)) = (m.remove(&name), v.remove(&name)) else {
+                return Err(invalid(format!("moments of `{name}` missing")));
+            };
+            if m.len() != v.len() {
+                return Err(invalid(format!("moments of `{name}` differ in length")));
+            }
+            restored.insert(name, AdamState { step, m, v });
+        }
+        if let Some((slot, name)) = m.keys().map(|n| ("m", n)).chain(v.keys().map(|n| ("v", n))).next() {
+            return Err(invalid(format!("`{slot}` of `{name}` without a step count")));
+        }
+        if let Some((slot, name, _)) = state.slots.first() {
+            return Err(invalid(format!("unknown slot `{slot}` of `{name}`")));
+        }
+        *self = AdamW { config: meta.config, lr: meta.lr, state: restored };
+        Ok(())
+    }
+}
+
+/// SGD with momentum as in PyTorch (no dampening): `g += wd p`, `b = mu b + g` (`b = g` at first),
+/// `p -= lr b`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sgd {
+    pub config: SgdConfig,
+    pub lr: f32,
+    /// Momentum buffers by parameter name.
+    pub momentum: BTreeMap<String, Vec<f32>>,
+}
+
+/// SGD hyper-parameters.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SgdConfig {
+    pub momentum: f32,
+    /// L2 penalty added to the gradient (PyTorch's coupled form).
+    pub weight_decay: f32,
+}
+
+#[derive(Serialize, Deserialize)]
+struct SgdMeta {
+    config: SgdConfig,
+    lr: f32,
+}
+
+impl Sgd {
+    pub fn new(config: SgdConfig, lr: f32) -> Sgd {
+        Sgd { config, lr, momentum: BTreeMap::new() }
+    }
+}
+
+impl Optimizer for Sgd {
+    fn step(&mut self, groups: &ParamGroups) {
+        let mu = self.config.momentum;
+        for (name, param, options) in groups.trainable_params() {
+            let Some(grad) = param.grad() else { continue };
+            let lr = self.lr * options.lr_scale;
+            let weight_decay = options.weight_decay.unwrap_or(self.config.weight_decay);
+            let mut p = param.get().to_vec();
+            let g: Vec<f32> = grad.values().iter().zip(&p).map(|(&g, &p)| g + weight_decay * p).collect();
+            let buffer = self.momentum.entry(name.to_string()).or_default();
+            if buffer.len() == g.len() && mu != 0.0 {
+                buffer.iter_mut().zip(&g).for_each(|(b, &g)| *b = mu * *b + g);
+            } else {
+                *buffer = g;
+            }
+            p.iter_mut().zip(buffer.iter()).for_each(|(p, &b)| *p -= lr * b);
+            param.set(p).expect("same shape as the parameter");
+        }
+    }
+
+    fn lr(&self) -> f32 {
+        self.lr
+    }
+
+    fn set_lr(&mut self, lr: f32) {
+        self.lr = lr;
+    }
+
+    fn save_state(&self) -> OptimizerState {
+        let meta = SgdMeta { config: self.config, lr: self.lr };
+        OptimizerState {
+            kind: "sgd".to_string(),
+            meta: serde_json::to_value(meta).expect("SGD metadata serialises"),
+            slots: self
+                .momentum
+                .iter()
+                .map(|(n, b)| ("momentum".to_string(), n.clone(), b.clone()))
+                .collect(),
+        }
+    }
+
+    fn load_state(&mut self, mut state: OptimizerState) -> Result<(), StateError> {
+        check_kind(&state, "sgd")?;
+        let meta: SgdMeta = parse_meta(&state)?;
+        let momentum = take_slot(&mut state, "momentum");
+        if let Some((slot, name, _)) = state.slots.first() {
+            let detail = format!("unknown slot `{slot}` of `{name}`");
+            return Err(StateError::Invalid { kind: "sgd".to_string(), detail });
+        }
+        *self = Sgd { config: meta.config, lr: meta.lr, momentum };
+        Ok(())
     }
 }
 

@@ -4,7 +4,7 @@
 
 use rigel::nn::io::{load_model, save_model, IoError};
 use rigel::nn::{Embedding, KvCache, LayerNorm, Linear, Module, Param, TransformerBlock};
-use rigel::optim::checkpoint::{load_checkpoint, save_checkpoint};
+use rigel::optim::checkpoint::{load_checkpoint, save_checkpoint, Progress};
 use rigel::optim::{clip_grad_norm, AdamW, AdamWConfig, CosineSchedule, Ema};
 use rigel::rng::Rng;
 use rigel::tensor::{no_grad, AttentionSpec, IndexTensor, Tensor};
@@ -225,15 +225,17 @@ fn checkpoint_resume_continues_bit_identically() {
         train_step(&straight, &mut opt, &schedule, step, &mut rng, 4);
         ema.update(&straight);
         if step == 3 {
-            save_checkpoint(&path, &straight, &opt, Some(&ema), step + 1, &rng).unwrap();
+            let progress = Progress { step: step + 1, rng: rng.clone(), extra: serde_json::Value::Null };
+            save_checkpoint(&path, &straight, &opt, Some(&ema), &progress).unwrap();
         }
     }
 
     let resumed = Reverser::new(16, 42);
-    let state = load_checkpoint(&path, &resumed).unwrap();
-    assert_eq!(state.step, 4);
-    let (mut opt2, mut rng2, mut ema2) = (state.optimizer, state.rng, state.ema.unwrap());
-    for step in state.step..8 {
+    let mut opt2 = optimiser();
+    let state = load_checkpoint(&path, &resumed, &mut opt2).unwrap();
+    assert_eq!(state.progress.step, 4);
+    let (mut rng2, mut ema2) = (state.progress.rng, state.ema.unwrap());
+    for step in 4..8 {
         train_step(&resumed, &mut opt2, &schedule, step, &mut rng2, 4);
         ema2.update(&resumed);
     }
@@ -243,7 +245,7 @@ fn checkpoint_resume_continues_bit_identically() {
     assert_eq!(rng, rng2);
     let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(leftovers, vec![std::ffi::OsString::from("run.safetensors")], "temp files left behind");
-    assert!(load_checkpoint(&path, &Reverser::new(8, 0)).is_err());
+    assert!(load_checkpoint(&path, &Reverser::new(8, 0), &mut optimiser()).is_err());
 }
 
 #[test]
