@@ -2,10 +2,11 @@
 //! (mesh, skeleton, skinning weights, named joints), after the Rigel3D paper and TRELLIS structured latents.
 //!
 //! Layers, bottom to top (a layer never imports one above it):
-//! `rigel_kernels` -> tensor / autodiff / nn -> sparse voxels, geometry, rig, assets -> models -> pipelines.
+//! `rigel_kernels` -> tensor / autodiff / nn / optim / train -> sparse voxels, geometry, rig, assets -> models -> pipelines.
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top.
 
 pub mod asset;
+pub mod draw;
 pub mod flexicubes;
 pub mod geometry;
 pub mod nn;
