@@ -17,3 +17,4 @@ pub mod rng;
 pub mod sparse;
 pub mod synth;
 pub mod tensor;
+pub mod train;

@@ -8,6 +8,7 @@ mod flexicubes;
 mod geometry;
 mod rig;
 mod sparse;
+mod train;
 
 /// The shared rigged data: `../shared` beside the repository (CI), or two levels up from a worktree.
 pub fn rigged_data_dir() -> std::path::PathBuf {
