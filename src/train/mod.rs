@@ -360,7 +360,7 @@ impl<O: Optimizer> Trainer<O> {
             {
                 self.validate(task, data)?;
             }
-            if let Some(signal) = signals.received() {
+            if let Some(signal) = signals.received().filter(|_| self.step < stop) {
                 outcome = Outcome::Interrupted { step, signal };
                 break;
             }
