@@ -2,8 +2,8 @@
 //! (mesh, skeleton, skinning weights, named joints), after the Rigel3D paper and TRELLIS structured latents.
 //!
 //! Layers, bottom to top (a layer never imports one above it):
-//! `rigel_kernels` -> tensor / autodiff / nn -> sparse voxels, geometry, rig, assets -> models -> pipelines.
-//! `fs` (committing files, reading file references) and `rng` sit below them all.
+//! `rigel_kernels` -> tensor / autodiff / nn / optim / train -> sparse voxels, geometry, rig, assets -> models
+//! -> pipelines. `fs` (committing files, reading file references), `rng` and `draw` sit below them all.
 //! The `rigel` binary (`src/main.rs`, `src/cli/`) sits on top. Every `unsafe` block lives in `rigel_kernels`;
 //! this crate forbids them.
 
@@ -11,6 +11,7 @@
 
 pub mod asset;
 pub mod dataset;
+pub mod draw;
 pub mod features;
 pub mod flexicubes;
 pub mod fs;
@@ -24,3 +25,4 @@ pub mod rng;
 pub mod sparse;
 pub mod synth;
 pub mod tensor;
+pub mod train;

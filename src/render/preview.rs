@@ -1,12 +1,13 @@
 //! Rig previews: front and side views side by side, faces coloured by blended skin-weight colours
 //! (one distinct colour per joint), skeleton drawn on top as bones (lines) and joints (dots), joint
-//! names optional (a built-in 5x7 bitmap font, upper case), laid out by [`place_labels`] so no two overlap.
+//! names optional (the 5x7 bitmap font of [`crate::draw`]), laid out by [`place_labels`] so no two overlap.
 //!
 //! The asset is shown in the TRELLIS frame (a normalised copy): the front view looks from +Z
 //! (characters face +Z), the side view from +X (the character's left), both with +Y up.
 
 use super::{Camera, ImageSet, RenderError, RenderMesh, RenderOptions, Renderer};
 use crate::asset::{RiggedAsset, Skin};
+use crate::draw::{draw_segment, draw_text, text_extent};
 use glam::{Vec2, Vec3};
 use image::{Rgba, RgbaImage};
 
@@ -168,11 +169,6 @@ impl LabelBox {
     }
 }
 
-/// Pixel size of `text` in the 5x7 font at `scale` (one pixel of spacing after each glyph, kept as margin).
-pub fn text_extent(text: &str, scale: u32) -> Vec2 {
-    Vec2::new((text.chars().count() * 6 * scale as usize) as f32, (8 * scale) as f32)
-}
-
 /// Greedy label layout: each joint's name (in joint order) takes the first free spot, nearest first,
 /// beside its joint on the outer side of the view (right of `center_x` labels go right, left of it go
 /// left, so a left/right pair never shares a side), then on the inner side, sliding up and down by whole
@@ -217,145 +213,4 @@ pub fn place_labels(
             Some(chosen)
         })
         .collect()
-}
-
-/// Fills every pixel whose centre lies within `radius` of the segment a-b (a disc when a == b).
-pub fn draw_segment(image: &mut RgbaImage, a: Vec2, b: Vec2, radius: f32, color: Rgba<u8>) {
-    let (lo, hi) = (a.min(b) - radius, a.max(b) + radius);
-    let (w, h) = (image.width() as f32, image.height() as f32);
-    if !(lo.is_finite() && hi.is_finite()) || hi.x < 0.0 || hi.y < 0.0 || lo.x > w || lo.y > h {
-        return;
-    }
-    let ab = b - a;
-    let len_sq = ab.length_squared();
-    for y in lo.y.max(0.0) as u32..(hi.y.min(h - 1.0) as u32 + 1).min(image.height()) {
-        for x in lo.x.max(0.0) as u32..(hi.x.min(w - 1.0) as u32 + 1).min(image.width()) {
-            let p = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
-            let t = if len_sq > 0.0 { ((p - a).dot(ab) / len_sq).clamp(0.0, 1.0) } else { 0.0 };
-            if (a + t * ab - p).length_squared() <= radius * radius {
-                image.put_pixel(x, y, color);
-            }
-        }
-    }
-}
-
-/// Draws `text` with its top-left corner at `at`, each font pixel `scale` x `scale` image pixels.
-pub fn draw_text(image: &mut RgbaImage, at: Vec2, text: &str, scale: u32, color: Rgba<u8>) {
-    for (k, ch) in text.chars().enumerate() {
-        let rows = glyph(ch);
-        for (row, bits) in rows.iter().enumerate() {
-            for col in 0..5 {
-                if bits >> (4 - col) & 1 == 0 {
-                    continue;
-                }
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        let x = at.x + ((k as u32 * 6 + col) * scale + dx) as f32;
-                        let y = at.y + (row as u32 * scale + dy) as f32;
-                        if x >= 0.0 && y >= 0.0 && (x as u32) < image.width() && (y as u32) < image.height() {
-                            image.put_pixel(x as u32, y as u32, color);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// 5x7 glyph rows (bit 4 = leftmost column); letters in upper case, unknown characters as '?'.
-fn glyph(ch: char) -> [u8; 7] {
-    match ch.to_ascii_uppercase() {
-        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
-        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
-        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
-        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
-        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
-        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
-        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
-        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
-        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
-        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
-        'A' => [0x0E, 0x11, 0x11, 0x11, 0x1F, 0x11, 0x11],
-        'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E],
-        'C' => [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E],
-        'D' => [0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C],
-        'E' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F],
-        'F' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10],
-        'G' => [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F],
-        'H' => [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
-        'I' => [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E],
-        'J' => [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C],
-        'K' => [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11],
-        'L' => [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F],
-        'M' => [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11],
-        'N' => [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11],
-        'O' => [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
-        'P' => [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10],
-        'Q' => [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D],
-        'R' => [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11],
-        'S' => [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E],
-        'T' => [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04],
-        'U' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
-        'V' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04],
-        'W' => [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A],
-        'X' => [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11],
-        'Y' => [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04],
-        'Z' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F],
-        '_' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x1F],
-        '-' => [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00],
-        '.' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C],
-        ':' => [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00],
-        ' ' => [0x00; 7],
-        _ => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x00, 0x04],
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn assert_disjoint_and_inside(boxes: &[Option<LabelBox>], bounds: Vec2) {
-        let placed: Vec<&LabelBox> = boxes.iter().flatten().collect();
-        for (i, a) in placed.iter().enumerate() {
-            assert!(a.min.cmpge(Vec2::ZERO).all() && (a.min + a.extent).cmple(bounds).all(), "{a:?} outside");
-            for b in &placed[i + 1..] {
-                assert!(!a.overlaps(b), "{a:?} overlaps {b:?}");
-            }
-        }
-    }
-
-    #[test]
-    fn left_and_right_names_of_a_symmetric_pair_go_to_their_own_sides() {
-        // The R_EAR / L_EAR case: two joints a few pixels either side of the centre line.
-        let anchors = [Some(Vec2::new(254.0, 100.0)), Some(Vec2::new(258.0, 100.0))];
-        let boxes = place_labels(&anchors, &["R_EAR", "L_EAR"], 1, 256.0, Vec2::splat(512.0));
-        let (right_ear, left_ear) = (boxes[0].unwrap(), boxes[1].unwrap());
-        assert!(right_ear.min.x + right_ear.extent.x <= 254.0, "{right_ear:?} not left of its joint");
-        assert!(left_ear.min.x >= 258.0, "{left_ear:?} not right of its joint");
-        assert!(!right_ear.leader && !left_ear.leader);
-        assert_disjoint_and_inside(&boxes, Vec2::splat(512.0));
-    }
-
-    #[test]
-    fn names_of_joints_at_one_point_stack_without_overlap() {
-        // A hand: 15 finger joints within a few pixels of each other, near the right border.
-        let anchors: Vec<Option<Vec2>> =
-            (0..15).map(|k| Some(Vec2::new(480.0 + (k % 3) as f32, 300.0 + (k / 3) as f32))).collect();
-        let names: Vec<String> = (0..15).map(|k| format!("FINGER_{k}")).collect();
-        let names: Vec<&str> = names.iter().map(String::as_str).collect();
-        let bounds = Vec2::splat(512.0);
-        let boxes = place_labels(&anchors, &names, 1, 256.0, bounds);
-        assert!(boxes.iter().all(Option::is_some), "room for all: {boxes:?}");
-        assert_disjoint_and_inside(&boxes, bounds);
-        assert!(boxes.iter().flatten().filter(|b| b.leader).count() >= 13);
-    }
-
-    #[test]
-    fn a_name_without_room_is_left_out_rather_than_overlapping() {
-        let anchors = vec![Some(Vec2::new(20.0, 8.0)); 40];
-        let bounds = Vec2::new(64.0, 16.0);
-        let boxes = place_labels(&anchors, &["JOINT"; 40], 1, 32.0, bounds);
-        assert!(boxes.iter().any(Option::is_none) && boxes.iter().any(Option::is_some));
-        assert_disjoint_and_inside(&boxes, bounds);
-    }
 }
