@@ -7,7 +7,7 @@
 //! ```
 
 use rigel::asset;
-use rigel::render::preview::preview_image;
+use rigel::render::preview::preview_png;
 use rigel::synth::{generate, Family, SynthOptions};
 use std::path::PathBuf;
 
@@ -24,11 +24,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ),
         _ => return Err("usage: render_preview [ASSET OUT.png]".into()),
     };
-    let image = preview_image(&rig, SIZE, true)?;
-    let mut png = Vec::new();
-    image::DynamicImage::ImageRgba8(image)
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-    asset::write_atomic(&out, &png)?;
+    asset::write_atomic(&out, &preview_png(&rig, SIZE, true)?)?;
     println!("wrote {}", out.display());
     Ok(())
 }

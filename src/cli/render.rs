@@ -5,7 +5,7 @@ use super::asset_args::{print_warnings, ImportArgs};
 use super::pose::PoseArgs;
 use super::CliResult;
 use rigel::asset;
-use rigel::render::preview::preview_image;
+use rigel::render::preview::preview_png;
 use std::path::PathBuf;
 
 const MIN_SIZE: u32 = 32;
@@ -33,24 +33,25 @@ pub struct Args {
     import: ImportArgs,
 }
 
+/// Refuses a preview path that is not a `.png` file, before any work.
+pub fn check_png_output(path: &std::path::Path) -> CliResult {
+    let is_png = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !is_png {
+        return Err(format!("output {} must be a .png file", path.display()).into());
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> CliResult {
     if !(MIN_SIZE..=MAX_SIZE).contains(&args.size) {
         return Err(format!("--size must be between {MIN_SIZE} and {MAX_SIZE}, got {}", args.size).into());
     }
-    let is_png =
-        args.output.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
-    if !is_png {
-        return Err(format!("output {} must be a .png file", args.output.display()).into());
-    }
+    check_png_output(&args.output)?;
     let imported = asset::load_with(&args.file, &args.import.options(args.deform))?;
     print_warnings(&imported.warnings);
     let in_input = |e: &dyn std::fmt::Display| format!("{}: {e}", args.file.display());
     let asset = args.pose.apply(imported.asset).map_err(|e| in_input(&e))?;
-    let image = preview_image(&asset, args.size, args.names).map_err(|e| in_input(&e))?;
-    let mut png = Vec::new();
-    image::DynamicImage::ImageRgba8(image)
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-        .map_err(|e| format!("{}: cannot encode the PNG: {e}", args.output.display()))?;
+    let png = preview_png(&asset, args.size, args.names).map_err(|e| in_input(&e))?;
     asset::write_atomic(&args.output, &png)?;
     Ok(())
 }

@@ -6,14 +6,20 @@
 //! them) receives weight, so helper joints (IK targets, prop sockets) stay unweighted; `--all-joints` heats
 //! every joint. The output keeps SKEL's whole skeleton and its clips. An output that cannot hold a skin
 //! (`.obj`) or that is an input (without `--force`) is refused before any work. The work is
-//! [`rigel::pipeline::skin::skin`]; this prints its report (joints left without weight, by name).
+//! [`rigel::pipeline::skin::skin`]; this prints its report (joints left without weight, by name) and what
+//! it wrote, and with `--preview` renders the result.
 
 use super::asset_args::check_output;
+use super::render::check_png_output;
 use super::CliResult;
-use rigel::asset::{load, save, Content, ExportOptions};
+use rigel::asset::{load, save, write_atomic, Content, ExportOptions};
 use rigel::pipeline::skin::{skin, SkinOptions};
+use rigel::render::preview::preview_png;
 use rigel::rig::heat::HeatOptions;
 use std::path::PathBuf;
+
+/// Side of each view of `--preview`, pixels.
+const PREVIEW_SIZE: u32 = 512;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -31,6 +37,9 @@ pub struct Args {
     /// Give weight to every joint, helpers included.
     #[arg(long)]
     all_joints: bool,
+    /// Also write a rig preview PNG (front and side views, skin colours, joint names).
+    #[arg(long)]
+    preview: Option<PathBuf>,
     /// Influences kept per vertex.
     #[arg(long, default_value_t = 4)]
     max_influences: usize,
@@ -38,6 +47,9 @@ pub struct Args {
 
 pub fn run(args: Args) -> CliResult {
     check_output(&args.output, Content::Rig, &[&args.mesh, &args.skeleton], args.force)?;
+    if let Some(preview) = &args.preview {
+        check_png_output(preview)?;
+    }
     let source = load(&args.skeleton).map_err(|e| format!("--skeleton input: {e}"))?;
     if source.skeleton.is_none() {
         return Err(format!("--skeleton input {} has no skeleton", args.skeleton.display()).into());
@@ -69,5 +81,9 @@ pub fn run(args: Args) -> CliResult {
         report.heated.len(),
         asset.animations.len()
     );
+    if let Some(preview) = &args.preview {
+        write_atomic(preview, &preview_png(&asset, PREVIEW_SIZE, true)?)?;
+        errln!("wrote {}", preview.display());
+    }
     Ok(())
 }

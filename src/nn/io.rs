@@ -60,7 +60,33 @@ pub fn save_tensors(
         .collect::<Result<_, IoError>>()?;
     let meta = (!metadata.is_empty()).then_some(metadata);
     let serialized = safetensors::serialize(views, meta).map_err(format)?;
-    Ok(crate::fs::write_atomic(path, &serialized)?)
+    Ok(crate::fs::write_atomic(path, &canonical_header(serialized))?)
+}
+
+/// The file with its JSON header's keys sorted (the safetensors crate writes metadata in `HashMap` order,
+/// which changes from run to run), re-padded with spaces to 8 bytes as the format requires, so the same
+/// tensors and metadata always give the same bytes. Tensor offsets are relative to the data, so they hold.
+fn canonical_header(file: Vec<u8>) -> Vec<u8> {
+    fn sorted(value: serde_json::Value) -> serde_json::Value {
+        match value {
+            serde_json::Value::Object(map) => {
+                let entries: BTreeMap<String, serde_json::Value> =
+                    map.into_iter().map(|(k, v)| (k, sorted(v))).collect();
+                serde_json::Value::Object(entries.into_iter().collect())
+            }
+            other => other,
+        }
+    }
+    let header_len = u64::from_le_bytes(file[..8].try_into().expect("8-byte length")) as usize;
+    let header: serde_json::Value =
+        serde_json::from_slice(&file[8..8 + header_len]).expect("the crate wrote valid JSON");
+    let mut json = serde_json::to_vec(&sorted(header)).expect("JSON serialises");
+    json.resize(json.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + json.len() + file.len() - 8 - header_len);
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&file[8 + header_len..]);
+    out
 }
 
 /// Named tensors and string metadata of one file.

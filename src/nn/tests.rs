@@ -202,3 +202,25 @@ fn modulated_cross_block_starts_as_cross_attention_only_and_names_match_trellis(
     out.sum_all().backward().unwrap();
     assert!(block.modulation.as_ref().unwrap().linear.weight.grad().is_some());
 }
+
+#[test]
+fn safetensors_files_are_the_same_bytes_whatever_the_metadata_map_order() {
+    use std::collections::HashMap;
+    // Each HashMap has its own random iteration order; the file must not inherit it.
+    let metadata = || (0..16).map(|i| (format!("key{i}"), format!("value {i}"))).collect::<HashMap<_, _>>();
+    let tensors = vec![("w".to_string(), Tensor::from_vec(vec![1.0, 2.0, 3.0], &[3]).unwrap())];
+    let dir = tempfile::tempdir().unwrap();
+    let files: Vec<Vec<u8>> = (0..4)
+        .map(|k| {
+            let path = dir.path().join(format!("{k}.safetensors"));
+            io::save_tensors(&path, &tensors, metadata()).unwrap();
+            std::fs::read(&path).unwrap()
+        })
+        .collect();
+    assert!(files.windows(2).all(|w| w[0] == w[1]));
+    let (loaded, meta) = io::parse_tensors(&files[0], std::path::Path::new("0.safetensors")).unwrap();
+    assert_eq!(meta, metadata());
+    assert_eq!(loaded["w"].data, [1.0, 2.0, 3.0]);
+    let header_len = u64::from_le_bytes(files[0][..8].try_into().unwrap());
+    assert_eq!(header_len % 8, 0, "header padded to 8 bytes");
+}

@@ -54,6 +54,8 @@ pub enum RenderError {
     AttributeSize { attribute: &'static str, got: usize, vertices: usize },
     #[error(transparent)]
     Geometry(#[from] crate::geometry::GeometryError),
+    #[error("cannot encode the PNG: {0}")]
+    Encode(String),
 }
 
 /// A mesh as the renderer sees it. Optional per-vertex attributes must match `positions` in length.

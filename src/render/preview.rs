@@ -169,6 +169,15 @@ impl LabelBox {
     }
 }
 
+/// [`preview_image`] encoded as a PNG file's bytes.
+pub fn preview_png(asset: &RiggedAsset, size: u32, names: bool) -> Result<Vec<u8>, RenderError> {
+    let mut png = Vec::new();
+    image::DynamicImage::ImageRgba8(preview_image(asset, size, names)?)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| RenderError::Encode(e.to_string()))?;
+    Ok(png)
+}
+
 /// Greedy label layout: each joint's name (in joint order) takes the first free spot, nearest first,
 /// beside its joint on the outer side of the view (right of `center_x` labels go right, left of it go
 /// left, so a left/right pair never shares a side), then on the inner side, sliding up and down by whole

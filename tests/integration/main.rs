@@ -4,6 +4,7 @@ mod animation;
 mod assets;
 mod bench;
 mod cli;
+mod dataset;
 mod engine;
 mod flexicubes;
 mod geometry;
