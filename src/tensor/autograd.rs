@@ -1,5 +1,6 @@
-//! Reverse-mode autodiff: graph nodes, the grad-mode switch, and the one backward `match` over the
-//! primitive op set.
+//! Reverse-mode autodiff: graph nodes, the grad-mode switch ([`no_grad`], which also holds on the rayon
+//! workers of work it spawns), activation checkpointing ([`checkpoint`]), and the one backward `match`
+//! over the primitive op set.
 //!
 //! Node ids increase with creation, and an op's inputs always exist before it, so walking the nodes
 //! reachable from the loss in decreasing id order is a reverse topological order: that ordered set is the
@@ -26,17 +27,96 @@ pub fn is_grad_enabled() -> bool {
     GRAD_ENABLED.with(Cell::get)
 }
 
-/// Runs `f` with recording switched off on this thread (inference, optimiser updates), then restores
-/// the previous mode even if `f` panics.
-pub fn no_grad<R>(f: impl FnOnce() -> R) -> R {
+/// Runs `f` with this thread's recording set to `enabled`, restoring the previous mode even if `f`
+/// panics.
+fn with_grad_mode<R>(enabled: bool, f: impl FnOnce() -> R) -> R {
     struct Restore(bool);
     impl Drop for Restore {
         fn drop(&mut self) {
             GRAD_ENABLED.with(|g| g.set(self.0));
         }
     }
-    let _restore = Restore(GRAD_ENABLED.with(|g| g.replace(false)));
+    let _restore = Restore(GRAD_ENABLED.with(|g| g.replace(enabled)));
     f()
+}
+
+/// Rayon pools whose workers never record, one per thread count, made on first use.
+static NO_GRAD_POOLS: Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>> = Mutex::new(Vec::new());
+
+/// The no-grad pool as wide as the current pool; `None` if its threads cannot be started.
+fn no_grad_pool() -> Option<Arc<rayon::ThreadPool>> {
+    let threads = rayon::current_num_threads();
+    let mut pools = NO_GRAD_POOLS.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, pool)) = pools.iter().find(|(n, _)| *n == threads) {
+        return Some(pool.clone());
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("rigel-no-grad-{i}"))
+        .start_handler(|_| GRAD_ENABLED.with(|g| g.set(false)))
+        .build()
+        .ok()?;
+    let pool = Arc::new(pool);
+    pools.push((threads, pool.clone()));
+    Some(pool)
+}
+
+/// Runs `f` with recording switched off (inference, optimiser updates), including in work `f` spawns
+/// on rayon workers (`join`, `par_iter`), then restores the previous mode even if `f` panics.
+///
+/// A thread-local switch alone would not reach the workers, so `f` runs inside a rayon pool of the same
+/// width whose workers never record; other threads keep recording meanwhile. Inside it (or on any
+/// thread with recording off) `f` just runs, so nesting costs nothing.
+pub fn no_grad<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if !is_grad_enabled() {
+        return f();
+    }
+    match no_grad_pool() {
+        Some(pool) => pool.install(|| with_grad_mode(false, f)),
+        // Without the pool's threads, at least this thread stops recording.
+        None => with_grad_mode(false, f),
+    }
+}
+
+/// Runs `f` with recording switched on for this thread (the recomputation of [`checkpoint`] inside a
+/// backward pass). Work it spawns on rayon workers from inside [`no_grad`] does not record.
+pub fn enable_grad<R>(f: impl FnOnce() -> R) -> R {
+    with_grad_mode(true, f)
+}
+
+/// The backward of [`checkpoint`]: recomputes the block with recording on and backpropagates the
+/// output gradient through the recomputation, which also accumulates the gradients of every parameter
+/// the block reads.
+struct Recompute<F>(F);
+
+impl<F: Fn(&Tensor) -> Result<Tensor> + Send + Sync> CustomBackward for Recompute<F> {
+    fn backward(&self, inputs: &[Tensor], grad: &Tensor) -> Result<Vec<Option<Tensor>>> {
+        let x = inputs[0].detach().requires_grad();
+        enable_grad(|| {
+            // d sum(y * g) / dy is exactly g (the scalar root's 1 times g), so this is y's backward.
+            (self.0)(&x)?.mul(&grad.detach())?.sum_all().backward()
+        })?;
+        Ok(vec![x.grad()])
+    }
+}
+
+/// Activation checkpointing: `block(x)` without keeping the block's graph. The forward runs under
+/// [`no_grad`] and the node saves only `x`; the backward recomputes `block(x)` with recording on and
+/// backpropagates through it, trading one more forward of the block for its activations. Gradients
+/// equal those without checkpointing bit for bit when `x` feeds nothing but the block (the block being
+/// deterministic); `block` owns what it reads (clones of the layer: parameters are shared handles).
+pub fn checkpoint<F>(block: F, x: &Tensor) -> Result<Tensor>
+where
+    F: Fn(&Tensor) -> Result<Tensor> + Send + Sync + 'static,
+{
+    let y = no_grad(|| block(&x.detach()))?;
+    if !is_grad_enabled() {
+        return Ok(y);
+    }
+    // The node must exist even when only the block's parameters need gradients: a stand-in leaf
+    // for an `x` that tracks none receives (and drops) its gradient.
+    let input = if x.tracks_grad() { x.clone() } else { x.requires_grad() };
+    Ok(Tensor { node: Some(Node::op(Op::Custom(Box::new(Recompute(block))), vec![input])), ..y.detach() })
 }
 
 static NEXT_NODE_ID: AtomicU64 = AtomicU64::new(0);
@@ -80,7 +160,7 @@ impl Node {
     }
 
     /// Replaces a leaf's accumulated gradient by `f(gradient)`.
-    pub(crate) fn map_grad(&self, f: impl FnOnce(Tensor) -> Tensor) {
+    pub(crate) fn map_grad(&self, f: impl FnOnce(Tensor) -> Tensor + Send) {
         if let Some(mut g) = self.slot() {
             *g = g.take().map(|t| no_grad(|| f(t)));
         }
@@ -343,6 +423,44 @@ impl Op {
     }
 }
 
+impl Tensor {
+    /// Bytes the recorded graph behind this tensor keeps alive for the backward: the storage of every
+    /// tensor an op node holds (its inputs and saved outputs; each storage counted once, in full) plus
+    /// the f32 statistics layer norm and attention save. What activation checkpointing reduces.
+    pub fn retained_bytes(&self) -> usize {
+        let mut storages = HashSet::new();
+        let mut nodes = HashSet::new();
+        let mut stack: Vec<Arc<Node>> = self.node.iter().cloned().collect();
+        let mut bytes = 0;
+        let mut hold = |t: &Tensor, bytes: &mut usize| {
+            if storages.insert(Arc::as_ptr(&t.data)) {
+                *bytes += t.data.len() * std::mem::size_of::<f32>();
+            }
+        };
+        while let Some(node) = stack.pop() {
+            if !nodes.insert(node.id) {
+                continue;
+            }
+            let NodeKind::Op { op, inputs } = &node.kind else { continue };
+            for t in inputs {
+                hold(t, &mut bytes);
+                stack.extend(t.node.clone());
+            }
+            let saved_f32 = match op {
+                Op::Softmax { out } | Op::LogSoftmax { out } => {
+                    hold(out, &mut bytes);
+                    0
+                }
+                Op::LayerNorm { mean, rstd, .. } => mean.len() + rstd.len(),
+                Op::Attention { out, lse, .. } => out.len() + lse.len(),
+                _ => 0,
+            };
+            bytes += saved_f32 * std::mem::size_of::<f32>();
+        }
+        bytes
+    }
+}
+
 fn accumulate(existing: Option<Tensor>, g: Tensor) -> Result<Tensor> {
     match existing {
         Some(e) => e.add(&g),
@@ -394,5 +512,46 @@ impl Tensor {
             }
             Ok(())
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Ops on every worker of the pool (`broadcast` reaches threads other than the caller) record
+    /// nothing inside `no_grad`, and record again after it.
+    #[test]
+    fn no_grad_holds_for_work_on_rayon_workers() {
+        let x = Tensor::ones(&[4]).requires_grad();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        pool.install(|| {
+            let inside = no_grad(|| rayon::broadcast(|_| x.scale(2.0).tracks_grad()));
+            assert_eq!(inside, [false, false]);
+            let (a, b) = no_grad(|| rayon::join(|| x.scale(2.0), || x.scale(3.0)));
+            assert!(!a.tracks_grad() && !b.tracks_grad());
+            assert_eq!(rayon::broadcast(|_| x.scale(2.0).tracks_grad()), [true, true]);
+        });
+        assert!(x.scale(2.0).tracks_grad() && !no_grad(|| x.scale(2.0)).tracks_grad());
+        assert!(no_grad(|| enable_grad(|| x.scale(2.0))).tracks_grad());
+    }
+
+    #[test]
+    fn checkpoint_without_recording_is_the_plain_forward() {
+        let w = Tensor::from_vec(vec![0.5, -2.0], &[2]).unwrap().requires_grad();
+        let x = Tensor::from_vec(vec![1.0, 3.0], &[2]).unwrap();
+        let block = {
+            let w = w.clone();
+            move |x: &Tensor| x.mul(&w)?.tanh().add(x)
+        };
+        let y = checkpoint(block.clone(), &x).unwrap();
+        assert!(y.bit_eq(&block(&x).unwrap()));
+        // Only the parameter needs a gradient: it still arrives through the recomputation.
+        y.sum_all().backward().unwrap();
+        let want = w.grad().unwrap();
+        w.zero_grad();
+        block(&x).unwrap().sum_all().backward().unwrap();
+        assert!(want.bit_eq(&w.grad().unwrap()));
+        assert!(!no_grad(|| checkpoint(block, &x)).unwrap().tracks_grad());
     }
 }

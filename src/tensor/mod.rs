@@ -5,7 +5,8 @@
 //! views; [`Tensor::contiguous`] copies explicitly. Every op allocates its output; nothing is written in
 //! place except parameters by the optimiser ([`Tensor::assign`]).
 //!
-//! Autodiff: while gradients are enabled ([`no_grad`] turns them off for the current thread) and an
+//! Autodiff: while gradients are enabled ([`no_grad`] turns them off for a closure and the rayon work it
+//! spawns) and an
 //! input requires grad, an op records a node (the op from the one primitive enum `autograd::Op`, its
 //! inputs and what its backward needs). The nodes reachable from a loss are the tape; [`Tensor::backward`]
 //! walks it in reverse creation order and accumulates into leaf gradients until [`Tensor::zero_grad`].
@@ -23,7 +24,7 @@ pub mod layout;
 mod op_tests;
 mod ops;
 
-pub use autograd::{is_grad_enabled, no_grad};
+pub use autograd::{checkpoint, enable_grad, is_grad_enabled, no_grad};
 pub use ops::{AttentionSpec, UnaryOp};
 
 use std::borrow::Cow;
