@@ -4,7 +4,8 @@
 //! Run: `cargo bench --bench engine -- --warm-up-time 1 --measurement-time 2`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use rigel::nn::{Module, TransformerBlock};
+use rigel::models::trellis::TransformerBlock;
+use rigel::nn::{Module, VarBuilder};
 use rigel::rng::Rng;
 use rigel::tensor::{AttentionSpec, Tensor};
 
@@ -15,12 +16,14 @@ const SHAPES: [(&str, usize, usize, usize, usize); 2] =
 fn block_step(c: &mut Criterion) {
     for (name, tokens, channels, heads, segments) in SHAPES {
         let mut rng = Rng::new(0);
-        let block = TransformerBlock::new(channels, heads, true, &mut rng).unwrap();
+        let vb = VarBuilder::seeded(0);
+        let block = TransformerBlock::new(&vb, channels, heads, true).unwrap();
+        let params = vb.params();
         let x = Tensor::randn(&[tokens, channels], 1.0, &mut rng);
         let spec = AttentionSpec::batched(segments, tokens / segments, tokens / segments, false);
         c.bench_function(&format!("block_fwd_bwd/{name}"), |b| {
             b.iter(|| {
-                block.zero_grad();
+                params.zero_grad();
                 block.forward(&x, &spec).unwrap().powf(2.0).mean_all().backward().unwrap();
             })
         });

@@ -8,6 +8,7 @@
 pub mod asset;
 pub mod flexicubes;
 pub mod geometry;
+pub mod models;
 pub mod nn;
 pub mod optim;
 pub mod render;

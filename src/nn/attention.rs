@@ -2,18 +2,20 @@
 //! block-diagonal segments and causal masking through [`AttentionSpec`], and a KV cache whose
 //! incremental decode equals the full causal forward.
 //!
-//! Shapes: `x: [N, C]` tokens, `C = H * D`; q/k/v as `[N, H, D]`. Parameter names follow TRELLIS:
-//! `to_qkv` (self) or `to_q` + `to_kv` (cross), `q_rms_norm`, `k_rms_norm`, `to_out`.
+//! Shapes: `x: [N, C]` tokens, `C = H * D`; q/k/v as `[N, H, D]`. Parameter names (under the builder
+//! given): `to_qkv` (self) or `to_q` + `to_kv` (cross), `q_rms_norm`, `k_rms_norm`, `to_out`, as the
+//! TRELLIS `MultiHeadAttention` these checkpoints come from.
 
-use super::{child, Linear, Module, MultiHeadRmsNorm, Param};
-use crate::rng::Rng;
+use super::{BuildResult, Forward, Linear, MultiHeadRmsNorm, VarBuilder};
 use crate::tensor::{shape_err, AttentionSpec, Result, Tensor};
 
+#[derive(Clone)]
 enum Projection {
     SelfQkv(Linear),
     Cross { to_q: Linear, to_kv: Linear },
 }
 
+#[derive(Clone)]
 pub struct MultiHeadAttention {
     heads: usize,
     head_dim: usize,
@@ -62,36 +64,39 @@ impl MultiHeadAttention {
         Ok(channels / heads)
     }
 
-    pub fn self_attention(channels: usize, heads: usize, qk_rms_norm: bool, rng: &mut Rng) -> Result<Self> {
+    pub fn self_attention(
+        vb: &VarBuilder,
+        channels: usize,
+        heads: usize,
+        qk_rms_norm: bool,
+    ) -> BuildResult<Self> {
         let head_dim = Self::check_heads(channels, heads)?;
-        Ok(MultiHeadAttention {
-            heads,
-            head_dim,
-            projection: Projection::SelfQkv(Linear::new(channels, 3 * channels, rng)),
-            qk_norm: qk_rms_norm
-                .then(|| (MultiHeadRmsNorm::new(heads, head_dim), MultiHeadRmsNorm::new(heads, head_dim))),
-            to_out: Linear::new(channels, channels, rng),
-        })
+        let projection = Projection::SelfQkv(Linear::new(&vb.pp("to_qkv"), channels, 3 * channels)?);
+        let qk_norm = match qk_rms_norm {
+            true => Some((
+                MultiHeadRmsNorm::new(&vb.pp("q_rms_norm"), heads, head_dim)?,
+                MultiHeadRmsNorm::new(&vb.pp("k_rms_norm"), heads, head_dim)?,
+            )),
+            false => None,
+        };
+        let to_out = Linear::new(&vb.pp("to_out"), channels, channels)?;
+        Ok(MultiHeadAttention { heads, head_dim, projection, qk_norm, to_out })
     }
 
     /// Queries from `channels`-wide tokens, keys and values from `context_channels`-wide context.
     pub fn cross_attention(
+        vb: &VarBuilder,
         channels: usize,
         context_channels: usize,
         heads: usize,
-        rng: &mut Rng,
-    ) -> Result<Self> {
+    ) -> BuildResult<Self> {
         let head_dim = Self::check_heads(channels, heads)?;
-        Ok(MultiHeadAttention {
-            heads,
-            head_dim,
-            projection: Projection::Cross {
-                to_q: Linear::new(channels, channels, rng),
-                to_kv: Linear::new(context_channels, 2 * channels, rng),
-            },
-            qk_norm: None,
-            to_out: Linear::new(channels, channels, rng),
-        })
+        let projection = Projection::Cross {
+            to_q: Linear::new(&vb.pp("to_q"), channels, channels)?,
+            to_kv: Linear::new(&vb.pp("to_kv"), context_channels, 2 * channels)?,
+        };
+        let to_out = Linear::new(&vb.pp("to_out"), channels, channels)?;
+        Ok(MultiHeadAttention { heads, head_dim, projection, qk_norm: None, to_out })
     }
 
     /// `[N, k * C]` -> `k` tensors `[N, H, D]`.
@@ -144,22 +149,5 @@ impl MultiHeadAttention {
         let (k, v) = cache.append(k, v)?;
         let spec = AttentionSpec::single(q.shape()[0], k.shape()[0], true);
         self.output(&Tensor::attention(&q, &k, &v, &spec)?)
-    }
-}
-
-impl Module for MultiHeadAttention {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        match &self.projection {
-            Projection::SelfQkv(to_qkv) => to_qkv.visit_params(&child(prefix, "to_qkv"), f),
-            Projection::Cross { to_q, to_kv } => {
-                to_q.visit_params(&child(prefix, "to_q"), f);
-                to_kv.visit_params(&child(prefix, "to_kv"), f);
-            }
-        }
-        if let Some((qn, kn)) = &self.qk_norm {
-            qn.visit_params(&child(prefix, "q_rms_norm"), f);
-            kn.visit_params(&child(prefix, "k_rms_norm"), f);
-        }
-        self.to_out.visit_params(&child(prefix, "to_out"), f);
     }
 }

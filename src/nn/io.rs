@@ -1,8 +1,10 @@
-//! Safetensors files of named f32 tensors: whole-model save and a checked load, plus the atomic write
-//! (temp file in the same directory, then rename) every file writer of Rigel uses.
+//! Safetensors files of named tensors: whole-model save (F32, F16 or BF16, [`StorageDtype`]) and a
+//! checked load (any of the three, converted to f32), plus the atomic write (temp file in the same
+//! directory, then rename) every file writer of Rigel uses.
 //!
-//! Loading checks every name, dtype and shape against the model and reports every mismatch in one
-//! error; nothing is assigned unless all of them match.
+//! Loading into a built model checks every name, dtype and shape against the model and reports every
+//! mismatch in one error; nothing is assigned unless all of them match. Building a model straight from
+//! a file goes through [`super::VarBuilder::from_safetensors`].
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
@@ -10,6 +12,7 @@ use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
+use super::half::{bf16_to_f32, f16_to_f32, f32_to_bf16, f32_to_f16};
 use super::Module;
 use crate::tensor::Tensor;
 
@@ -51,15 +54,52 @@ pub struct StoredTensor {
     pub data: Vec<f32>,
 }
 
+/// How tensors are stored in a file; F16 and BF16 round each value to nearest, ties to even.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StorageDtype {
+    F32,
+    F16,
+    Bf16,
+}
+
+impl StorageDtype {
+    fn dtype(self) -> Dtype {
+        match self {
+            StorageDtype::F32 => Dtype::F32,
+            StorageDtype::F16 => Dtype::F16,
+            StorageDtype::Bf16 => Dtype::BF16,
+        }
+    }
+
+    /// Little-endian bytes of `values` in this format.
+    fn encode(self, values: &[f32]) -> Vec<u8> {
+        match self {
+            StorageDtype::F32 => values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            StorageDtype::F16 => values.iter().flat_map(|&v| f32_to_f16(v).to_le_bytes()).collect(),
+            StorageDtype::Bf16 => values.iter().flat_map(|&v| f32_to_bf16(v).to_le_bytes()).collect(),
+        }
+    }
+}
+
 /// Serialises named tensors (as F32) with string metadata and writes them atomically.
 pub fn save_tensors(
     path: &Path,
     tensors: &[(String, Tensor)],
     metadata: HashMap<String, String>,
 ) -> Result<(), IoError> {
+    save_tensors_as(path, tensors, metadata, StorageDtype::F32)
+}
+
+/// [`save_tensors`] storing every tensor as `dtype`.
+pub fn save_tensors_as(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    metadata: HashMap<String, String>,
+    dtype: StorageDtype,
+) -> Result<(), IoError> {
     let mut bytes: BTreeMap<&str, (Vec<usize>, Vec<u8>)> = BTreeMap::new();
     for (name, t) in tensors {
-        let data: Vec<u8> = t.values().iter().flat_map(|v| v.to_le_bytes()).collect();
+        let data = dtype.encode(&t.values());
         if bytes.insert(name, (t.shape().to_vec(), data)).is_some() {
             return Err(IoError::DuplicateName(name.clone()));
         }
@@ -69,7 +109,7 @@ pub fn save_tensors(
     let views: Vec<(&str, TensorView)> = bytes
         .iter()
         .map(|(name, (shape, data))| {
-            Ok((*name, TensorView::new(Dtype::F32, shape.clone(), data).map_err(format)?))
+            Ok((*name, TensorView::new(dtype.dtype(), shape.clone(), data).map_err(format)?))
         })
         .collect::<Result<_, IoError>>()?;
     let meta = (!metadata.is_empty()).then_some(metadata);
@@ -80,13 +120,14 @@ pub fn save_tensors(
 /// Named tensors and string metadata of one file.
 pub type TensorFile = (BTreeMap<String, StoredTensor>, HashMap<String, String>);
 
-/// Reads every tensor of a safetensors file (F32 only) and its metadata.
+/// Reads every tensor of a safetensors file (F32, F16 or BF16, as f32) and its metadata.
 pub fn load_tensors(path: &Path) -> Result<TensorFile, IoError> {
     let bytes = std::fs::read(path).map_err(|source| IoError::Io { path: path.to_path_buf(), source })?;
     parse_tensors(&bytes, path)
 }
 
-/// Parses safetensors bytes (F32 tensors only); `path` only names the source in errors.
+/// Parses safetensors bytes (F32, F16 or BF16 tensors, widened to f32); `path` only names the source in
+/// errors.
 pub fn parse_tensors(bytes: &[u8], path: &Path) -> Result<TensorFile, IoError> {
     let format = |detail: String| IoError::Format { path: path.to_path_buf(), detail };
     let file = SafeTensors::deserialize(bytes).map_err(|e| format(e.to_string()))?;
@@ -94,12 +135,19 @@ pub fn parse_tensors(bytes: &[u8], path: &Path) -> Result<TensorFile, IoError> {
     let mut out = BTreeMap::new();
     let mut problems = Vec::new();
     for (name, view) in file.tensors() {
-        if view.dtype() != Dtype::F32 {
-            problems.push(format!("`{name}`: dtype {:?} in file, expected F32", view.dtype()));
-            continue;
-        }
-        let data =
-            view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let bytes = view.data();
+        let halves = || bytes.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]]));
+        let data = match view.dtype() {
+            Dtype::F32 => {
+                bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+            }
+            Dtype::F16 => halves().map(f16_to_f32).collect(),
+            Dtype::BF16 => halves().map(bf16_to_f32).collect(),
+            other => {
+                problems.push(format!("`{name}`: dtype {other:?} in file, expected F32, F16 or BF16"));
+                continue;
+            }
+        };
         out.insert(name, StoredTensor { shape: view.shape().to_vec(), data });
     }
     if !problems.is_empty() {
@@ -108,10 +156,15 @@ pub fn parse_tensors(bytes: &[u8], path: &Path) -> Result<TensorFile, IoError> {
     Ok((out, header.metadata().clone().unwrap_or_default()))
 }
 
-/// Saves every parameter of `model` under its hierarchical name.
+/// Saves every parameter of `model` under its hierarchical name, as F32.
 pub fn save_model(model: &dyn Module, path: &Path) -> Result<(), IoError> {
+    save_model_as(model, path, StorageDtype::F32)
+}
+
+/// [`save_model`] storing the parameters as `dtype`.
+pub fn save_model_as(model: &dyn Module, path: &Path, dtype: StorageDtype) -> Result<(), IoError> {
     let named: Vec<(String, Tensor)> = model.named_params().into_iter().map(|(n, p)| (n, p.get())).collect();
-    save_tensors(path, &named, HashMap::new())
+    save_tensors_as(path, &named, HashMap::new(), dtype)
 }
 
 /// Assigns `stored` tensors named `prefix + parameter name` to `model`'s parameters after checking
@@ -159,7 +212,7 @@ pub fn assign_checked(
 }
 
 /// Loads a file written by [`save_model`] into `model`, failing (and changing nothing) unless the
-/// file holds exactly the model's names with the model's shapes, as F32.
+/// file holds exactly the model's names with the model's shapes.
 pub fn load_model(model: &dyn Module, path: &Path) -> Result<(), IoError> {
     let (stored, _) = load_tensors(path)?;
     assign_checked(model, &stored, "", true, path)

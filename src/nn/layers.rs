@@ -1,27 +1,34 @@
-//! Dense layers: Linear, LayerNorm, GroupNorm, multi-head RMS norm, MLP, adaLN modulation and the
-//! pre-norm transformer block (TRELLIS §3.6).
+//! Generic dense layers: Linear, LayerNorm, GroupNorm, multi-head RMS norm and an MLP of chosen widths
+//! and activation. Each takes its parameters from a [`VarBuilder`] and implements [`Forward`].
 
-use super::{child, Init, KvCache, Module, MultiHeadAttention, Param};
-use crate::rng::Rng;
-use crate::tensor::{shape_err, AttentionSpec, Result, Tensor};
+use super::{BuildResult, Forward, Init, Param, VarBuilder};
+use crate::tensor::{shape_err, Result, Tensor};
 
 /// `y = x W^T + b` over the last axis; `weight: [out, in]` (PyTorch layout), `bias: [out]`.
+#[derive(Clone)]
 pub struct Linear {
     pub weight: Param,
     pub bias: Option<Param>,
 }
 
 impl Linear {
-    /// Xavier-uniform weight and zero bias, the TRELLIS default.
-    pub fn new(input: usize, output: usize, rng: &mut Rng) -> Linear {
-        Linear::with_init(input, output, true, Init::XavierUniform, rng)
+    /// Xavier-uniform weight and zero bias (the TRELLIS default), named `weight` and `bias`.
+    pub fn new(vb: &VarBuilder, input: usize, output: usize) -> BuildResult<Linear> {
+        Linear::with_init(vb, input, output, Init::XavierUniform, Some(Init::Zeros))
     }
 
-    pub fn with_init(input: usize, output: usize, bias: bool, weight: Init, rng: &mut Rng) -> Linear {
-        Linear {
-            weight: weight.param(&[output, input], rng),
-            bias: bias.then(|| Init::Zeros.param(&[output], rng)),
-        }
+    /// A Linear with the given weight initialiser, and a bias (with its initialiser) unless `None`.
+    pub fn with_init(
+        vb: &VarBuilder,
+        input: usize,
+        output: usize,
+        weight: Init,
+        bias: Option<Init>,
+    ) -> BuildResult<Linear> {
+        Ok(Linear {
+            weight: vb.get("weight", &[output, input], weight)?,
+            bias: bias.map(|init| vb.get("bias", &[output], init)).transpose()?,
+        })
     }
 
     pub fn in_features(&self) -> usize {
@@ -31,9 +38,11 @@ impl Linear {
     pub fn out_features(&self) -> usize {
         self.weight.shape()[0]
     }
+}
 
+impl Forward for Linear {
     /// `x: [.., in] -> [.., out]`; leading axes are flattened into one GEMM.
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (input, output) = (self.in_features(), self.out_features());
         if x.shape().last() != Some(&input) {
             return shape_err("Linear", format!("input {:?} for {input} -> {output}", x.shape()));
@@ -50,16 +59,28 @@ impl Linear {
     }
 }
 
-impl Module for Linear {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        f(&child(prefix, "weight"), &self.weight);
-        if let Some(b) = &self.bias {
-            f(&child(prefix, "bias"), b);
-        }
+/// The options of a [`LayerNorm`], named as PyTorch's `nn.LayerNorm` arguments.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LayerNormConfig {
+    pub eps: f32,
+    /// Learned per-channel `weight` (init 1) and `bias` (init 0).
+    pub elementwise_affine: bool,
+}
+
+impl LayerNormConfig {
+    /// With learned weight and bias.
+    pub fn affine(eps: f32) -> LayerNormConfig {
+        LayerNormConfig { eps, elementwise_affine: true }
+    }
+
+    /// Normalisation only, no parameters.
+    pub fn plain(eps: f32) -> LayerNormConfig {
+        LayerNormConfig { eps, elementwise_affine: false }
     }
 }
 
-/// Layer norm over the last axis, with or without affine (`weight`, `bias` of `[C]`).
+/// Layer norm over the last axis, optionally with affine `weight`, `bias` of `[C]`.
+#[derive(Clone)]
 pub struct LayerNorm {
     pub weight: Option<Param>,
     pub bias: Option<Param>,
@@ -67,29 +88,26 @@ pub struct LayerNorm {
 }
 
 impl LayerNorm {
-    pub fn new(channels: usize, affine: bool, eps: f32) -> LayerNorm {
-        let mut rng = Rng::new(0);
-        LayerNorm {
-            weight: affine.then(|| Init::Ones.param(&[channels], &mut rng)),
-            bias: affine.then(|| Init::Zeros.param(&[channels], &mut rng)),
-            eps,
-        }
+    pub fn new(vb: &VarBuilder, channels: usize, config: LayerNormConfig) -> BuildResult<LayerNorm> {
+        let affine =
+            |name, init| config.elementwise_affine.then(|| vb.get(name, &[channels], init)).transpose();
+        Ok(LayerNorm {
+            weight: affine("weight", Init::Ones)?,
+            bias: affine("bias", Init::Zeros)?,
+            eps: config.eps,
+        })
     }
+}
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+impl Forward for LayerNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (w, b) = (self.weight.as_ref().map(Param::get), self.bias.as_ref().map(Param::get));
         x.layer_norm(w.as_ref(), b.as_ref(), self.eps)
     }
 }
 
-impl Module for LayerNorm {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        self.weight.visit_params(&child(prefix, "weight"), f);
-        self.bias.visit_params(&child(prefix, "bias"), f);
-    }
-}
-
 /// Group norm of `[B, C, *]` with per-channel affine (TRELLIS uses 32 groups, eps 1e-5).
+#[derive(Clone)]
 pub struct GroupNorm {
     pub groups: usize,
     pub weight: Param,
@@ -98,258 +116,107 @@ pub struct GroupNorm {
 }
 
 impl GroupNorm {
-    pub fn new(groups: usize, channels: usize, eps: f32) -> GroupNorm {
-        let mut rng = Rng::new(0);
-        GroupNorm {
+    pub fn new(vb: &VarBuilder, groups: usize, channels: usize, eps: f32) -> BuildResult<GroupNorm> {
+        Ok(GroupNorm {
             groups,
-            weight: Init::Ones.param(&[channels], &mut rng),
-            bias: Init::Zeros.param(&[channels], &mut rng),
+            weight: vb.get("weight", &[channels], Init::Ones)?,
+            bias: vb.get("bias", &[channels], Init::Zeros)?,
             eps,
-        }
-    }
-
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.group_norm(self.groups, Some(&self.weight.get()), Some(&self.bias.get()), self.eps)
+        })
     }
 }
 
-impl Module for GroupNorm {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        f(&child(prefix, "weight"), &self.weight);
-        f(&child(prefix, "bias"), &self.bias);
+impl Forward for GroupNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.group_norm(self.groups, Some(&self.weight.get()), Some(&self.bias.get()), self.eps)
     }
 }
 
 /// Per-head RMS norm of `[.., H, D]` (qk-norm): `x / |x| * gamma * sqrt(D)`, `gamma: [H, D]` init 1,
 /// as TRELLIS `MultiHeadRMSNorm` (`F.normalize(x, dim=-1) * gamma * sqrt(D)`).
+#[derive(Clone)]
 pub struct MultiHeadRmsNorm {
     pub gamma: Param,
 }
 
 impl MultiHeadRmsNorm {
-    pub fn new(heads: usize, head_dim: usize) -> MultiHeadRmsNorm {
-        MultiHeadRmsNorm { gamma: Init::Ones.param(&[heads, head_dim], &mut Rng::new(0)) }
+    pub fn new(vb: &VarBuilder, heads: usize, head_dim: usize) -> BuildResult<MultiHeadRmsNorm> {
+        Ok(MultiHeadRmsNorm { gamma: vb.get("gamma", &[heads, head_dim], Init::Ones)? })
     }
+}
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+impl Forward for MultiHeadRmsNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
         // x / max(|x|, 1e-12) * sqrt(D) equals x / sqrt(mean(x^2)) away from 0; eps keeps 0 finite.
         x.rms_norm(Some(&self.gamma.get()), 1e-24)
     }
 }
 
-impl Module for MultiHeadRmsNorm {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        f(&child(prefix, "gamma"), &self.gamma);
+/// The elementwise nonlinearity between the layers of an [`Mlp`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    Relu,
+    /// Exact (erf) GELU.
+    Gelu,
+    /// GELU's tanh approximation (`nn.GELU(approximate="tanh")`).
+    GeluTanh,
+    Silu,
+}
+
+impl Activation {
+    pub fn apply(self, x: &Tensor) -> Tensor {
+        match self {
+            Activation::Relu => x.relu(),
+            Activation::Gelu => x.gelu(),
+            Activation::GeluTanh => x.gelu_tanh(),
+            Activation::Silu => x.silu(),
+        }
     }
 }
 
-/// `Linear(C, hidden) -> GELU(tanh) -> Linear(hidden, C)` (TRELLIS FeedForwardNet, `mlp.0`, `mlp.2`).
+/// Linears of `widths[0] -> widths[1] -> .. -> widths[n]` with the activation between consecutive ones
+/// (none after the last). Named as a PyTorch `nn.Sequential` of alternating Linear and activation
+/// modules: the Linears are `0`, `2`, `4`, ...
+#[derive(Clone)]
 pub struct Mlp {
-    pub fc1: Linear,
-    pub fc2: Linear,
+    pub layers: Vec<Linear>,
+    pub activation: Activation,
 }
 
 impl Mlp {
-    pub fn new(channels: usize, hidden: usize, rng: &mut Rng) -> Mlp {
-        Mlp { fc1: Linear::new(channels, hidden, rng), fc2: Linear::new(hidden, channels, rng) }
+    /// Xavier-uniform weights, zero biases.
+    pub fn new(vb: &VarBuilder, widths: &[usize], activation: Activation) -> BuildResult<Mlp> {
+        Mlp::with_init(vb, widths, activation, Init::XavierUniform)
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.fc1.forward(x)?.gelu_tanh())
-    }
-}
-
-impl Module for Mlp {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        self.fc1.visit_params(&child(prefix, "mlp.0"), f);
-        self.fc2.visit_params(&child(prefix, "mlp.2"), f);
-    }
-}
-
-/// adaLN: `SiLU -> Linear(C, chunks * C)` of a conditioning vector, split into `chunks` tensors
-/// (TRELLIS: shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp). The Linear is
-/// zero-initialised so a fresh block is the identity.
-pub struct AdaLnModulation {
-    pub linear: Linear,
-    pub chunks: usize,
-}
-
-impl AdaLnModulation {
-    pub fn new(channels: usize, chunks: usize, rng: &mut Rng) -> AdaLnModulation {
-        AdaLnModulation {
-            linear: Linear::with_init(channels, chunks * channels, true, Init::Zeros, rng),
-            chunks,
-        }
-    }
-
-    /// `cond: [B, C]` -> `chunks` tensors of `[B, C]`.
-    pub fn forward(&self, cond: &Tensor) -> Result<Vec<Tensor>> {
-        self.linear.forward(&cond.silu())?.chunk(self.chunks, -1)
-    }
-}
-
-impl Module for AdaLnModulation {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        self.linear.visit_params(&child(prefix, "adaLN_modulation.1"), f);
-    }
-}
-
-/// `x * (1 + scale) + shift`, with `shift`/`scale` broadcast against `x`.
-pub fn modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
-    x.mul(&scale.add_scalar(1.0))?.add(shift)
-}
-
-/// Pre-norm block `x += Attn(LN1(x)); x += MLP(LN2(x))` with non-affine LNs (eps 1e-6) and a
-/// 4x GELU(tanh) MLP, as TRELLIS `SparseTransformerBlock`.
-pub struct TransformerBlock {
-    pub norm1: LayerNorm,
-    pub attn: MultiHeadAttention,
-    pub norm2: LayerNorm,
-    pub mlp: Mlp,
-}
-
-impl TransformerBlock {
-    pub fn new(channels: usize, heads: usize, qk_rms_norm: bool, rng: &mut Rng) -> Result<TransformerBlock> {
-        Ok(TransformerBlock {
-            norm1: LayerNorm::new(channels, false, 1e-6),
-            attn: MultiHeadAttention::self_attention(channels, heads, qk_rms_norm, rng)?,
-            norm2: LayerNorm::new(channels, false, 1e-6),
-            mlp: Mlp::new(channels, 4 * channels, rng),
-        })
-    }
-
-    /// `x: [N, C]` tokens split into attention segments by `spec`.
-    pub fn forward(&self, x: &Tensor, spec: &AttentionSpec) -> Result<Tensor> {
-        let x = x.add(&self.attn.forward(&self.norm1.forward(x)?, None, spec)?)?;
-        x.add(&self.mlp.forward(&self.norm2.forward(&x)?)?)
-    }
-
-    /// Causal decoding of new tokens `x: [T, C]` of one sequence against `cache`.
-    pub fn forward_step(&self, x: &Tensor, cache: &mut KvCache) -> Result<Tensor> {
-        let x = x.add(&self.attn.forward_step(&self.norm1.forward(x)?, cache)?)?;
-        x.add(&self.mlp.forward(&self.norm2.forward(&x)?)?)
-    }
-}
-
-impl Module for TransformerBlock {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        self.norm1.visit_params(&child(prefix, "norm1"), f);
-        self.attn.visit_params(&child(prefix, "attn"), f);
-        self.norm2.visit_params(&child(prefix, "norm2"), f);
-        self.mlp.visit_params(&child(prefix, "mlp"), f);
-    }
-}
-
-/// Self-attention, cross-attention to a context, then MLP, each residual (TRELLIS
-/// `SparseTransformerCrossBlock`); with adaLN (`modulated`) it is `ModulatedTransformerCrossBlock`:
-/// `h = LN1(x)(1 + scale_msa) + shift_msa; x += gate_msa SelfAttn(h); x += CrossAttn(LN2(x), ctx);
-/// h = LN3(x)(1 + scale_mlp) + shift_mlp; x += gate_mlp MLP(h)`. LN1/LN3 have no affine, LN2 has one,
-/// all eps 1e-6; qk RMS norm only on self-attention (§3.6).
-pub struct TransformerCrossBlock {
-    pub norm1: LayerNorm,
-    pub self_attn: MultiHeadAttention,
-    pub norm2: LayerNorm,
-    pub cross_attn: MultiHeadAttention,
-    pub norm3: LayerNorm,
-    pub mlp: Mlp,
-    pub modulation: Option<AdaLnModulation>,
-}
-
-/// The batch item of every row, for rows split into items by `offsets` (from 0, non-decreasing,
-/// ending at `rows`).
-fn item_of_rows(offsets: &[usize], rows: usize) -> Result<crate::tensor::IndexTensor> {
-    let valid = offsets.first() == Some(&0)
-        && offsets.last() == Some(&rows)
-        && offsets.windows(2).all(|w| w[0] <= w[1]);
-    if !valid {
-        return shape_err("TransformerCrossBlock", format!("offsets {offsets:?} do not split {rows} rows"));
-    }
-    let items: Vec<usize> =
-        offsets.windows(2).enumerate().flat_map(|(b, w)| std::iter::repeat_n(b, w[1] - w[0])).collect();
-    Ok(crate::tensor::IndexTensor::from_slice(&items))
-}
-
-impl TransformerCrossBlock {
-    pub fn new(
-        channels: usize,
-        context_channels: usize,
-        heads: usize,
-        qk_rms_norm: bool,
-        modulated: bool,
-        rng: &mut Rng,
-    ) -> Result<TransformerCrossBlock> {
-        Ok(TransformerCrossBlock {
-            norm1: LayerNorm::new(channels, false, 1e-6),
-            self_attn: MultiHeadAttention::self_attention(channels, heads, qk_rms_norm, rng)?,
-            norm2: LayerNorm::new(channels, true, 1e-6),
-            cross_attn: MultiHeadAttention::cross_attention(channels, context_channels, heads, rng)?,
-            norm3: LayerNorm::new(channels, false, 1e-6),
-            mlp: Mlp::new(channels, 4 * channels, rng),
-            modulation: modulated.then(|| AdaLnModulation::new(channels, 6, rng)),
-        })
-    }
-
-    /// `x: [N, C]` rows of items split by `offsets`, `context: [M, C_ctx]` split by `context_offsets`
-    /// (item `b` attends to its own rows and its own context), `cond: [B, C]` the adaLN input
-    /// (required exactly when the block is modulated).
-    pub fn forward(
-        &self,
-        x: &Tensor,
-        offsets: &[usize],
-        context: &Tensor,
-        context_offsets: &[usize],
-        cond: Option<&Tensor>,
-    ) -> Result<Tensor> {
-        let self_spec = AttentionSpec {
-            q_offsets: offsets.to_vec(),
-            kv_offsets: offsets.to_vec(),
-            causal: false,
-            scale: None,
-        };
-        let cross_spec = AttentionSpec { kv_offsets: context_offsets.to_vec(), ..self_spec.clone() };
-        let mods = match (&self.modulation, cond) {
-            (Some(m), Some(c)) => {
-                let rows = item_of_rows(offsets, x.dim(0)?)?;
-                Some(m.forward(c)?.iter().map(|t| t.index_select(0, &rows)).collect::<Result<Vec<_>>>()?)
+    /// Weights drawn by `weight`, zero biases.
+    pub fn with_init(
+        vb: &VarBuilder,
+        widths: &[usize],
+        activation: Activation,
+        weight: Init,
+    ) -> BuildResult<Mlp> {
+        if widths.len() < 2 {
+            return Err(crate::tensor::TensorError::Shape {
+                op: "Mlp",
+                detail: format!("widths {widths:?} need an input and an output"),
             }
-            (None, None) => None,
-            _ => {
-                return shape_err(
-                    "TransformerCrossBlock",
-                    "adaLN condition given to an unmodulated block or missing",
-                )
-            }
-        };
-        let mut h = self.norm1.forward(x)?;
-        if let Some(m) = &mods {
-            h = modulate(&h, &m[0], &m[1])?;
+            .into());
         }
-        let mut branch = self.self_attn.forward(&h, None, &self_spec)?;
-        if let Some(m) = &mods {
-            branch = branch.mul(&m[2])?;
-        }
-        let x = x.add(&branch)?;
-        let x = x.add(&self.cross_attn.forward(&self.norm2.forward(&x)?, Some(context), &cross_spec)?)?;
-        let mut h = self.norm3.forward(&x)?;
-        if let Some(m) = &mods {
-            h = modulate(&h, &m[3], &m[4])?;
-        }
-        let mut branch = self.mlp.forward(&h)?;
-        if let Some(m) = &mods {
-            branch = branch.mul(&m[5])?;
-        }
-        x.add(&branch)
+        let layers = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| Linear::with_init(&vb.pp(2 * i), w[0], w[1], weight, Some(Init::Zeros)))
+            .collect::<BuildResult<_>>()?;
+        Ok(Mlp { layers, activation })
     }
 }
 
-impl Module for TransformerCrossBlock {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        self.norm1.visit_params(&child(prefix, "norm1"), f);
-        self.self_attn.visit_params(&child(prefix, "self_attn"), f);
-        self.norm2.visit_params(&child(prefix, "norm2"), f);
-        self.cross_attn.visit_params(&child(prefix, "cross_attn"), f);
-        self.norm3.visit_params(&child(prefix, "norm3"), f);
-        self.mlp.visit_params(&child(prefix, "mlp"), f);
-        self.modulation.visit_params(prefix, f);
+impl Forward for Mlp {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (last, hidden) = self.layers.split_last().expect("at least one layer");
+        let h =
+            hidden.iter().try_fold(x.clone(), |h, layer| Ok(self.activation.apply(&layer.forward(&h)?)))?;
+        last.forward(&h)
     }
 }

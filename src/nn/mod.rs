@@ -1,22 +1,25 @@
-//! Neural-network layers over [`Tensor`]: parameters with hierarchical names, initialisers, and the
-//! building blocks of TRELLIS-style transformers (shared/spec/trellis.md §3.4-3.8).
+//! Generic neural-network layers over [`Tensor`]: Linear, LayerNorm, GroupNorm, per-head RMS norm, an
+//! MLP of chosen widths and activation, multi-head attention with a KV cache, token embeddings; the
+//! parameter source that builds them ([`VarBuilder`]), initialisers, half-precision formats and checked
+//! safetensors IO (`nn::io`). Architectures and their weight names live in `crate::models`.
 //!
-//! A layer owns [`Param`]s (shared handles to leaf tensors) and implements [`Module::visit_params`],
-//! which names each parameter by its path (`blocks.3.attn.to_qkv.weight`); saving, loading, optimisers
-//! and gradient zeroing all go through that one visitor. Token-major shapes: `[N, C]` rows of features
-//! (a dense batch `[B, L, C]` is flattened to `[B*L, C]` with attention segments per item).
+//! Layers are built from a [`VarBuilder`], which names each parameter by its path
+//! (`blocks.3.attn.to_qkv.weight`) where it is created and records it in a [`ParamStore`]; saving,
+//! loading, optimisers and gradient zeroing take that store (a [`Module`]). Layers with one input
+//! implement [`Forward`]. Token-major shapes: `[N, C]` rows of features (a dense batch `[B, L, C]` is
+//! flattened to `[B*L, C]` with attention segments per item).
 
 mod attention;
+mod builder;
 mod embed;
+pub mod half;
 pub mod io;
 mod layers;
 
 pub use attention::{KvCache, MultiHeadAttention};
-pub use embed::{timestep_sinusoid, AbsolutePositionEmbedder, Embedding, TimestepEmbedder};
-pub use layers::{
-    modulate, AdaLnModulation, GroupNorm, LayerNorm, Linear, Mlp, MultiHeadRmsNorm, TransformerBlock,
-    TransformerCrossBlock,
-};
+pub use builder::{BuildError, BuildResult, ParamStore, VarBuilder};
+pub use embed::Embedding;
+pub use layers::{Activation, GroupNorm, LayerNorm, LayerNormConfig, Linear, Mlp, MultiHeadRmsNorm};
 
 use std::sync::{Arc, RwLock};
 
@@ -60,29 +63,13 @@ impl Param {
     }
 }
 
-/// `prefix.name`, or `name` at the root.
-pub fn child(prefix: &str, name: &str) -> String {
-    if prefix.is_empty() {
-        name.to_string()
-    } else {
-        format!("{prefix}.{name}")
-    }
-}
-
-/// Anything with named parameters.
+/// Anything with named parameters: a [`ParamStore`], or a set of them.
 pub trait Module {
-    /// Calls `f(full_name, param)` for every parameter in a fixed order.
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param));
-
-    /// Every parameter with its full name, in visiting order.
-    fn named_params(&self) -> Vec<(String, Param)> {
-        let mut out = Vec::new();
-        self.visit_params("", &mut |name, p| out.push((name.to_string(), p.clone())));
-        out
-    }
+    /// Every parameter with its full name, in a fixed order.
+    fn named_params(&self) -> Vec<(String, Param)>;
 
     fn zero_grad(&self) {
-        self.visit_params("", &mut |_, p| p.zero_grad());
+        self.named_params().iter().for_each(|(_, p)| p.zero_grad());
     }
 
     fn param_count(&self) -> usize {
@@ -90,26 +77,16 @@ pub trait Module {
     }
 }
 
-impl<M: Module> Module for Vec<M> {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        for (i, m) in self.iter().enumerate() {
-            m.visit_params(&child(prefix, &i.to_string()), f);
-        }
-    }
-}
-
-impl<M: Module> Module for Option<M> {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        if let Some(m) = self {
-            m.visit_params(prefix, f);
-        }
-    }
-}
-
+/// A lone parameter (optimised on its own, e.g. a field being fitted), named by the empty path.
 impl Module for Param {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        f(prefix, self);
+    fn named_params(&self) -> Vec<(String, Param)> {
+        vec![(String::new(), self.clone())]
     }
+}
+
+/// The one forward signature of layers with a single tensor input.
+pub trait Forward {
+    fn forward(&self, x: &Tensor) -> Result<Tensor>;
 }
 
 /// Weight initialisers (TRELLIS §3.8: Xavier-uniform Linear weights, zero biases, N(0, 0.02) for the
@@ -143,10 +120,6 @@ impl Init {
             Init::Zeros => Tensor::zeros(shape),
             Init::Ones => Tensor::ones(shape),
         }
-    }
-
-    pub fn param(self, shape: &[usize], rng: &mut Rng) -> Param {
-        Param::new(self.tensor(shape, rng))
     }
 }
 

@@ -1,41 +1,26 @@
-//! Layer tests: KV-cache decode equals the full causal forward, segments are block-diagonal, TRELLIS
-//! embedding conventions, initialisers and parameter names.
+//! Layer tests: segments are block-diagonal, initialisers, the generic MLP and LayerNorm options,
+//! and the parameter source (names recorded where created, seeded streams, F16/BF16 checkpoints
+//! read with shape checks).
 
+use std::collections::HashMap;
+
+use super::io::{save_model_as, save_tensors, IoError, StorageDtype};
 use super::*;
-use crate::tensor::{no_grad, AttentionSpec, Tensor};
+use crate::tensor::{AttentionSpec, Tensor};
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     assert_eq!(a.shape(), b.shape());
     a.to_vec().iter().zip(b.to_vec()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
-#[test]
-fn kv_cache_decode_equals_full_causal_forward() {
-    let mut rng = Rng::new(11);
-    let block = TransformerBlock::new(16, 4, true, &mut rng).unwrap();
-    let x = Tensor::randn(&[7, 16], 1.0, &mut rng);
-    no_grad(|| {
-        let full = block.forward(&x, &AttentionSpec::single(7, 7, true)).unwrap();
-        for chunk in [1, 2, 3] {
-            let mut cache = KvCache::new();
-            let mut rows = Vec::new();
-            let mut start = 0;
-            while start < 7 {
-                let len = chunk.min(7 - start);
-                rows.push(block.forward_step(&x.narrow(0, start, len).unwrap(), &mut cache).unwrap());
-                start += len;
-            }
-            assert_eq!(cache.len(), 7);
-            let stepped = Tensor::concat(&rows, 0).unwrap();
-            assert!(max_abs_diff(&full, &stepped) < 1e-5, "chunk {chunk}");
-        }
-    });
+fn names(store: &ParamStore) -> Vec<String> {
+    store.named_params().into_iter().map(|(n, _)| n).collect()
 }
 
 #[test]
 fn segments_are_block_diagonal_and_cross_attention_sees_its_context() {
     let mut rng = Rng::new(5);
-    let attn = MultiHeadAttention::self_attention(8, 2, false, &mut rng).unwrap();
+    let attn = MultiHeadAttention::self_attention(&VarBuilder::seeded(5), 8, 2, false).unwrap();
     let x = Tensor::randn(&[5, 8], 1.0, &mut rng);
     let spec =
         AttentionSpec { q_offsets: vec![0, 2, 5], kv_offsets: vec![0, 2, 5], causal: false, scale: None };
@@ -45,21 +30,21 @@ fn segments_are_block_diagonal_and_cross_attention_sees_its_context() {
         attn.forward(&x.narrow(0, 2, 3).unwrap(), None, &AttentionSpec::single(3, 3, false)).unwrap();
     assert!(max_abs_diff(&joint, &Tensor::concat(&[first, second], 0).unwrap()) < 1e-6);
 
-    let cross = MultiHeadAttention::cross_attention(8, 6, 2, &mut rng).unwrap();
+    let vb = VarBuilder::seeded(6);
+    let cross = MultiHeadAttention::cross_attention(&vb, 8, 6, 2).unwrap();
     let context = Tensor::randn(&[4, 6], 1.0, &mut rng);
     let out = cross.forward(&x, Some(&context), &AttentionSpec::single(5, 4, false)).unwrap();
     assert_eq!(out.shape(), &[5, 8]);
     assert!(cross.forward(&x, None, &AttentionSpec::single(5, 5, false)).is_err());
-    let names: Vec<String> = cross.named_params().into_iter().map(|(n, _)| n).collect();
     assert_eq!(
-        names,
+        names(&vb.params()),
         ["to_q.weight", "to_q.bias", "to_kv.weight", "to_kv.bias", "to_out.weight", "to_out.bias"]
     );
 }
 
 #[test]
 fn qk_rms_norm_is_unit_direction_times_gamma_sqrt_d() {
-    let norm = MultiHeadRmsNorm::new(2, 4);
+    let norm = MultiHeadRmsNorm::new(&VarBuilder::seeded(0), 2, 4).unwrap();
     norm.gamma.set((1..=8).map(|v| v as f32).collect()).unwrap();
     let x = Tensor::from_vec((0..16).map(|v| v as f32 - 7.5).collect(), &[2, 2, 4]).unwrap();
     let y = norm.forward(&x).unwrap().to_vec();
@@ -76,85 +61,21 @@ fn qk_rms_norm_is_unit_direction_times_gamma_sqrt_d() {
 }
 
 #[test]
-fn ape_follows_trellis_layout() {
-    // C = 128: freq_dim 21, x/y/z blocks of [sin(21), cos(21)], then 2 zero channels.
-    let ape = AbsolutePositionEmbedder::new(128);
-    let e = ape.forward(&[[3, 0, 63]]).to_vec();
-    assert_eq!(e.len(), 128);
-    let f = |j: usize| 1.0 / 10000f32.powf(j as f32 / 21.0);
-    for j in 0..21 {
-        assert!((e[j] - (3.0 * f(j)).sin()).abs() < 1e-6);
-        assert!((e[21 + j] - (3.0 * f(j)).cos()).abs() < 1e-6);
-        assert_eq!((e[42 + j], e[63 + j]), (0.0, 1.0));
-        assert!((e[84 + j] - (63.0 * f(j)).sin()).abs() < 1e-6);
-    }
-    assert_eq!(&e[126..], &[0.0, 0.0]);
-    let wide = AbsolutePositionEmbedder::new(1024).forward(&[[1, 2, 3]]).to_vec();
-    assert_eq!(&wide[1020..], &[0.0; 4]);
-    assert!((wide[0] - 1f32.sin()).abs() < 1e-6 && (wide[340] - 2f32.sin()).abs() < 1e-6);
-}
-
-#[test]
-fn timestep_embedding_puts_cosine_first() {
-    let e = timestep_sinusoid(&[0.0, 500.0], 256).to_vec();
-    assert!(e[..128].iter().all(|&v| v == 1.0) && e[128..256].iter().all(|&v| v == 0.0));
-    let freq = (-(10000f32.ln()) * 5.0 / 128.0).exp();
-    assert!((e[256 + 5] - (500.0 * freq).cos()).abs() < 1e-5);
-    assert!((e[256 + 128 + 5] - (500.0 * freq).sin()).abs() < 1e-5);
-    let embedder = TimestepEmbedder::new(32, &mut Rng::new(2));
-    assert_eq!(embedder.forward(&[0.0, 999.0]).unwrap().shape(), &[2, 32]);
-    let std = {
-        let w = embedder.fc1.weight.get().to_vec();
-        (w.iter().map(|v| v * v).sum::<f32>() / w.len() as f32).sqrt()
-    };
-    assert!((std - 0.02).abs() < 0.002, "{std}");
-}
-
-#[test]
-fn initialisers_and_zero_adaln_give_identity_modulation() {
-    let mut rng = Rng::new(4);
-    let lin = Linear::new(30, 50, &mut rng);
+fn xavier_weights_and_zero_biases() {
+    let lin = Linear::new(&VarBuilder::seeded(4), 30, 50).unwrap();
     let bound = (6.0f32 / 80.0).sqrt();
     let w = lin.weight.get().to_vec();
     assert!(w.iter().all(|v| v.abs() <= bound) && w.iter().any(|v| v.abs() > 0.9 * bound));
     assert!(lin.bias.as_ref().unwrap().get().to_vec().iter().all(|&b| b == 0.0));
-    let ada = AdaLnModulation::new(8, 6, &mut rng);
-    let mods = ada.forward(&Tensor::randn(&[2, 8], 1.0, &mut rng)).unwrap();
-    assert_eq!(mods.len(), 6);
-    let x = Tensor::randn(&[2, 3, 8], 1.0, &mut rng);
-    let (shift, scale) = (mods[0].unsqueeze(1).unwrap(), mods[1].unsqueeze(1).unwrap());
-    assert!(modulate(&x, &shift, &scale).unwrap().bit_eq(&x));
-    assert_eq!(ada.named_params()[0].0, "adaLN_modulation.1.weight");
-}
-
-#[test]
-fn block_parameters_have_hierarchical_trellis_names() {
-    let blocks: Vec<TransformerBlock> =
-        (0..2).map(|i| TransformerBlock::new(8, 2, true, &mut Rng::new(i)).unwrap()).collect();
-    let names: Vec<String> = blocks.named_params().into_iter().map(|(n, _)| n).collect();
-    assert_eq!(
-        &names[..8],
-        [
-            "0.attn.to_qkv.weight",
-            "0.attn.to_qkv.bias",
-            "0.attn.q_rms_norm.gamma",
-            "0.attn.k_rms_norm.gamma",
-            "0.attn.to_out.weight",
-            "0.attn.to_out.bias",
-            "0.mlp.mlp.0.weight",
-            "0.mlp.mlp.0.bias",
-        ]
-    );
-    assert!(names.contains(&"1.mlp.mlp.2.bias".to_string()));
-    let gn = GroupNorm::new(2, 4, 1e-5);
+    let gn = GroupNorm::new(&VarBuilder::seeded(0), 2, 4, 1e-5).unwrap();
     assert_eq!(gn.forward(&Tensor::randn(&[1, 4, 3], 1.0, &mut Rng::new(0))).unwrap().shape(), &[1, 4, 3]);
 }
 
 #[test]
 fn linear_gradients_flow_to_weight_bias_and_input() {
-    let mut rng = Rng::new(8);
-    let lin = Linear::new(3, 2, &mut rng);
-    let x = Tensor::randn(&[2, 4, 3], 1.0, &mut rng).requires_grad();
+    let vb = VarBuilder::seeded(8);
+    let lin = Linear::new(&vb, 3, 2).unwrap();
+    let x = Tensor::randn(&[2, 4, 3], 1.0, &mut Rng::new(8)).requires_grad();
     lin.forward(&x).unwrap().sum_all().backward().unwrap();
     // d/dW of sum(x W^T + b) is the column sum of x per output row; d/db is the row count.
     let xs = x.to_vec();
@@ -167,38 +88,105 @@ fn linear_gradients_flow_to_weight_bias_and_input() {
     }
     assert_eq!(lin.bias.as_ref().unwrap().grad().unwrap().to_vec(), vec![8.0, 8.0]);
     assert_eq!(x.grad().unwrap().shape(), &[2, 4, 3]);
-    lin.zero_grad();
+    vb.params().zero_grad();
     assert!(lin.weight.grad().is_none());
 }
 
 #[test]
-fn modulated_cross_block_starts_as_cross_attention_only_and_names_match_trellis() {
-    let mut rng = Rng::new(21);
-    let block = TransformerCrossBlock::new(8, 6, 2, true, true, &mut rng).unwrap();
-    let x = Tensor::randn(&[5, 8], 1.0, &mut rng);
-    let context = Tensor::randn(&[7, 6], 1.0, &mut rng);
-    let cond = Tensor::randn(&[2, 8], 1.0, &mut rng);
-    let (offsets, context_offsets) = ([0, 2, 5], [0, 3, 7]);
-    let out = block.forward(&x, &offsets, &context, &context_offsets, Some(&cond)).unwrap();
-    // Zero-initialised adaLN: every gate is 0, so only the cross-attention branch acts.
-    let cross_spec = AttentionSpec {
-        q_offsets: offsets.to_vec(),
-        kv_offsets: context_offsets.to_vec(),
-        causal: false,
-        scale: None,
-    };
-    let h = block.norm2.forward(&x).unwrap();
-    let want = x.add(&block.cross_attn.forward(&h, Some(&context), &cross_spec).unwrap()).unwrap();
-    assert!(max_abs_diff(&out, &want) < 1e-6);
-    assert!(block.forward(&x, &offsets, &context, &context_offsets, None).is_err());
-    let names: Vec<String> = block.named_params().into_iter().map(|(n, _)| n).collect();
-    for name in
-        ["norm2.weight", "self_attn.q_rms_norm.gamma", "cross_attn.to_kv.weight", "adaLN_modulation.1.bias"]
-    {
-        assert!(names.contains(&name.to_string()), "{name} missing from {names:?}");
+fn mlp_composes_chosen_widths_and_activation_with_sequential_names() {
+    let vb = VarBuilder::seeded(3);
+    let mlp = Mlp::new(&vb.pp("head"), &[4, 6, 5, 2], Activation::Relu).unwrap();
+    assert_eq!(
+        names(&vb.params()),
+        ["head.0.weight", "head.0.bias", "head.2.weight", "head.2.bias", "head.4.weight", "head.4.bias"]
+    );
+    let x = Tensor::randn(&[3, 4], 1.0, &mut Rng::new(1));
+    let by_hand = mlp.layers[1].forward(&mlp.layers[0].forward(&x).unwrap().relu()).unwrap().relu();
+    let by_hand = mlp.layers[2].forward(&by_hand).unwrap();
+    assert!(mlp.forward(&x).unwrap().bit_eq(&by_hand));
+    let silu = Mlp { layers: mlp.layers, activation: Activation::Silu };
+    assert!(!silu.forward(&x).unwrap().bit_eq(&by_hand), "the activation is the one chosen");
+    assert!(Mlp::new(&vb.pp("bad"), &[4], Activation::Gelu).is_err());
+}
+
+#[test]
+fn layer_norm_options_decide_its_parameters() {
+    let vb = VarBuilder::seeded(0);
+    let plain = LayerNorm::new(&vb.pp("plain"), 4, LayerNormConfig::plain(1e-6)).unwrap();
+    let affine = LayerNorm::new(&vb.pp("affine"), 4, LayerNormConfig::affine(1e-5)).unwrap();
+    assert!(plain.weight.is_none() && plain.bias.is_none());
+    assert_eq!(names(&vb.params()), ["affine.weight", "affine.bias"]);
+    let x = Tensor::randn(&[2, 4], 1.0, &mut Rng::new(2));
+    // Unit weight and zero bias: both normalise alike up to eps.
+    assert!(max_abs_diff(&plain.forward(&x).unwrap(), &affine.forward(&x).unwrap()) < 1e-4);
+}
+
+#[test]
+fn seeded_values_depend_on_name_not_build_order_and_names_are_unique() {
+    let (a, b) = (VarBuilder::seeded(9), VarBuilder::seeded(9));
+    let a1 = a.pp("x").get("w", &[3, 2], Init::XavierUniform).unwrap();
+    let a2 = a.pp("y").get("w", &[3, 2], Init::XavierUniform).unwrap();
+    let b2 = b.pp("y").get("w", &[3, 2], Init::XavierUniform).unwrap();
+    let b1 = b.pp("x").get("w", &[3, 2], Init::XavierUniform).unwrap();
+    assert!(a1.get().bit_eq(&b1.get()) && a2.get().bit_eq(&b2.get()));
+    assert!(!a1.get().bit_eq(&a2.get()), "different names draw different values");
+    let other_seed = VarBuilder::seeded(10).pp("x").get("w", &[3, 2], Init::XavierUniform).unwrap();
+    assert!(!a1.get().bit_eq(&other_seed.get()));
+    let again = a.pp("x").get("w", &[3, 2], Init::Zeros);
+    assert!(matches!(again, Err(BuildError::Io(IoError::DuplicateName(n))) if n == "x.w"));
+    assert_eq!(names(&a.params()), ["x.w", "y.w"]);
+}
+
+/// A model saved as F16 or BF16 and rebuilt from the file holds each value rounded to that format.
+#[test]
+fn checkpoints_in_f16_and_bf16_load_converted() {
+    let dir = tempfile::tempdir().unwrap();
+    let vb = VarBuilder::seeded(1);
+    let mlp = Mlp::new(&vb.pp("mlp"), &[5, 7, 3], Activation::GeluTanh).unwrap();
+    mlp.layers[0].bias.as_ref().unwrap().set((0..7).map(|i| 0.1 * i as f32 + 1e-3).collect()).unwrap();
+    let formats: [(StorageDtype, fn(f32) -> f32); 3] = [
+        (StorageDtype::F32, |v| v),
+        (StorageDtype::F16, |v| half::f16_to_f32(half::f32_to_f16(v))),
+        (StorageDtype::Bf16, |v| half::bf16_to_f32(half::f32_to_bf16(v))),
+    ];
+    for (dtype, round) in formats {
+        let path = dir.path().join(format!("{dtype:?}.safetensors"));
+        save_model_as(&vb.params(), &path, dtype).unwrap();
+        let bytes = std::fs::metadata(&path).unwrap().len();
+        let loaded = VarBuilder::from_safetensors(&path).unwrap();
+        let copy = Mlp::new(&loaded.pp("mlp"), &[5, 7, 3], Activation::GeluTanh).unwrap();
+        loaded.finish().unwrap();
+        for (original, read) in mlp.layers.iter().zip(&copy.layers) {
+            let want: Vec<f32> = original.weight.get().to_vec().into_iter().map(round).collect();
+            assert_eq!(read.weight.get().to_vec(), want, "{dtype:?} ({bytes} bytes)");
+        }
+        if dtype != StorageDtype::F32 {
+            let bias = copy.layers[0].bias.as_ref().unwrap().get().to_vec();
+            assert_ne!(bias, mlp.layers[0].bias.as_ref().unwrap().get().to_vec(), "{dtype:?} rounds");
+        }
     }
-    assert!(!names.iter().any(|n| n.starts_with("norm1") || n.starts_with("norm3")));
-    // Gradients reach the adaLN weights even though they start at zero.
-    out.sum_all().backward().unwrap();
-    assert!(block.modulation.as_ref().unwrap().linear.weight.grad().is_some());
+}
+
+#[test]
+fn file_source_reports_missing_misshapen_and_unused_tensors_by_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("lin.safetensors");
+    let tensors =
+        vec![("lin.weight".to_string(), Tensor::zeros(&[3, 2])), ("extra".to_string(), Tensor::zeros(&[1]))];
+    save_tensors(&path, &tensors, HashMap::new()).unwrap();
+    let message = |e: BuildError| e.to_string();
+    let vb = VarBuilder::from_safetensors(&path).unwrap();
+    let wrong = message(Linear::new(&vb.pp("lin"), 3, 3).err().unwrap());
+    assert!(wrong.contains("lin.safetensors"), "{wrong}");
+    assert!(wrong.contains("`lin.weight`: shape [3, 2] in file, model expects [3, 3]"), "{wrong}");
+    let vb = VarBuilder::from_safetensors(&path).unwrap();
+    let missing = message(Linear::new(&vb.pp("lin"), 2, 3).err().unwrap());
+    assert!(missing.contains("missing tensor `lin.bias` (model expects shape [3])"), "{missing}");
+    let vb = VarBuilder::from_safetensors(&path).unwrap();
+    Linear::with_init(&vb.pp("lin"), 2, 3, Init::Zeros, None).unwrap();
+    let unused = vb.finish().err().unwrap().to_string();
+    assert!(unused.contains("unexpected tensor `extra` (shape [1])"), "{unused}");
+    assert!(vb.pp("lin").finish().is_ok(), "only tensors under the builder's prefix count");
+    let absent = VarBuilder::from_safetensors(&dir.path().join("absent.safetensors")).err().unwrap();
+    assert!(absent.to_string().contains("absent.safetensors"));
 }

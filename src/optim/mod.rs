@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::nn::{Module, Param};
+use crate::nn::Module;
 
 /// Per-parameter AdamW state: its own step count (a parameter without gradient is not stepped) and
 /// the first and second moments.
@@ -119,7 +119,7 @@ pub fn clip_grad_norm(model: &dyn Module, max_norm: f32) -> f32 {
     let norm = grad_norm(model);
     if norm > max_norm {
         let factor = max_norm / (norm + 1e-6);
-        model.visit_params("", &mut |_, p: &Param| p.scale_grad(factor));
+        model.named_params().iter().for_each(|(_, p)| p.scale_grad(factor));
     }
     norm
 }
@@ -159,17 +159,18 @@ impl Ema {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::Linear;
+    use crate::nn::{Forward, Init, Linear, VarBuilder};
     use crate::rng::Rng;
     use crate::tensor::Tensor;
 
     #[test]
     fn adamw_first_step_matches_hand_computation() {
-        let lin = Linear::with_init(1, 1, false, crate::nn::Init::Ones, &mut Rng::new(0));
+        let vb = VarBuilder::seeded(0);
+        let lin = Linear::with_init(&vb, 1, 1, Init::Ones, None).unwrap();
         let x = Tensor::from_vec(vec![2.0], &[1, 1]).unwrap();
         lin.forward(&x).unwrap().sum_all().backward().unwrap(); // grad = 2
         let mut opt = AdamW::new(AdamWConfig { weight_decay: 0.1, ..Default::default() });
-        opt.step(&lin, 0.01);
+        opt.step(&vb.params(), 0.01);
         // m_hat = g, v_hat = g^2: p = 1 * (1 - 0.001) - 0.01 * 2 / (2 + 1e-8)
         let want = 0.999f32 - 0.01 * 2.0 / (2.0 + 1e-8);
         assert!((lin.weight.get().item().unwrap() - want).abs() < 1e-7);
@@ -188,22 +189,24 @@ mod tests {
 
     #[test]
     fn clipping_bounds_the_global_norm() {
-        let lin = Linear::new(3, 4, &mut Rng::new(1));
+        let vb = VarBuilder::seeded(1);
+        let lin = Linear::new(&vb, 3, 4).unwrap();
         let x = Tensor::randn(&[5, 3], 3.0, &mut Rng::new(2));
         lin.forward(&x).unwrap().sum_all().backward().unwrap();
-        let before = clip_grad_norm(&lin, 0.5);
+        let before = clip_grad_norm(&vb.params(), 0.5);
         assert!(before > 0.5);
-        assert!((grad_norm(&lin) - 0.5).abs() < 1e-4);
+        assert!((grad_norm(&vb.params()) - 0.5).abs() < 1e-4);
     }
 
     #[test]
     fn accumulated_half_batches_equal_the_full_batch_gradient() {
-        let lin = Linear::new(3, 2, &mut Rng::new(3));
+        let vb = VarBuilder::seeded(3);
+        let lin = Linear::new(&vb, 3, 2).unwrap();
         let x = Tensor::randn(&[4, 3], 1.0, &mut Rng::new(4));
         let loss = |x: &Tensor| lin.forward(x).unwrap().powf(2.0).mean_all();
         loss(&x).backward().unwrap();
         let full = lin.weight.grad().unwrap().to_vec();
-        lin.zero_grad();
+        vb.params().zero_grad();
         for half in 0..2 {
             loss(&x.narrow(0, half * 2, 2).unwrap()).scale(0.5).backward().unwrap();
         }
@@ -213,13 +216,15 @@ mod tests {
 
     #[test]
     fn ema_tracks_weights() {
-        let lin = Linear::with_init(1, 1, false, crate::nn::Init::Zeros, &mut Rng::new(0));
-        let mut ema = Ema::new(&lin, 0.5);
+        let vb = VarBuilder::seeded(0);
+        let lin = Linear::with_init(&vb, 1, 1, Init::Zeros, None).unwrap();
+        let params = vb.params();
+        let mut ema = Ema::new(&params, 0.5);
         lin.weight.set(vec![4.0]).unwrap();
-        ema.update(&lin);
-        ema.update(&lin);
+        ema.update(&params);
+        ema.update(&params);
         assert_eq!(ema.shadow["weight"], vec![3.0]);
-        ema.copy_to(&lin);
+        ema.copy_to(&params);
         assert_eq!(lin.weight.get().item().unwrap(), 3.0);
     }
 }

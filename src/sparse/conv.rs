@@ -20,8 +20,7 @@ use rigel_kernels::Par;
 
 use super::kernel_map::KernelMap;
 use super::{bias_grad, shape_err, Result, SparseTensor};
-use crate::nn::{child, Init, Module, Param};
-use crate::rng::Rng;
+use crate::nn::{BuildResult, Init, Param, VarBuilder};
 use crate::tensor::autograd::CustomBackward;
 use crate::tensor::Tensor;
 
@@ -186,26 +185,17 @@ pub struct SparseConv3d {
 
 impl SparseConv3d {
     /// Kaiming-uniform-like init (spconv's default: bound `1 / sqrt(fan_in)` for weight and bias).
-    pub fn new(c_in: usize, c_out: usize, kernel: usize, rng: &mut Rng) -> SparseConv3d {
+    pub fn new(vb: &VarBuilder, c_in: usize, c_out: usize, kernel: usize) -> BuildResult<SparseConv3d> {
         let taps = kernel * kernel * kernel;
-        let bound = 1.0 / ((c_in * taps).max(1) as f32).sqrt();
-        SparseConv3d {
-            weight: Init::Uniform { bound }.param(&[taps, c_in, c_out], rng),
-            bias: Some(Init::Uniform { bound }.param(&[c_out], rng)),
-        }
+        let init = Init::Uniform { bound: 1.0 / ((c_in * taps).max(1) as f32).sqrt() };
+        Ok(SparseConv3d {
+            weight: vb.get("weight", &[taps, c_in, c_out], init)?,
+            bias: Some(vb.get("bias", &[c_out], init)?),
+        })
     }
 
     pub fn forward(&self, x: &SparseTensor) -> Result<SparseTensor> {
         let bias = self.bias.as_ref().map(Param::get);
         submanifold_conv(x, &self.weight.get(), bias.as_ref())
-    }
-}
-
-impl Module for SparseConv3d {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        f(&child(prefix, "weight"), &self.weight);
-        if let Some(b) = &self.bias {
-            f(&child(prefix, "bias"), b);
-        }
     }
 }

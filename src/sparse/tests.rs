@@ -381,7 +381,8 @@ fn windowed_self_attention_layer_keeps_coordinates() {
     let mut rng = Rng::new(13);
     let coords = random_coords(&mut rng, 2, 16, 0.05);
     let x = SparseTensor::new(coords.clone(), Tensor::randn(&[coords.len(), 8], 1.0, &mut rng), 2).unwrap();
-    let attn = crate::nn::MultiHeadAttention::self_attention(8, 2, true, &mut rng).unwrap();
+    let attn = crate::nn::MultiHeadAttention::self_attention(&crate::nn::VarBuilder::seeded(13), 8, 2, true)
+        .unwrap();
     let y = windowed_self_attention(&attn, &x, 8, 4).unwrap();
     assert!(Arc::ptr_eq(y.coord_set(), x.coord_set()));
     // One window covering each whole item keeps every row in place: exactly the per-item attention.

@@ -2,8 +2,12 @@
 //! decoder reproduces full recomputation, training is bit-identical across runs, thread counts and a
 //! checkpoint resume, and model files round-trip and reject wrong shapes precisely.
 
+use rigel::models::trellis::TransformerBlock;
 use rigel::nn::io::{load_model, save_model, IoError};
-use rigel::nn::{Embedding, KvCache, LayerNorm, Linear, Module, Param, TransformerBlock};
+use rigel::nn::{
+    Embedding, Forward, Init, KvCache, LayerNorm, LayerNormConfig, Linear, Module, Param, ParamStore,
+    VarBuilder,
+};
 use rigel::optim::checkpoint::{load_checkpoint, save_checkpoint};
 use rigel::optim::{clip_grad_norm, AdamW, AdamWConfig, CosineSchedule, Ema};
 use rigel::rng::Rng;
@@ -21,34 +25,32 @@ struct Reverser {
     blocks: Vec<TransformerBlock>,
     norm: LayerNorm,
     head: Linear,
+    params: ParamStore,
 }
 
 impl Module for Reverser {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        let child = |n: &str| rigel::nn::child(prefix, n);
-        self.tokens.visit_params(&child("tokens"), f);
-        self.positions.visit_params(&child("positions"), f);
-        self.blocks.visit_params(&child("blocks"), f);
-        self.norm.visit_params(&child("norm"), f);
-        self.head.visit_params(&child("head"), f);
+    fn named_params(&self) -> Vec<(String, Param)> {
+        self.params.named_params()
     }
 }
 
 impl Reverser {
     fn new(channels: usize, seed: u64) -> Reverser {
-        let mut rng = Rng::new(seed);
-        let small = |n, d, rng: &mut Rng| {
-            let e = Embedding::new(n, d, rng);
-            e.weight.set(e.weight.get().scale(0.1).to_vec()).unwrap();
-            e
-        };
-        Reverser {
-            tokens: small(DIGITS + 1, channels, &mut rng),
-            positions: small(LEN, channels, &mut rng),
-            blocks: (0..2).map(|_| TransformerBlock::new(channels, 4, true, &mut rng).unwrap()).collect(),
-            norm: LayerNorm::new(channels, true, 1e-5),
-            head: Linear::new(channels, DIGITS + 1, &mut rng),
-        }
+        Reverser::build(&VarBuilder::seeded(seed), channels).unwrap()
+    }
+
+    fn build(vb: &VarBuilder, channels: usize) -> Result<Reverser, rigel::nn::BuildError> {
+        let small = Init::Normal { std: 0.1 };
+        Ok(Reverser {
+            tokens: Embedding::with_init(&vb.pp("tokens"), DIGITS + 1, channels, small)?,
+            positions: Embedding::with_init(&vb.pp("positions"), LEN, channels, small)?,
+            blocks: (0..2)
+                .map(|i| TransformerBlock::new(&vb.pp("blocks").pp(i), channels, 4, true))
+                .collect::<Result<_, _>>()?,
+            norm: LayerNorm::new(&vb.pp("norm"), channels, LayerNormConfig::affine(1e-5))?,
+            head: Linear::new(&vb.pp("head"), channels, DIGITS + 1)?,
+            params: vb.params(),
+        })
     }
 
     fn embed(&self, tokens: &[usize], first_position: usize) -> Tensor {
@@ -256,6 +258,13 @@ fn safetensors_round_trip_and_precise_shape_mismatch() {
     assert!(!bit_identical(&weights(&model), &weights(&copy)));
     load_model(&copy, &path).unwrap();
     assert!(bit_identical(&weights(&model), &weights(&copy)));
+    // The same file builds the model directly, every tensor claimed.
+    let source = VarBuilder::from_safetensors(&path).unwrap();
+    let built = Reverser::build(&source, 16).unwrap();
+    source.finish().unwrap();
+    assert!(bit_identical(&weights(&model), &weights(&built)));
+    let err = Reverser::build(&VarBuilder::from_safetensors(&path).unwrap(), 32).err().unwrap().to_string();
+    assert!(err.contains("model.safetensors") && err.contains("model expects [9, 32]"), "{err}");
 
     let wider = Reverser::new(32, 6);
     let before = weights(&wider);
@@ -287,8 +296,9 @@ fn safetensors_fuzz_corpus_replays_without_panics() {
     for path in entries {
         let bytes = std::fs::read(&path).unwrap();
         if let Ok((stored, _)) = rigel::nn::io::parse_tensors(&bytes, &path) {
-            let model = Linear::new(2, 3, &mut Rng::new(0));
-            loaded += rigel::nn::io::assign_checked(&model, &stored, "", true, &path).is_ok() as usize;
+            let vb = VarBuilder::seeded(0);
+            Linear::new(&vb, 2, 3).unwrap();
+            loaded += rigel::nn::io::assign_checked(&vb.params(), &stored, "", true, &path).is_ok() as usize;
         }
     }
     assert_eq!(loaded, 1, "exactly the seed file of the right shapes loads");
@@ -300,9 +310,13 @@ fn safetensors_fuzz_corpus_replays_without_panics() {
 fn write_safetensors_fuzz_seeds() {
     let corpus = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/corpus/safetensors_load"));
     std::fs::create_dir_all(corpus).unwrap();
-    let model = Linear::new(2, 3, &mut Rng::new(0));
-    save_model(&model, &corpus.join("linear_2x3")).unwrap();
-    save_model(&Linear::new(3, 3, &mut Rng::new(0)), &corpus.join("linear_wrong_shape")).unwrap();
+    let linear = |input| {
+        let vb = VarBuilder::seeded(0);
+        Linear::new(&vb, input, 3).unwrap();
+        vb.params()
+    };
+    save_model(&linear(2), &corpus.join("linear_2x3")).unwrap();
+    save_model(&linear(3), &corpus.join("linear_wrong_shape")).unwrap();
     let good = std::fs::read(corpus.join("linear_2x3")).unwrap();
     std::fs::write(corpus.join("truncated"), &good[..good.len() / 2]).unwrap();
     let mut bad_header = good.clone();
@@ -322,7 +336,7 @@ fn write_safetensors_fuzz_seeds() {
 fn large_kernels_are_bit_identical_on_one_and_two_threads() {
     let run = || {
         let mut rng = Rng::new(17);
-        let lin = Linear::new(192, 192, &mut rng);
+        let lin = Linear::new(&VarBuilder::seeded(17), 192, 192).unwrap();
         let x = Tensor::randn(&[256, 192], 1.0, &mut rng).requires_grad();
         let qkv = lin.forward(&x).unwrap().reshape(&[256, 3, 64]).unwrap();
         let part = |i| qkv.narrow(1, i, 1).unwrap().reshape(&[256, 1, 64]).unwrap();

@@ -22,9 +22,10 @@ fn real_asset_through_a_sparse_encoder_stage() {
     let coords = asset_voxels("0ad/skeletal__Croc");
     assert!(coords.len() > 1000, "{} voxels", coords.len());
     let mut rng = Rng::new(1);
+    let vb = rigel::nn::VarBuilder::seeded(1);
     let c = 8;
     let x = SparseTensor::new(coords.clone(), Tensor::randn(&[coords.len(), c], 1.0, &mut rng), 1).unwrap();
-    let convs: Vec<SparseConv3d> = (0..3).map(|_| SparseConv3d::new(c, c, 3, &mut rng)).collect();
+    let convs: Vec<SparseConv3d> = (0..3).map(|i| SparseConv3d::new(&vb.pp(i), c, c, 3).unwrap()).collect();
 
     // Real-data values: the convolution at sampled voxels against a direct neighbour sum.
     let y = convs[0].forward(&x).unwrap();
@@ -57,7 +58,7 @@ fn real_asset_through_a_sparse_encoder_stage() {
     let coarse = convs[2].forward(&coarse).unwrap();
     let up = sparse::upsample(&coarse).unwrap();
     assert!(Arc::ptr_eq(up.coord_set(), x.coord_set()));
-    let attn = rigel::nn::MultiHeadAttention::self_attention(c, 2, false, &mut rng).unwrap();
+    let attn = rigel::nn::MultiHeadAttention::self_attention(&vb.pp("attn"), c, 2, false).unwrap();
     let out = sparse::windowed_self_attention(&attn, &up, 8, sparse::swin_shift(1, 8)).unwrap();
     out.feats().mul(out.feats()).unwrap().mean_all().backward().unwrap();
     for conv in &convs {

@@ -1,0 +1,80 @@
+//! The benchmark GPT: weight names as documented (the PyTorch twin relies on them), a step that lowers
+//! the loss, and activation checkpointing that keeps gradients bit-identical while the graph kept for
+//! the backward shrinks.
+
+use super::*;
+use crate::nn::Module;
+
+/// The benchmark's architecture at test size.
+fn small(cross: bool) -> GptConfig {
+    GptConfig {
+        vocab: 37,
+        context: 12,
+        layers: 3,
+        width: 16,
+        heads: 2,
+        mlp_ratio: 4,
+        condition_tokens: cross.then_some(9),
+        batch: 2,
+        ln_eps: 1e-5,
+        checkpoint_blocks: false,
+    }
+}
+
+#[test]
+fn weight_names_follow_the_documented_layout() {
+    let step = TrainStep::new(&small(true), 0).unwrap();
+    let names: Vec<String> = step.params.named_params().into_iter().map(|(n, _)| n).collect();
+    assert_eq!(&names[..4], ["wte.weight", "wpe.weight", "blocks.0.ln_1.weight", "blocks.0.ln_1.bias"]);
+    for name in [
+        "blocks.0.attn.to_qkv.weight",
+        "blocks.1.ln_cross.bias",
+        "blocks.2.cross_attn.to_kv.weight",
+        "blocks.2.mlp.2.bias",
+        "ln_f.weight",
+        "head.bias",
+    ] {
+        assert!(names.contains(&name.to_string()), "{name} missing from {names:?}");
+    }
+    let plain = TrainStep::new(&small(false), 0).unwrap();
+    assert!(plain.params.param_count() < step.params.param_count());
+    assert_eq!(GptConfig::gpt().forward_flops() * 2.0 < GptConfig::gpt_cross().forward_flops(), true);
+}
+
+#[test]
+fn train_steps_lower_the_loss_on_a_fixed_batch() {
+    for cross in [false, true] {
+        let mut step = TrainStep::new(&small(cross), 1).unwrap();
+        let batch = Batch::synthetic(&step.model.config, 2);
+        let (first, _) = step.run(&batch).unwrap();
+        assert!((first - (37f32).ln()).abs() < 0.3, "initial loss {first} near ln(vocab)");
+        let last = (0..20).map(|_| step.run(&batch).unwrap().0).last().unwrap();
+        assert!(last < first - 0.5, "cross {cross}: {first} -> {last}");
+    }
+}
+
+#[test]
+fn checkpointed_blocks_give_identical_gradients_and_keep_less_for_the_backward() {
+    for cross in [false, true] {
+        let batch = Batch::synthetic(&small(cross), 3);
+        let run = |checkpoint_blocks: bool| {
+            let step = TrainStep::new(&GptConfig { checkpoint_blocks, ..small(cross) }, 4).unwrap();
+            let loss = step.loss(&batch).unwrap();
+            let retained = loss.retained_bytes();
+            loss.backward().unwrap();
+            let grads: Vec<(String, Tensor)> =
+                step.params.named_params().into_iter().map(|(n, p)| (n, p.grad().unwrap())).collect();
+            (loss.item().unwrap(), retained, grads)
+        };
+        let (loss, kept, grads) = run(false);
+        let (loss_ckpt, kept_ckpt, grads_ckpt) = run(true);
+        assert_eq!(loss.to_bits(), loss_ckpt.to_bits());
+        for ((name, g), (_, g_ckpt)) in grads.iter().zip(&grads_ckpt) {
+            assert!(g.bit_eq(g_ckpt), "cross {cross}: gradient of {name} differs");
+        }
+        assert!(
+            kept_ckpt * 2 < kept,
+            "cross {cross}: kept {kept_ckpt} bytes with checkpoints, {kept} without"
+        );
+    }
+}
