@@ -6,6 +6,11 @@
 //! Kernels live in a small registry ([`KERNELS`]): each entry names itself, lists its default shapes,
 //! names its work rate and prepares inputs for a shape string. Adding a benchmark means adding one
 //! entry. Threads come from the global `--threads` option.
+//!
+//! `train-step` (sizes `gpt`, `gpt-cross`: `rigel::models::gpt_bench`) times whole training steps
+//! and reports each phase, so it has its own loop ([`run_train_step`]): rows with `name`, `size`,
+//! `threads`, `median_ms` (forward, loss, backward and optimiser), `forward_ms` (with the loss),
+//! `backward_ms`, `optimizer_ms` (AdamW and gradient zeroing), each the median over the timed steps.
 
 use super::CliResult;
 use rigel_kernels::attention::{attention_backward, attention_forward, AttentionShape};
@@ -17,14 +22,15 @@ use std::time::{Duration, Instant};
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Kernel to run: gemm, attention, attention-backward, gathered-gemm, sparse-conv, conv3d, flexicubes,
-    /// fma-peak, render.
+    /// fma-peak, render, train-step.
     kernel: String,
     /// Shapes (repeatable or comma-separated); the kernel's representative shapes when absent.
     /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC;
     /// sparse-conv: C or ASSET_ID:C (a rigged asset voxelised at 64^3, C -> C, k = 3); conv3d: RxC;
     /// flexicubes: N (dense N^3) or sparseN; fma-peak: M (millions of iterations); render: PX (the
     /// largest rigged asset) or spherePX (a 50k-triangle sphere), a PX x PX view, optionally :IMAGES, the
-    /// images to fill joined by '+' (color, normal, depth, mask, triangle, barycentric; all when absent).
+    /// images to fill joined by '+' (color, normal, depth, mask, triangle, barycentric; all when absent);
+    /// train-step: gpt or gpt-cross.
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -619,9 +625,74 @@ fn companion_fields(prepared: &Prepared, timing: &Timing) -> Vec<(String, serde_
     fields
 }
 
+/// The benchmark with its own loop (see the module doc).
+const TRAIN_STEP: &str = "train-step";
+
+/// `rigel bench train-step`: two warm-up steps, then `repeats` timed steps per size on a fixed batch.
+fn run_train_step(args: &Args) -> CliResult {
+    use rigel::models::gpt_bench::{Batch, GptConfig, StepTimes, TrainStep};
+    let sizes: Vec<String> =
+        if args.size.is_empty() { vec!["gpt".into(), "gpt-cross".into()] } else { args.size.clone() };
+    let threads = rayon::current_num_threads();
+    let isa = isa::active().name();
+    if !args.json {
+        println!("{TRAIN_STEP} ({isa}, {threads} thread{})", if threads == 1 { "" } else { "s" });
+    }
+    for size in &sizes {
+        let config = match size.as_str() {
+            "gpt" => GptConfig::gpt(),
+            "gpt-cross" => GptConfig::gpt_cross(),
+            other => return Err(format!("unknown {TRAIN_STEP} size {other:?}; known: gpt, gpt-cross").into()),
+        };
+        let mut step = TrainStep::new(&config, 0).map_err(|e| e.to_string())?;
+        let batch = Batch::synthetic(&config, 1);
+        let mut times: Vec<StepTimes> = Vec::new();
+        let mut loss = f32::NAN;
+        for round in 0..2 + args.repeats.max(1) {
+            let (l, t) = step.run(&batch).map_err(|e| e.to_string())?;
+            if round >= 2 {
+                loss = l;
+                times.push(t);
+            }
+        }
+        let ms = |phase: fn(&StepTimes) -> Duration| {
+            median(times.iter().map(phase).collect()).expect("timed steps").as_secs_f64() * 1e3
+        };
+        let median_ms = ms(|t| t.forward + t.backward + t.optimizer);
+        let (forward_ms, backward_ms, optimizer_ms) =
+            (ms(|t| t.forward), ms(|t| t.backward), ms(|t| t.optimizer));
+        // Forward GEMM and attention flops, backward counted as twice them.
+        let gflops = 3.0 * config.forward_flops() / median_ms / 1e6;
+        if args.json {
+            let report = serde_json::json!({
+                "name": TRAIN_STEP,
+                "size": size,
+                "threads": threads,
+                "median_ms": median_ms,
+                "forward_ms": forward_ms,
+                "backward_ms": backward_ms,
+                "optimizer_ms": optimizer_ms,
+                "gflops": gflops,
+                "loss": loss,
+                "isa": isa,
+            });
+            println!("{report}");
+        } else {
+            println!(
+                "  {size:<10} {median_ms:>9.2} ms (forward {forward_ms:.2}, backward {backward_ms:.2}, \
+                 optimizer {optimizer_ms:.2}) {gflops:>7.1} GFLOP/s"
+            );
+        }
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> CliResult {
+    if args.kernel == TRAIN_STEP {
+        return run_train_step(&args);
+    }
     let kernel = KERNELS.iter().find(|k| k.name == args.kernel).ok_or_else(|| {
-        let names: Vec<&str> = KERNELS.iter().map(|k| k.name).collect();
+        let names: Vec<&str> = KERNELS.iter().map(|k| k.name).chain([TRAIN_STEP]).collect();
         format!("unknown benchmark kernel {:?}; known: {}", args.kernel, names.join(", "))
     })?;
     let sizes: Vec<String> = if args.size.is_empty() {
