@@ -14,6 +14,8 @@
 # Each attention round also times `rigel bench fma-peak` (register-only FMA chains on every thread) per thread
 # count: the host's arithmetic ceiling then, which its slow phases (cache pressure from neighbours) leave
 # intact; attention's rates are then reported as fractions of it, with the fraction 1.5x torch would need.
+# Last, `rigel bench train-step` (gpt, gpt-cross) against its PyTorch twin `benches/gpt_twin.py`, interleaved
+# the same way (the twin's parity with Rigel is the test models::gpt_bench::tests::twin_fixture_matches_pytorch).
 # Usage: [RIGEL_TORCH_PYTHON=...] [RIGEL_BIN=...] benches/vs_reference.sh [ROUNDS]   (default 3)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -220,4 +222,34 @@ for t in 1 2; do
     else
         printf 'threads %s: rigel %.1f ms (torch not importable: comparison skipped)\n' "$t" "$ms"
     fi
+done
+
+echo
+echo "train step: forward, loss, backward, AdamW of the benchmark GPT (benches/gpt_twin.py is its PyTorch twin;"
+echo "ms, medians of $ROUNDS rounds; speed-up torch/rigel: median of the per-round ratios, their range after it)"
+declare -A TS TT SPEEDUP_T
+for round in $(seq 1 "$ROUNDS"); do
+    for t in 1 2; do
+        for size in gpt gpt-cross; do
+            rigel_train() { ts=$(rigel_field train-step "$size" "$t" median_ms); }
+            torch_train() {
+                if [ -n "$TORCH_PY" ]; then tt=$("$TORCH_PY" benches/gpt_twin.py time "$size" "$t" 7 | cut -d' ' -f1); fi
+            }
+            if (( round % 2 )); then rigel_train; torch_train; else torch_train; rigel_train; fi
+            TS[$t,$size]+=" $ts"
+            if [ -n "$TORCH_PY" ]; then TT[$t,$size]+=" $tt"; SPEEDUP_T[$t,$size]+=" $(echo "$tt / $ts" | bc -l)"; fi
+        done
+    done
+done
+for t in 1 2; do
+    for size in gpt gpt-cross; do
+        ms=$(echo "${TS[$t,$size]}" | median)
+        if [ -n "$TORCH_PY" ]; then
+            printf 'threads %s %-9s: rigel %.1f ms, torch %.1f ms, speed-up %.2fx (%s)\n' "$t" "$size" "$ms" \
+                "$(echo "${TT[$t,$size]}" | median)" "$(echo "${SPEEDUP_T[$t,$size]}" | median)" \
+                "$(echo "${SPEEDUP_T[$t,$size]}" | spread)"
+        else
+            printf 'threads %s %-9s: rigel %.1f ms (torch not importable: comparison skipped)\n' "$t" "$size" "$ms"
+        fi
+    done
 done

@@ -221,8 +221,12 @@ pub struct TrainStep {
 impl TrainStep {
     /// The model initialised from `seed`, AdamW lr 1e-3, weight decay 0.01.
     pub fn new(config: &GptConfig, seed: u64) -> BuildResult<TrainStep> {
-        let vb = VarBuilder::seeded(seed);
-        let model = Gpt::new(&vb, config)?;
+        TrainStep::with_builder(&VarBuilder::seeded(seed), config)
+    }
+
+    /// The model's weights from `vb` (a seed or a checkpoint), AdamW lr 1e-3, weight decay 0.01.
+    pub fn with_builder(vb: &VarBuilder, config: &GptConfig) -> BuildResult<TrainStep> {
+        let model = Gpt::new(vb, config)?;
         let optimizer = AdamW::new(AdamWConfig { weight_decay: 0.01, ..AdamWConfig::default() });
         Ok(TrainStep { model, params: vb.params(), optimizer, lr: 1e-3 })
     }

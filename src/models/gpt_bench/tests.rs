@@ -1,6 +1,6 @@
-//! The benchmark GPT: weight names as documented (the PyTorch twin relies on them), a step that lowers
-//! the loss, and activation checkpointing that keeps gradients bit-identical while the graph kept for
-//! the backward shrinks.
+//! The benchmark GPT: weight names as documented, the same loss as its PyTorch twin before and after an
+//! AdamW step on the twin's weights, a step that lowers the loss, and activation checkpointing that
+//! keeps gradients bit-identical while the graph kept for the backward shrinks.
 
 use super::*;
 use crate::nn::Module;
@@ -75,6 +75,42 @@ fn checkpointed_blocks_give_identical_gradients_and_keep_less_for_the_backward()
         assert!(
             kept_ckpt * 2 < kept,
             "cross {cross}: kept {kept_ckpt} bytes with checkpoints, {kept} without"
+        );
+    }
+}
+
+/// `benches/fixtures/gpt_twin_{plain,cross}.safetensors` (made by `benches/gpt_twin.py fixture`) hold
+/// seeded torch weights under Rigel's names, a batch, and torch's loss before and after one AdamW step:
+/// Rigel, built from the file, must agree within 1e-4 on both.
+#[test]
+fn twin_fixture_matches_pytorch() {
+    for kind in ["plain", "cross"] {
+        let path = std::path::PathBuf::from(format!(
+            "{}/benches/fixtures/gpt_twin_{kind}.safetensors",
+            env!("CARGO_MANIFEST_DIR")
+        ));
+        let (mut tensors, meta) = crate::nn::io::load_tensors(&path).unwrap();
+        let config: GptConfig = serde_json::from_str(&meta["config"]).unwrap();
+        let mut ids = |name: &str| {
+            IndexTensor::from_slice(
+                &tensors.remove(name).unwrap().data.iter().map(|&v| v as usize).collect::<Vec<_>>(),
+            )
+        };
+        let (tokens, targets) = (ids("batch.tokens"), ids("batch.targets"));
+        let condition =
+            tensors.remove("batch.condition").map(|t| Tensor::from_vec(t.data, &t.shape).unwrap());
+        let batch = Batch { tokens, targets, condition };
+        let vb = VarBuilder::from_tensors(tensors, &path);
+        let mut step = TrainStep::with_builder(&vb, &config).unwrap();
+        vb.finish().unwrap();
+        let (loss, _) = step.run(&batch).unwrap();
+        let after = step.loss(&batch).unwrap().item().unwrap();
+        let torch = |key: &str| meta[key].parse::<f32>().unwrap();
+        assert!((loss - torch("loss")).abs() < 1e-4, "{kind}: {loss} vs torch {}", torch("loss"));
+        assert!(
+            (after - torch("loss_after_step")).abs() < 1e-4,
+            "{kind}: after a step {after} vs torch {}",
+            torch("loss_after_step")
         );
     }
 }
