@@ -144,7 +144,8 @@ fn checkpoints_in_f16_and_bf16_load_converted() {
     let vb = VarBuilder::seeded(1);
     let mlp = Mlp::new(&vb.pp("mlp"), &[5, 7, 3], Activation::GeluTanh).unwrap();
     mlp.layers[0].bias.as_ref().unwrap().set((0..7).map(|i| 0.1 * i as f32 + 1e-3).collect()).unwrap();
-    let formats: [(StorageDtype, fn(f32) -> f32); 3] = [
+    type Rounding = fn(f32) -> f32;
+    let formats: [(StorageDtype, Rounding); 3] = [
         (StorageDtype::F32, |v| v),
         (StorageDtype::F16, |v| half::f16_to_f32(half::f32_to_f16(v))),
         (StorageDtype::Bf16, |v| half::bf16_to_f32(half::f32_to_bf16(v))),

@@ -38,7 +38,7 @@ fn weight_names_follow_the_documented_layout() {
     }
     let plain = TrainStep::new(&small(false), 0).unwrap();
     assert!(plain.params.param_count() < step.params.param_count());
-    assert_eq!(GptConfig::gpt().forward_flops() * 2.0 < GptConfig::gpt_cross().forward_flops(), true);
+    assert!(GptConfig::gpt().forward_flops() * 2.0 < GptConfig::gpt_cross().forward_flops());
 }
 
 #[test]
