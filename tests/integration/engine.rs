@@ -231,8 +231,13 @@ fn checkpoint_resume_continues_bit_identically() {
         }
     }
 
+    // The training checkpoint's weights (under `model.`) also build the model directly.
+    let source = VarBuilder::from_safetensors(&path).unwrap().pp("model");
+    let built = Reverser::build(&source, 16).unwrap();
+    source.finish().unwrap();
     let resumed = Reverser::new(16, 42);
     let state = load_checkpoint(&path, &resumed).unwrap();
+    assert!(bit_identical(&weights(&built), &weights(&resumed)));
     assert_eq!(state.step, 4);
     let (mut opt2, mut rng2, mut ema2) = (state.optimizer, state.rng, state.ema.unwrap());
     for step in state.step..8 {

@@ -4,6 +4,7 @@
 
 use super::*;
 use crate::nn::Module;
+use std::time::Instant;
 
 /// The benchmark's architecture at test size.
 fn small(cross: bool) -> GptConfig {
@@ -112,5 +113,52 @@ fn twin_fixture_matches_pytorch() {
             "{kind}: after a step {after} vs torch {}",
             torch("loss_after_step")
         );
+    }
+}
+
+/// Training steps of both variants, with and without checkpointed blocks, give bit-identical losses
+/// and weights on 1 and 2 threads (the backward runs in `no_grad`'s pool of the same width).
+#[test]
+fn train_steps_are_bit_identical_on_one_and_two_threads() {
+    let run = |checkpoint_blocks: bool, cross: bool| {
+        let config = GptConfig { checkpoint_blocks, ..small(cross) };
+        let mut step = TrainStep::new(&config, 7).unwrap();
+        let batch = Batch::synthetic(&config, 8);
+        let losses: Vec<u32> = (0..3).map(|_| step.run(&batch).unwrap().0.to_bits()).collect();
+        let weights: Vec<Tensor> = step.params.named_params().into_iter().map(|(_, p)| p.get()).collect();
+        (losses, weights)
+    };
+    for cross in [false, true] {
+        let (losses, weights) = run(false, cross);
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            for checkpoint_blocks in [false, true] {
+                let (l, w) = pool.install(|| run(checkpoint_blocks, cross));
+                assert_eq!(l, losses, "{threads} threads, checkpoint {checkpoint_blocks}, cross {cross}");
+                assert!(w.iter().zip(&weights).all(|(a, b)| a.bit_eq(b)));
+            }
+        }
+    }
+}
+
+/// The benchmark sizes' graph memory with and without checkpointed blocks (run with `--ignored
+/// --nocapture`; too slow for every test run).
+#[test]
+#[ignore]
+fn report_benchmark_graph_bytes() {
+    for config in [GptConfig::gpt(), GptConfig::gpt_cross()] {
+        let batch = Batch::synthetic(&config, 1);
+        for checkpoint_blocks in [false, true] {
+            let config = GptConfig { checkpoint_blocks, ..config.clone() };
+            let mut step = TrainStep::new(&config, 0).unwrap();
+            let kept = step.loss(&batch).unwrap().retained_bytes();
+            let start = Instant::now();
+            step.run(&batch).unwrap();
+            let cross = config.condition_tokens.is_some();
+            eprintln!(
+                "cross {cross} checkpoint {checkpoint_blocks}: {kept} bytes kept, step {:?}",
+                start.elapsed()
+            );
+        }
     }
 }
