@@ -237,7 +237,10 @@ fn checkpoint_resume_continues_bit_identically() {
     source.finish().unwrap();
     let resumed = Reverser::new(16, 42);
     let state = load_checkpoint(&path, &resumed).unwrap();
-    assert!(bit_identical(&weights(&built), &weights(&resumed)));
+    // Names under the builder carry its prefix: `model.tokens.weight`.
+    let (built, loaded) = (weights(&built), weights(&resumed));
+    assert_eq!(built[0].0, format!("model.{}", loaded[0].0));
+    assert!(built.iter().zip(&loaded).all(|((_, a), (_, b))| a.bit_eq(b)));
     assert_eq!(state.step, 4);
     let (mut opt2, mut rng2, mut ema2) = (state.optimizer, state.rng, state.ema.unwrap());
     for step in state.step..8 {
