@@ -99,22 +99,24 @@ impl MultiHeadAttention {
         Ok(MultiHeadAttention { heads, head_dim, projection, qk_norm: None, to_out })
     }
 
-    /// `[N, k * C]` -> `k` tensors `[N, H, D]`.
-    fn split_heads(&self, packed: &Tensor, k: usize) -> Result<Vec<Tensor>> {
-        let n = packed.shape()[0];
-        let per_token = packed.reshape(&[n, k, self.heads, self.head_dim])?;
-        (0..k).map(|i| per_token.narrow(1, i, 1)?.squeeze(1)).collect()
+    /// The `k` projections `[N, H, D]` of `x: [N, C_in]` packed in `linear` (`[k * C, C_in]`), one GEMM
+    /// per row block of its weight: each result is contiguous, where slicing the packed `[N, k * C]`
+    /// product would leave strided views that attention copies in its forward and again in its
+    /// backward, and whose gradients are zero-padded back to `[N, k * C]`.
+    fn project_heads(&self, linear: &Linear, x: &Tensor, k: usize) -> Result<Vec<Tensor>> {
+        let (n, c) = (x.shape()[0], self.heads * self.head_dim);
+        (0..k).map(|i| linear.forward_rows(x, i * c, c)?.reshape(&[n, self.heads, self.head_dim])).collect()
     }
 
     fn project(&self, x: &Tensor, context: Option<&Tensor>) -> Result<(Tensor, Tensor, Tensor)> {
         let (q, k, v) = match (&self.projection, context) {
             (Projection::SelfQkv(to_qkv), None) => {
-                let parts = self.split_heads(&to_qkv.forward(x)?, 3)?;
+                let parts = self.project_heads(to_qkv, x, 3)?;
                 (parts[0].clone(), parts[1].clone(), parts[2].clone())
             }
             (Projection::Cross { to_q, to_kv }, Some(ctx)) => {
-                let q = self.split_heads(&to_q.forward(x)?, 1)?.remove(0);
-                let kv = self.split_heads(&to_kv.forward(ctx)?, 2)?;
+                let q = self.project_heads(to_q, x, 1)?.remove(0);
+                let kv = self.project_heads(to_kv, ctx, 2)?;
                 (q, kv[0].clone(), kv[1].clone())
             }
             _ => {

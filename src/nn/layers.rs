@@ -38,24 +38,38 @@ impl Linear {
     pub fn out_features(&self) -> usize {
         self.weight.shape()[0]
     }
+
+    /// Outputs `start..start + len` only: `x: [.., in] -> [.., len]` by that row block of the weight
+    /// (a contiguous view) and of the bias; leading axes are flattened into one GEMM.
+    pub fn forward_rows(&self, x: &Tensor, start: usize, len: usize) -> Result<Tensor> {
+        let (input, output) = (self.in_features(), self.out_features());
+        if x.shape().last() != Some(&input) || start + len > output {
+            return shape_err(
+                "Linear",
+                format!("input {:?}, outputs {start}..{} of {input} -> {output}", x.shape(), start + len),
+            );
+        }
+        let rows = x.numel() / input.max(1);
+        // All outputs need no view (whose backward would pad the gradient back to the full shape).
+        let block = |p: &Param| match len == output {
+            true => Ok(p.get()),
+            false => p.get().narrow(0, start, len),
+        };
+        let y = x.reshape(&[rows, input])?.matmul(&block(&self.weight)?.t()?)?;
+        let y = match &self.bias {
+            Some(b) => y.add(&block(b)?)?,
+            None => y,
+        };
+        let mut shape = x.shape().to_vec();
+        *shape.last_mut().expect("checked rank") = len;
+        y.reshape(&shape)
+    }
 }
 
 impl Forward for Linear {
     /// `x: [.., in] -> [.., out]`; leading axes are flattened into one GEMM.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (input, output) = (self.in_features(), self.out_features());
-        if x.shape().last() != Some(&input) {
-            return shape_err("Linear", format!("input {:?} for {input} -> {output}", x.shape()));
-        }
-        let rows = x.numel() / input.max(1);
-        let y = x.reshape(&[rows, input])?.matmul(&self.weight.get().t()?)?;
-        let y = match &self.bias {
-            Some(b) => y.add(&b.get())?,
-            None => y,
-        };
-        let mut shape = x.shape().to_vec();
-        *shape.last_mut().expect("checked rank") = output;
-        y.reshape(&shape)
+        self.forward_rows(x, 0, self.out_features())
     }
 }
 
