@@ -191,3 +191,14 @@ fn file_source_reports_missing_misshapen_and_unused_tensors_by_file() {
     let absent = VarBuilder::from_safetensors(&dir.path().join("absent.safetensors")).err().unwrap();
     assert!(absent.to_string().contains("absent.safetensors"));
 }
+
+#[test]
+fn linear_output_rows_are_the_rows_of_the_full_output() {
+    let lin = Linear::new(&VarBuilder::seeded(2), 5, 9).unwrap();
+    let x = Tensor::randn(&[2, 3, 5], 1.0, &mut Rng::new(3));
+    let full = lin.forward(&x).unwrap();
+    let rows = lin.forward_rows(&x, 3, 4).unwrap();
+    assert_eq!(rows.shape(), &[2, 3, 4]);
+    assert!(max_abs_diff(&rows, &full.narrow(2, 3, 4).unwrap()) < 1e-6);
+    assert!(lin.forward_rows(&x, 6, 4).is_err(), "rows past the outputs");
+}
