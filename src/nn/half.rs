@@ -37,7 +37,7 @@ pub fn f32_to_f16(x: f32) -> u16 {
         return sign | 0x7c00;
     }
     // The f32 significand with its implicit bit, and how many low bits the f16 drops: 13 for normal
-    // results, more as the result becomes subnormal (at most 24 + 1, beyond which it rounds to 0).
+    // results, 14 to 24 as the result becomes subnormal (below that it rounds to 0).
     let (mant, drop) = if exp > 0 {
         (abs & 0x7f_ffff, 13)
     } else {

@@ -159,10 +159,11 @@ impl Node {
         self.slot().and_then(|g| g.clone())
     }
 
-    /// Replaces a leaf's accumulated gradient by `f(gradient)`.
-    pub(crate) fn map_grad(&self, f: impl FnOnce(Tensor) -> Tensor + Send) {
+    /// Replaces a leaf's accumulated gradient by `f(gradient)`. Runs on this thread alone: the slot
+    /// stays locked meanwhile, and a no-grad pool hand-off could steal work that waits on it.
+    pub(crate) fn map_grad(&self, f: impl FnOnce(Tensor) -> Tensor) {
         if let Some(mut g) = self.slot() {
-            *g = g.take().map(|t| no_grad(|| f(t)));
+            *g = g.take().map(|t| with_grad_mode(false, || f(t)));
         }
     }
 
