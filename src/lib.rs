@@ -16,6 +16,7 @@ pub mod features;
 pub mod flexicubes;
 pub mod fs;
 pub mod geometry;
+pub mod models;
 pub mod nn;
 pub mod optim;
 pub mod pipeline;

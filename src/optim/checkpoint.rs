@@ -161,40 +161,42 @@ pub fn load_checkpoint(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::{Init, Linear};
+    use crate::nn::{Forward, Init, Linear, ParamStore, VarBuilder};
     use crate::optim::{AdamW, AdamWConfig, Sgd, SgdConfig};
 
-    fn linear(input: usize, output: usize, seed: u64) -> Linear {
-        Linear::with_init(input, output, false, Init::XavierUniform, &mut Rng::new(seed))
+    /// A bias-free linear layer and its parameters.
+    fn linear(input: usize, output: usize, seed: u64) -> (Linear, ParamStore) {
+        let vb = VarBuilder::seeded(seed);
+        (Linear::with_init(&vb, input, output, Init::XavierUniform, None).unwrap(), vb.params())
     }
 
     #[test]
     fn a_checkpoint_restores_its_optimizer_and_refuses_a_misfit_without_changing_anything() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("run.safetensors");
-        let model = linear(2, 2, 0);
+        let (model, model_params) = linear(2, 2, 0);
         let x = Tensor::from_vec(vec![1.0, -2.0], &[1, 2]).unwrap();
         model.forward(&x).unwrap().sum_all().backward().unwrap();
         let mut adam = AdamW::new(AdamWConfig::default());
-        adam.step(&model, 0.1);
+        adam.step(&model_params, 0.1);
         let progress = Progress { step: 1, rng: Rng::new(3), extra: serde_json::json!({ "position": 8 }) };
-        save_checkpoint(&path, &model, &adam, None, &progress).unwrap();
+        save_checkpoint(&path, &model_params, &adam, None, &progress).unwrap();
 
-        let other = linear(2, 2, 1);
+        let (other, other_params) = linear(2, 2, 1);
         let before = other.weight.get().to_vec();
         let mut sgd = Sgd::new(SgdConfig { momentum: 0.9, weight_decay: 0.0 }, 0.1);
-        let err = load_checkpoint(&path, &other, &mut sgd).unwrap_err().to_string();
+        let err = load_checkpoint(&path, &other_params, &mut sgd).unwrap_err().to_string();
         assert!(err.contains("run.safetensors") && err.contains("`adamw`"), "{err}");
         assert_eq!(other.weight.get().to_vec(), before);
 
         // Same sizes, other shape: the optimiser state fits, the weights do not; both stay as they were.
-        let transposed = linear(4, 1, 2);
+        let (_, transposed) = linear(4, 1, 2);
         let mut fresh = AdamW::new(AdamWConfig::default());
         assert!(load_checkpoint(&path, &transposed, &mut fresh).is_err());
         assert_eq!(fresh, AdamW::new(AdamWConfig::default()));
 
         let mut restored = AdamW::new(AdamWConfig { weight_decay: 0.5, ..Default::default() });
-        let resumed = load_checkpoint(&path, &other, &mut restored).unwrap();
+        let resumed = load_checkpoint(&path, &other_params, &mut restored).unwrap();
         assert_eq!((restored, resumed.progress, resumed.ema), (adam, progress, None));
         assert_eq!(other.weight.get().to_vec(), model.weight.get().to_vec());
     }

@@ -211,10 +211,8 @@ impl ParamGroups {
 }
 
 impl Module for ParamGroups {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        for (name, param, _) in &self.params {
-            f(&crate::nn::child(prefix, name), param);
-        }
+    fn named_params(&self) -> Vec<(String, Param)> {
+        self.params.iter().map(|(name, param, _)| (name.clone(), param.clone())).collect()
     }
 }
 
@@ -222,37 +220,28 @@ impl Module for ParamGroups {
 pub struct Trainable<'a>(&'a ParamGroups);
 
 impl Module for Trainable<'_> {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        for (name, param, _) in self.0.trainable_params() {
-            f(&crate::nn::child(prefix, name), param);
-        }
+    fn named_params(&self) -> Vec<(String, Param)> {
+        self.0.trainable_params().map(|(name, param, _)| (name.to_string(), param.clone())).collect()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::{Embedding, LayerNorm, Linear, MultiHeadRmsNorm};
+    use crate::nn::{Embedding, LayerNorm, LayerNormConfig, Linear, MultiHeadRmsNorm, VarBuilder};
     use crate::optim::{AdamW, AdamWConfig, Optimizer, Sgd, SgdConfig};
-    use crate::rng::Rng;
     use crate::tensor::Tensor;
 
     /// `emb.weight [6, 4]`, `proj.weight [4, 4]`, `proj.bias [4]`, `norm.weight/bias [4]`,
     /// `q_rms_norm.gamma [2, 2]`, `head.weight [1, 4]`, `head.bias [1]`.
     fn model() -> Vec<(String, Param)> {
-        let mut rng = Rng::new(5);
-        let parts: Vec<(&str, Box<dyn Module>)> = vec![
-            ("emb", Box::new(Embedding::new(6, 4, &mut rng))),
-            ("proj", Box::new(Linear::new(4, 4, &mut rng))),
-            ("norm", Box::new(LayerNorm::new(4, true, 1e-5))),
-            ("q_rms_norm", Box::new(MultiHeadRmsNorm::new(2, 2))),
-            ("head", Box::new(Linear::new(4, 1, &mut rng))),
-        ];
-        let mut out = Vec::new();
-        for (prefix, m) in &parts {
-            m.visit_params(prefix, &mut |n, p| out.push((n.to_string(), p.clone())));
-        }
-        out
+        let vb = VarBuilder::seeded(5);
+        Embedding::new(&vb.pp("emb"), 6, 4).unwrap();
+        Linear::new(&vb.pp("proj"), 4, 4).unwrap();
+        LayerNorm::new(&vb.pp("norm"), 4, LayerNormConfig::affine(1e-5)).unwrap();
+        MultiHeadRmsNorm::new(&vb.pp("q_rms_norm"), 2, 2).unwrap();
+        Linear::new(&vb.pp("head"), 4, 1).unwrap();
+        vb.params().named_params()
     }
 
     /// Gives every parameter the gradient 1 (or 0 with `zero`) in every element.

@@ -178,8 +178,11 @@ impl LossTerms {
 }
 
 /// What a model trains on: the loss of one micro-batch, and validation metrics.
-pub trait Task {
-    type Example;
+///
+/// `Sync` with `Sync` examples, as validation runs under [`crate::tensor::no_grad`], whose work may move to
+/// another thread.
+pub trait Task: Sync {
+    type Example: Sync;
 
     /// The loss terms of `examples` (one micro-batch, a mean over it); `rng` is this micro-batch's
     /// own stream (dropout, noise).

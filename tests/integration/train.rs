@@ -7,7 +7,9 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use rigel::nn::{Embedding, LayerNorm, Linear, Module, Param};
+use rigel::nn::{
+    Embedding, Forward, LayerNorm, LayerNormConfig, Linear, Module, Param, ParamStore, VarBuilder,
+};
 use rigel::optim::{AdamW, AdamWConfig, CosineSchedule, GroupRule, ParamGroups};
 use rigel::rng::Rng;
 use rigel::tensor::{IndexTensor, Tensor};
@@ -45,26 +47,24 @@ struct Toy {
     proj: Linear,
     norm: LayerNorm,
     head: Linear,
+    params: ParamStore,
 }
 
 impl Module for Toy {
-    fn visit_params(&self, prefix: &str, f: &mut dyn FnMut(&str, &Param)) {
-        let child = |n: &str| rigel::nn::child(prefix, n);
-        self.emb.visit_params(&child("emb"), f);
-        self.proj.visit_params(&child("proj"), f);
-        self.norm.visit_params(&child("norm"), f);
-        self.head.visit_params(&child("head"), f);
+    fn named_params(&self) -> Vec<(String, Param)> {
+        self.params.named_params()
     }
 }
 
 impl Toy {
     fn new(seed: u64) -> Toy {
-        let mut rng = Rng::new(seed);
+        let vb = VarBuilder::seeded(seed);
         Toy {
-            emb: Embedding::new(TOKENS, 8, &mut rng),
-            proj: Linear::new(4, 8, &mut rng),
-            norm: LayerNorm::new(8, true, 1e-5),
-            head: Linear::new(8, 1, &mut rng),
+            emb: Embedding::new(&vb.pp("emb"), TOKENS, 8).unwrap(),
+            proj: Linear::new(&vb.pp("proj"), 4, 8).unwrap(),
+            norm: LayerNorm::new(&vb.pp("norm"), 8, LayerNormConfig::affine(1e-5)).unwrap(),
+            head: Linear::new(&vb.pp("head"), 8, 1).unwrap(),
+            params: vb.params(),
         }
     }
 }
