@@ -6,6 +6,7 @@
 //! environment variable `RIGEL_ISA=scalar|avx2|avx512` so tests reach each path on one machine.
 
 pub mod attention;
+pub mod elementwise;
 pub mod gathered;
 pub mod gemm;
 pub mod isa;

@@ -4,9 +4,18 @@
 //! The fast path is two vector passes per row forward (mean, then centred variance, then the output in
 //! the same sweep as nothing else needs it) and two backward; tails are masked loads whose padding lanes
 //! contribute zero.
+//!
+//! Rows split over the rayon pool in fixed groups. The backward's `dgamma`/`dbeta` are summed per block of
+//! rows ([`crate::elementwise::SUM_BLOCK_ROWS`] or more), then the blocks' partials added in block order,
+//! so the bits never depend on the thread count.
 
+use rayon::prelude::*;
+
+use crate::elementwise::{row_chunk, CHUNK, SUM_BLOCK_ROWS};
 use crate::isa::{self, Isa};
+use crate::par::for_each_chunk;
 use crate::simd::{dispatch, Simd, SimdOp};
+use crate::Par;
 
 /// `y = (x - mean) * rstd * gamma + beta`; `gamma`/`beta` of length `cols`, or `None` for no affine.
 #[allow(clippy::too_many_arguments)]
@@ -41,7 +50,18 @@ pub fn layer_norm_forward_with(
     assert_eq!(y.len(), rows * cols);
     assert_eq!(rstd.len(), rows);
     assert!(gamma.is_none_or(|g| g.len() == cols) && beta.is_none_or(|b| b.len() == cols));
-    dispatch(isa, Forward { x, cols, gamma, beta, eps, y, mean, rstd })
+    if cols == 0 {
+        return dispatch(isa, Forward { x, cols, gamma, beta, eps, y, mean, rstd });
+    }
+    let rows = row_chunk(cols) / cols;
+    y.par_chunks_mut(rows * cols)
+        .zip(mean.par_chunks_mut(rows))
+        .zip(rstd.par_chunks_mut(rows))
+        .enumerate()
+        .for_each(|(i, ((y, mean), rstd))| {
+            let x = &x[i * rows * cols..][..y.len()];
+            dispatch(isa, Forward { x, cols, gamma, beta, eps, y, mean, rstd })
+        })
 }
 
 /// Gradients of [`layer_norm_forward`]: writes `dx`, and accumulates `dgamma`/`dbeta` when given.
@@ -71,8 +91,8 @@ pub fn layer_norm_backward_with(
     mean: &[f32],
     rstd: &[f32],
     dx: &mut [f32],
-    dgamma: Option<&mut [f32]>,
-    dbeta: Option<&mut [f32]>,
+    mut dgamma: Option<&mut [f32]>,
+    mut dbeta: Option<&mut [f32]>,
 ) {
     let rows = mean.len();
     assert_eq!(x.len(), rows * cols);
@@ -83,7 +103,40 @@ pub fn layer_norm_backward_with(
     assert!(
         dgamma.as_ref().is_none_or(|g| g.len() == cols) && dbeta.as_ref().is_none_or(|b| b.len() == cols)
     );
-    dispatch(isa, Backward { x, dy, cols, gamma, mean, rstd, dx, dgamma, dbeta })
+    if rows == 0 || cols == 0 {
+        return;
+    }
+    let block = (CHUNK / cols).max(SUM_BLOCK_ROWS);
+    let block_of = |start: usize, len: usize| {
+        let r = start / cols..(start + len) / cols;
+        (&x[start..start + len], &dy[start..start + len], &mean[r.clone()], &rstd[r])
+    };
+    if dgamma.is_none() && dbeta.is_none() {
+        return for_each_chunk(Par::Rayon, dx, block * cols, |start, dx| {
+            let (x, dy, mean, rstd) = block_of(start, dx.len());
+            dispatch(isa, Backward { x, dy, cols, gamma, mean, rstd, dx, dgamma: None, dbeta: None })
+        });
+    }
+    // Per block: its dgamma and dbeta partials side by side.
+    let (want_gamma, want_beta) = (dgamma.is_some(), dbeta.is_some());
+    let mut partials = vec![0.0; rows.div_ceil(block) * 2 * cols];
+    dx.par_chunks_mut(block * cols).zip(partials.par_chunks_mut(2 * cols)).enumerate().for_each(
+        |(b, (dx, part))| {
+            let (x, dy, mean, rstd) = block_of(b * block * cols, dx.len());
+            let (pg, pb) = part.split_at_mut(cols);
+            let (dgamma, dbeta) = (want_gamma.then_some(pg), want_beta.then_some(pb));
+            dispatch(isa, Backward { x, dy, cols, gamma, mean, rstd, dx, dgamma, dbeta })
+        },
+    );
+    for part in partials.chunks_exact(2 * cols) {
+        let (pg, pb) = part.split_at(cols);
+        if let Some(dg) = dgamma.as_deref_mut() {
+            dg.iter_mut().zip(pg).for_each(|(d, p)| *d += p);
+        }
+        if let Some(db) = dbeta.as_deref_mut() {
+            db.iter_mut().zip(pb).for_each(|(d, p)| *d += p);
+        }
+    }
 }
 
 struct Forward<'a> {

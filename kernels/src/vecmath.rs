@@ -15,10 +15,15 @@
 //!   exactly 0 at and below -127, with the same bound where the result is at least 2^-126.
 //! - `erf`: Taylor series to `x^15` for `|x| < 0.8` (relative error <= 3 ulp there), Abramowitz-Stegun
 //!   7.1.26 beyond (1.5e-7 in exact arithmetic). Absolute error <= 3e-7 everywhere (measured 2.2e-7).
-//! - `gelu(x) = x/2 (1 + erf(x / sqrt 2))`; `silu(x) = x / (1 + exp(-x))`. Derivative kernels take the
-//!   upstream gradient: `dx = dy * f'(x)`.
+//! - `tanh`: the odd 13/6 rational fit of Eigen and MLAS, the argument clamped to +-9 (as MLAS does; the
+//!   fit rounds to +-1 there). Error <= 1e-7 absolute plus 6 ulp relative everywhere.
+//! - `gelu(x) = x/2 (1 + erf(x / sqrt 2))`; `gelu_tanh(x) = x/2 (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3)))`,
+//!   computed as `x / (1 + e^{-2u})` so its derivative takes the forward's one exponential and stays
+//!   accurate where `tanh u` is near +-1; `silu(x) = x / (1 + exp(-x))`. Derivative kernels take
+//!   the upstream gradient: `dx = dy * f'(x)`.
 //!
-//! The `*_v` functions are the vector bodies shared with softmax, norms and attention.
+//! The `*_v` functions are the vector bodies shared with softmax, norms, attention and the elementwise
+//! kernels ([`crate::elementwise`]).
 
 use crate::isa::{self, Isa};
 use crate::simd::{dispatch, Simd, SimdOp};
@@ -143,30 +148,99 @@ pub(crate) unsafe fn sigmoid_v<S: Simd>(x: S::V) -> S::V {
     S::div(S::splat(1.0), S::add(S::splat(1.0), exp_v::<S>(S::sub(S::splat(0.0), x))))
 }
 
+/// At this `|x|` the rational fit of `tanh` rounds to +-1; the argument is clamped to it.
+const TANH_CLAMP: f32 = 9.0;
+/// Numerator of the `tanh` fit (odd: these times `x^13, x^11, .., x`), highest first.
+const TANH_NUM: [f32; 7] = [
+    -2.760_768_5e-16,
+    2.000_187_9e-13,
+    -8.604_671_5e-11,
+    5.122_297e-8,
+    1.485_722_4e-5,
+    6.372_619_3e-4,
+    4.893_524_6e-3,
+];
+/// Denominator of the `tanh` fit (even: `x^6, x^4, x^2, 1`), highest first.
+const TANH_DEN: [f32; 4] = [1.198_258_4e-6, 1.185_347_1e-4, 2.268_434_6e-3, 4.893_525e-3];
+
+/// `tanh(x)` per lane (see the module header).
+#[inline(always)]
+pub(crate) unsafe fn tanh_v<S: Simd>(x: S::V) -> S::V {
+    // max/min put `x` second so NaN propagates.
+    let x = S::min(S::splat(TANH_CLAMP), S::max(S::splat(-TANH_CLAMP), x));
+    let x2 = S::mul(x, x);
+    let mut num = S::splat(TANH_NUM[0]);
+    for &c in &TANH_NUM[1..] {
+        num = S::fma(num, x2, S::splat(c));
+    }
+    let mut den = S::splat(TANH_DEN[0]);
+    for &c in &TANH_DEN[1..] {
+        den = S::fma(den, x2, S::splat(c));
+    }
+    S::div(S::mul(num, x), den)
+}
+
+/// `sqrt(2 / pi)` and the cubic coefficient of the tanh form of GELU.
+pub(crate) const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+pub(crate) const GELU_CUBIC: f32 = 0.044_715;
+
+/// `x/2 (1 + tanh(u))`, `u = sqrt(2/pi) (x + 0.044715 x^3)`, per lane, as `x s` with `s = (1 + tanh u)/2
+/// = 1 / (1 + e^{-2u})` (see [`gelu_tanh_sigmoid_v`]).
+#[inline(always)]
+pub(crate) unsafe fn gelu_tanh_v<S: Simd>(x: S::V) -> S::V {
+    S::mul(x, gelu_tanh_sigmoid_v::<S>(x).0)
+}
+
+/// `d/dx gelu_tanh(x) = s + x s (1 - s) 2 u'(x)` from the one exponential of the forward.
+#[inline(always)]
+pub(crate) unsafe fn gelu_tanh_grad_v<S: Simd>(x: S::V) -> S::V {
+    let (s, one_minus_s) = gelu_tanh_sigmoid_v::<S>(x);
+    let du2 = S::mul(
+        S::splat(2.0 * SQRT_2_OVER_PI),
+        S::fma(S::splat(3.0 * GELU_CUBIC), S::mul(x, x), S::splat(1.0)),
+    );
+    S::fma(S::mul(x, S::mul(s, one_minus_s)), du2, s)
+}
+
+/// `(s, 1 - s)` for `s = 1 / (1 + e)`, `e = e^{-2u}`: `1 - s = e s` keeps its relative accuracy where
+/// `s` is near 1, and `s` where it is near 0, so GELU's forward and derivative stay accurate where `tanh u`
+/// is near -1 or 1 (`1 + tanh u` and `1 - tanh^2 u` from a rounded `tanh` lose everything there). `2u` is
+/// clamped to +-80 so `e` stays finite.
+#[inline(always)]
+unsafe fn gelu_tanh_sigmoid_v<S: Simd>(x: S::V) -> (S::V, S::V) {
+    let u2 = S::mul(
+        S::mul(S::splat(2.0 * SQRT_2_OVER_PI), x),
+        S::fma(S::splat(GELU_CUBIC), S::mul(x, x), S::splat(1.0)),
+    );
+    let e = exp_v::<S>(S::min(S::splat(80.0), S::max(S::splat(-80.0), S::sub(S::splat(0.0), u2))));
+    let s = S::div(S::splat(1.0), S::add(S::splat(1.0), e));
+    (s, S::mul(e, s))
+}
+
 const FRAC_1_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
 /// `1 / sqrt(2 pi)`.
 const FRAC_1_SQRT_2PI: f32 = 0.398_942_3;
 
 #[inline(always)]
-unsafe fn gelu_v<S: Simd>(x: S::V) -> S::V {
+pub(crate) unsafe fn gelu_v<S: Simd>(x: S::V) -> S::V {
     let cdf2 = S::add(S::splat(1.0), erf_v::<S>(S::mul(x, S::splat(FRAC_1_SQRT_2))));
     S::mul(S::mul(S::splat(0.5), x), cdf2)
 }
 
 #[inline(always)]
-unsafe fn gelu_grad_v<S: Simd>(x: S::V) -> S::V {
+pub(crate) unsafe fn gelu_grad_v<S: Simd>(x: S::V) -> S::V {
     let cdf = S::mul(S::splat(0.5), S::add(S::splat(1.0), erf_v::<S>(S::mul(x, S::splat(FRAC_1_SQRT_2)))));
     let pdf = S::mul(S::splat(FRAC_1_SQRT_2PI), exp_v::<S>(S::mul(S::splat(-0.5), S::mul(x, x))));
     S::fma(x, pdf, cdf)
 }
 
 #[inline(always)]
-unsafe fn silu_v<S: Simd>(x: S::V) -> S::V {
+pub(crate) unsafe fn silu_v<S: Simd>(x: S::V) -> S::V {
     S::mul(x, sigmoid_v::<S>(x))
 }
 
 #[inline(always)]
-unsafe fn silu_grad_v<S: Simd>(x: S::V) -> S::V {
+pub(crate) unsafe fn silu_grad_v<S: Simd>(x: S::V) -> S::V {
     let s = sigmoid_v::<S>(x);
     S::mul(s, S::fma(x, S::sub(S::splat(1.0), s), S::splat(1.0)))
 }
@@ -178,6 +252,7 @@ enum Func {
     Exp2,
     Exp2Softmax,
     Erf,
+    Tanh,
     Gelu,
     GeluGrad,
     Silu,
@@ -192,6 +267,7 @@ impl Func {
             Func::Exp2 => exp2_v::<S>(x),
             Func::Exp2Softmax => exp2_softmax_v::<S>(x),
             Func::Erf => erf_v::<S>(x),
+            Func::Tanh => tanh_v::<S>(x),
             Func::Gelu => gelu_v::<S>(x),
             Func::GeluGrad => gelu_grad_v::<S>(x),
             Func::Silu => silu_v::<S>(x),
@@ -273,6 +349,16 @@ pub fn erf_with(isa: Isa, x: &[f32], out: &mut [f32]) {
     map(isa, Func::Erf, x, None, out)
 }
 
+/// `out = tanh(x)` elementwise.
+pub fn tanh(x: &[f32], out: &mut [f32]) {
+    tanh_with(isa::active(), x, out)
+}
+
+/// [`tanh`] on an explicit instruction set.
+pub fn tanh_with(isa: Isa, x: &[f32], out: &mut [f32]) {
+    map(isa, Func::Tanh, x, None, out)
+}
+
 /// `out = gelu(x)` (erf form) elementwise.
 pub fn gelu(x: &[f32], out: &mut [f32]) {
     gelu_with(isa::active(), x, out)
@@ -344,6 +430,11 @@ pub fn exp2_reference(x: &[f32], out: &mut [f32]) {
 /// Plain twin of [`erf`].
 pub fn erf_reference(x: &[f32], out: &mut [f32]) {
     out.iter_mut().zip(x).for_each(|(o, &v)| *o = erf_f64(v as f64) as f32);
+}
+
+/// Plain twin of [`tanh`].
+pub fn tanh_reference(x: &[f32], out: &mut [f32]) {
+    out.iter_mut().zip(x).for_each(|(o, &v)| *o = (v as f64).tanh() as f32);
 }
 
 /// Plain twin of [`gelu`].

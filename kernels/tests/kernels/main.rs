@@ -3,6 +3,7 @@
 mod support;
 
 mod attention;
+mod elementwise;
 mod gathered;
 mod gemm;
 mod norm;

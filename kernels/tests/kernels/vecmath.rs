@@ -113,6 +113,22 @@ fn erf_absolute_error_is_below_3e7_and_relative_below_0_8() {
 }
 
 #[test]
+fn tanh_is_within_1e7_plus_six_ulp_and_saturates() {
+    let x = sweep(-12.0, 12.0, 400_001);
+    let exact: Vec<f64> = x.iter().map(|&v| (v as f64).tanh()).collect();
+    for isa in isa::supported() {
+        let mut out = vec![0.0; x.len()];
+        tanh_with(isa, &x, &mut out);
+        ErrorBound { abs: 1e-7, rel: 6.0 * EPS }.check(&format!("tanh {isa:?}"), &x, &exact, &out);
+        let edges = [f32::NEG_INFINITY, -1e30, 0.0, 1e30, f32::INFINITY, f32::NAN];
+        let mut out = [0.0; 6];
+        tanh_with(isa, &edges, &mut out);
+        assert_eq!(out[..5], [-1.0, -1.0, 0.0, 1.0, 1.0], "{isa:?}");
+        assert!(out[5].is_nan(), "{isa:?}");
+    }
+}
+
+#[test]
 fn erf_f64_matches_known_values() {
     // erf(0.5), erf(1), erf(2), erf(3) from tables (Abramowitz-Stegun 7.1), 16 digits.
     for (x, want) in [
