@@ -205,28 +205,14 @@ pub fn unary_with(isa: Isa, op: Unary, x: &[f32], out: &mut [f32], par: Par) {
     })
 }
 
-/// `dx = dy * op'(x)`; `y` is the forward's output, required where [`Unary::backward_uses_output`]
-/// (the derivative is then read from it and `x` is not), ignored elsewhere.
-pub fn unary_backward(op: Unary, x: &[f32], y: Option<&[f32]>, dy: &[f32], dx: &mut [f32], par: Par) {
-    unary_backward_with(isa::active(), op, x, y, dy, dx, par)
+/// `dx = dy * op'(x)` from the saved values its derivative reads: the forward's output where
+/// [`Unary::backward_uses_output`], else its input.
+pub fn unary_backward(op: Unary, saved: &[f32], dy: &[f32], dx: &mut [f32], par: Par) {
+    unary_backward_with(isa::active(), op, saved, dy, dx, par)
 }
 
 /// [`unary_backward`] on an explicit instruction set.
-pub fn unary_backward_with(
-    isa: Isa,
-    op: Unary,
-    x: &[f32],
-    y: Option<&[f32]>,
-    dy: &[f32],
-    dx: &mut [f32],
-    par: Par,
-) {
-    // The saved values the derivative reads: the output or the input.
-    let saved = if op.backward_uses_output() {
-        y.unwrap_or_else(|| panic!("{op:?} backward: needs the forward's output"))
-    } else {
-        x
-    };
+pub fn unary_backward_with(isa: Isa, op: Unary, saved: &[f32], dy: &[f32], dx: &mut [f32], par: Par) {
     assert!(saved.len() == dx.len() && dy.len() == dx.len(), "{op:?} backward: lengths differ");
     for_each_chunk(par, dx, CHUNK, |start, dx| {
         let range = start..start + dx.len();

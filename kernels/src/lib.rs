@@ -13,6 +13,7 @@ pub mod isa;
 pub mod norm;
 pub mod par;
 pub mod peak;
+pub mod pool;
 pub mod raster;
 pub mod shade;
 mod simd;

@@ -17,14 +17,15 @@ use std::time::{Duration, Instant};
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Kernel to run: gemm, attention, attention-backward, gathered-gemm, sparse-conv, conv3d, flexicubes,
-    /// fma-peak, render.
+    /// fma-peak, render, elementwise.
     kernel: String,
     /// Shapes (repeatable or comma-separated); the kernel's representative shapes when absent.
     /// gemm: N or MxNxK; attention: L or LxD (B=1, H=8); gathered-gemm: ROWS or ROWSxC;
     /// sparse-conv: C or ASSET_ID:C (a rigged asset voxelised at 64^3, C -> C, k = 3); conv3d: RxC;
     /// flexicubes: N (dense N^3) or sparseN; fma-peak: M (millions of iterations); render: PX (the
     /// largest rigged asset) or spherePX (a 50k-triangle sphere), a PX x PX view, optionally :IMAGES, the
-    /// images to fill joined by '+' (color, normal, depth, mask, triangle, barycentric; all when absent).
+    /// images to fill joined by '+' (color, normal, depth, mask, triangle, barycentric; all when absent);
+    /// elementwise: OP or OP:RxC (add_bias, gelu, softmax, layer_norm, transpose, sum_last; 16384x1024).
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -113,6 +114,12 @@ const KERNELS: &[BenchKernel] = &[
         default_sizes: &["512", "sphere512"],
         prepare: prepare_render,
         rate: ("Mpixel/s", 1e3),
+    },
+    BenchKernel {
+        name: "elementwise",
+        default_sizes: &["add_bias", "gelu", "softmax", "layer_norm", "transpose", "sum_last"],
+        prepare: prepare_elementwise,
+        rate: ("GB/s", 1.0),
     },
 ];
 
@@ -414,6 +421,119 @@ fn prepare_render(size: &str) -> Result<Prepared, String> {
         }),
         extra,
         companions: vec![prepare],
+    })
+}
+
+/// An elementwise op of a training step on `[R, C]` (default `[16384, 1024]`): the forward through the
+/// tensor API (a fresh output each run, as in a step) and, as the `backward` companion, its backward as
+/// the autograd node computes it (add_bias: the bias gradient, a sum over rows; gelu: the tanh form's
+/// derivative from the saved input; softmax: from the saved output; layer_norm: dx, dgamma and dbeta;
+/// transpose: the transposing copy of the gradient back; sum_last: the gradient broadcast over rows).
+/// Outputs come from the buffer pool as the tensor layer's do. The work unit is the byte moved (each
+/// input read and each output written once), so rates read GB/s.
+fn prepare_elementwise(size: &str) -> Result<Prepared, String> {
+    use rigel::tensor::Tensor;
+    use rigel_kernels::elementwise::{unary_backward, Unary};
+    use rigel_kernels::norm::{layer_norm_backward, layer_norm_forward};
+    use rigel_kernels::pool;
+    use rigel_kernels::softmax::softmax_backward_rows;
+    use std::hint::black_box;
+    let (op, shape) = size.split_once(':').unwrap_or((size, "16384x1024"));
+    let d = dims(shape, |d| (d.len() == 2).then(|| d.to_vec()))?;
+    let (rows, cols) = (d[0], d[1]);
+    let n = rows * cols;
+    let tensor = |shape: &[usize], seed| {
+        Tensor::from_vec(inputs(shape.iter().product(), seed), shape).expect("values fit the shape")
+    };
+    let (x, g) = (tensor(&[rows, cols], 21), tensor(&[rows, cols], 22));
+    let (xv, gv) = (x.to_vec(), g.to_vec());
+    let bytes = |arrays: usize| (arrays * n * 4) as f64;
+    type Run = Box<dyn FnMut()>;
+    let (forward, backward, forward_bytes, backward_bytes): (Run, Run, f64, f64) = match op {
+        "add_bias" => {
+            let bias = tensor(&[cols], 23);
+            (
+                Box::new(move || drop(black_box(x.add(&bias).expect("shapes broadcast")))),
+                Box::new(move || drop(black_box(g.sum(0, false).expect("axis 0 exists")))),
+                bytes(2),
+                bytes(1),
+            )
+        }
+        "gelu" => (
+            Box::new(move || drop(black_box(x.gelu_tanh()))),
+            Box::new(move || {
+                let mut dx = pool::take(n);
+                unary_backward(Unary::GeluTanh, &xv, &gv, &mut dx, Par::Rayon);
+                pool::give(black_box(dx));
+            }),
+            bytes(2),
+            bytes(3),
+        ),
+        "softmax" => {
+            let y = x.softmax(-1).map_err(|e| e.to_string())?.to_vec();
+            (
+                Box::new(move || drop(black_box(x.softmax(-1).expect("axis -1 exists")))),
+                Box::new(move || {
+                    let mut dx = pool::take(n);
+                    softmax_backward_rows(&y, &gv, &mut dx, cols, false);
+                    pool::give(black_box(dx));
+                }),
+                bytes(2),
+                bytes(3),
+            )
+        }
+        "layer_norm" => {
+            let (gamma, beta) = (tensor(&[cols], 24), tensor(&[cols], 25));
+            let gamma_values = gamma.to_vec();
+            let (mut y, mut mean, mut rstd) = (vec![0.0; n], vec![0.0; rows], vec![0.0; rows]);
+            let (gs, bs) = (Some(&gamma_values[..]), Some(&beta.to_vec()[..]));
+            layer_norm_forward(&xv, cols, gs, bs, 1e-5, &mut y, &mut mean, &mut rstd);
+            (
+                Box::new(move || {
+                    drop(black_box(x.layer_norm(Some(&gamma), Some(&beta), 1e-5).expect("affine of C")))
+                }),
+                Box::new(move || {
+                    let (mut dx, mut dgamma, mut dbeta) = (pool::take(n), vec![0.0; cols], vec![0.0; cols]);
+                    let gamma = Some(&gamma_values[..]);
+                    let (dg, db) = (Some(&mut dgamma[..]), Some(&mut dbeta[..]));
+                    layer_norm_backward(&xv, &gv, cols, gamma, &mean, &rstd, &mut dx, dg, db);
+                    pool::give(black_box(dx));
+                    black_box((dgamma, dbeta));
+                }),
+                bytes(2),
+                bytes(3),
+            )
+        }
+        "transpose" => {
+            let g = tensor(&[cols, rows], 22);
+            (
+                Box::new(move || drop(black_box(x.t().expect("rank 2").contiguous()))),
+                Box::new(move || drop(black_box(g.t().expect("rank 2").contiguous()))),
+                bytes(2),
+                bytes(2),
+            )
+        }
+        "sum_last" => {
+            let g = tensor(&[rows, 1], 22);
+            (
+                Box::new(move || drop(black_box(x.sum(-1, true).expect("axis -1 exists")))),
+                Box::new(move || drop(black_box(g.expand(&[rows, cols]).expect("broadcasts").contiguous()))),
+                bytes(1),
+                bytes(1),
+            )
+        }
+        _ => {
+            return Err(format!(
+                "elementwise op {op:?} is not one of add_bias, gelu, softmax, layer_norm, transpose, sum_last"
+            ))
+        }
+    };
+    Ok(Prepared {
+        shape: format!("{op}:{rows}x{cols}"),
+        flops: forward_bytes,
+        run: forward,
+        extra: vec![],
+        companions: vec![Companion { name: "backward", flops: backward_bytes, run: backward }],
     })
 }
 

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use rigel_kernels::attention::attention_backward;
-use rigel_kernels::{norm, Par};
+use rigel_kernels::{elementwise, norm, pool, softmax, Par};
 
 use super::ops::{split_at_axis, AttentionSpec, UnaryOp};
 use super::{IndexTensor, Result, Tensor, TensorError};
@@ -111,7 +111,11 @@ pub(crate) enum Op {
     Where {
         mask: Vec<bool>,
     },
-    Unary(UnaryOp),
+    /// `out`: the output, kept when the derivative is read from it ([`UnaryOp::backward_uses_output`]).
+    Unary {
+        op: UnaryOp,
+        out: Option<Tensor>,
+    },
     /// Sum over some axes, kept as size-1 axes (the input shape says which).
     Sum,
     /// Max or min along `axis` (kept); `arg` is the winning index per output element.
@@ -198,6 +202,14 @@ fn add_along_axis(shape: &[usize], axis: usize, g: &Tensor, target: impl Fn(usiz
     Tensor::from_parts(out, shape.to_vec())
 }
 
+/// The gradient of a last-axis softmax (or log-softmax) from its output, row by row.
+fn softmax_grad(out: &Tensor, g: &Tensor, log: bool) -> Tensor {
+    let cols = *out.shape().last().unwrap_or(&1);
+    let mut dx = pool::take(out.numel());
+    softmax::softmax_backward_rows(&out.values(), &g.values(), &mut dx, cols, log);
+    Tensor::from_parts(dx, out.shape().to_vec())
+}
+
 /// Sums a broadcast gradient back to the shape of the tensor that was expanded.
 fn reduce_to_shape(g: &Tensor, shape: &[usize]) -> Result<Tensor> {
     let lead = g.rank() - shape.len();
@@ -247,11 +259,11 @@ impl Op {
                 };
                 Ok(vec![Some(pick(true)), Some(pick(false))])
             }
-            Op::Unary(u) => {
-                let (xv, gv) = (x.values(), g.values());
-                let data =
-                    xv.iter().zip(gv.iter()).map(|(&xi, &gi)| gi * u.derivative(xi, u.apply(xi))).collect();
-                one(Tensor::from_parts(data, x.shape().to_vec()))
+            Op::Unary { op, out } => {
+                let (saved, gv) = (out.as_ref().unwrap_or(x).values(), g.values());
+                let mut dx = pool::take(gv.len());
+                elementwise::unary_backward(*op, &saved, &gv, &mut dx, Par::Rayon);
+                one(Tensor::from_parts(dx, x.shape().to_vec()))
             }
             Op::Sum => one(g.expand(x.shape())?.contiguous()),
             Op::Extremum { axis, arg } => {
@@ -269,16 +281,13 @@ impl Op {
                 let gb = need(1).then(|| a.t()?.matmul(g)).transpose()?;
                 Ok(vec![ga, gb])
             }
-            Op::Softmax { out } => {
-                let gy = g.mul(out)?;
-                one(gy.sub(&out.mul(&gy.sum(-1, true)?)?)?)
-            }
-            Op::LogSoftmax { out } => one(g.sub(&out.exp().mul(&g.sum(-1, true)?)?)?),
+            Op::Softmax { out } => one(softmax_grad(out, g, false)),
+            Op::LogSoftmax { out } => one(softmax_grad(out, g, true)),
             Op::LayerNorm { mean, rstd, gamma, beta } => {
                 let cols = *x.shape().last().unwrap_or(&1);
                 let gamma_values = gamma.then(|| inputs[1].values());
                 let (xv, gv) = (x.values(), g.values());
-                let mut dx = vec![0.0; xv.len()];
+                let mut dx = pool::take(xv.len());
                 let mut dgamma = gamma.then(|| vec![0.0; cols]);
                 let mut dbeta = beta.then(|| vec![0.0; cols]);
                 norm::layer_norm_backward(

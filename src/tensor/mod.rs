@@ -1,7 +1,8 @@
 //! f32 tensors with reverse-mode autodiff.
 //!
-//! A [`Tensor`] is shared immutable storage (`Arc<Vec<f32>>`) plus a view (shape, element strides,
-//! offset), so reshape (when the layout allows), permute/transpose, narrow and expand (broadcast) are free
+//! A [`Tensor`] is shared immutable storage (`Arc<Storage>`, a `Vec<f32>` whose large buffers go back to
+//! `rigel_kernels::pool` when the last view drops, for the next step's outputs) plus a view (shape,
+//! element strides, offset), so reshape (when the layout allows), permute/transpose, narrow and expand (broadcast) are free
 //! views; [`Tensor::contiguous`] copies explicitly. Every op allocates its output; nothing is written in
 //! place except parameters by the optimiser ([`Tensor::assign`]).
 //!
@@ -69,10 +70,26 @@ impl IndexTensor {
     }
 }
 
+/// The values behind tensor views; a large buffer returns to the kernels' pool when dropped.
+pub(crate) struct Storage(Vec<f32>);
+
+impl std::ops::Deref for Storage {
+    type Target = Vec<f32>;
+    fn deref(&self) -> &Vec<f32> {
+        &self.0
+    }
+}
+
+impl Drop for Storage {
+    fn drop(&mut self) {
+        rigel_kernels::pool::give(std::mem::take(&mut self.0));
+    }
+}
+
 /// An f32 tensor view; cloning is cheap (shared storage and graph node).
 #[derive(Clone)]
 pub struct Tensor {
-    data: Arc<Vec<f32>>,
+    data: Arc<Storage>,
     shape: Vec<usize>,
     strides: Vec<usize>,
     offset: usize,
@@ -99,7 +116,7 @@ impl Tensor {
     pub(crate) fn from_parts(data: Vec<f32>, shape: Vec<usize>) -> Tensor {
         debug_assert_eq!(data.len(), shape.iter().product::<usize>());
         let strides = layout::contiguous_strides(&shape);
-        Tensor { data: Arc::new(data), shape, strides, offset: 0, node: None }
+        Tensor { data: Arc::new(Storage(data)), shape, strides, offset: 0, node: None }
     }
 
     pub fn full(shape: &[usize], value: f32) -> Tensor {
@@ -189,9 +206,7 @@ impl Tensor {
         if self.is_contiguous() {
             Cow::Borrowed(&self.data[self.offset..self.offset + self.numel()])
         } else {
-            let mut out = Vec::with_capacity(self.numel());
-            layout::for_each_offset(&self.shape, &self.strides, self.offset, |i| out.push(self.data[i]));
-            Cow::Owned(out)
+            Cow::Owned(self.gather_contiguous())
         }
     }
 
@@ -247,7 +262,7 @@ impl Tensor {
         if values.len() != self.numel() {
             return shape_err("assign", format!("{} values for shape {:?}", values.len(), self.shape));
         }
-        self.data = Arc::new(values);
+        self.data = Arc::new(Storage(values));
         self.strides = layout::contiguous_strides(&self.shape);
         self.offset = 0;
         Ok(())

@@ -33,7 +33,7 @@ fn reference_unary(op: UnaryOp, x: f64) -> f64 {
         UnaryOp::Sigmoid => sigmoid(x),
         UnaryOp::Tanh => x.tanh(),
         UnaryOp::Relu => x.max(0.0),
-        UnaryOp::GeluErf => 0.5 * x * (1.0 + super::ops::erf64(x / std::f64::consts::SQRT_2)),
+        UnaryOp::GeluErf => 0.5 * x * (1.0 + rigel_kernels::vecmath::erf_f64(x / std::f64::consts::SQRT_2)),
         UnaryOp::GeluTanh => {
             0.5 * x * (1.0 + ((2.0 / std::f64::consts::PI).sqrt() * (x + 0.044715 * x * x * x)).tanh())
         }
@@ -444,15 +444,24 @@ fn views_share_storage_and_transposed_matmul_is_exact() {
     assert_eq!(a.argmax(1).unwrap().data, vec![2, 2]);
 }
 
+/// A training step's elementwise work on shapes that span many kernel chunks: bias add, GELU (both
+/// forms), transposing copies, softmax, layer norm and sums, forward and backward, give the same bits on
+/// 1 and 2 threads.
 #[test]
-fn erf_matches_known_values() {
-    for (x, want) in [
-        (0.5, 0.520_499_877_813_046_5),
-        (1.0, 0.842_700_792_949_714_9),
-        (2.0, 0.995_322_265_018_952_7),
-        (3.5, 0.999_999_256_901_627_7),
-        (-1.0, -0.842_700_792_949_714_9),
-    ] {
-        assert!((super::ops::erf64(x) - want).abs() < 1e-8, "erf({x})");
-    }
+fn elementwise_steps_are_bit_identical_on_one_and_two_threads() {
+    let step = || {
+        let mut rng = Rng::new(7);
+        let x = Tensor::randn(&[300, 257], 1.0, &mut rng).requires_grad();
+        let bias = Tensor::randn(&[257], 1.0, &mut rng).requires_grad();
+        let gamma = Tensor::randn(&[257], 1.0, &mut rng).requires_grad();
+        let h = x.add(&bias).unwrap().gelu_tanh().layer_norm(Some(&gamma), None, 1e-5).unwrap();
+        let t = h.t().unwrap().contiguous().gelu().softmax(-1).unwrap();
+        let loss =
+            t.sum(0, false).unwrap().mul(&t.sum_axes(&[1], false).unwrap().sum_all()).unwrap().sum_all();
+        loss.backward().unwrap();
+        [loss, x.grad().unwrap(), bias.grad().unwrap(), gamma.grad().unwrap()]
+            .map(|t| t.to_vec().iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+    };
+    let pool = |threads| rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    assert_eq!(pool(1).install(step), pool(2).install(step));
 }

@@ -1,128 +1,25 @@
 //! Forward passes of every tensor op. Primitive ops record one [`Op`] node; composite ops (mean, var,
 //! RMS norm, group norm, losses, dropout, softmax over a non-last axis) are built from primitives and
 //! get their gradients for free.
+//!
+//! Elementwise work goes to `rigel_kernels::elementwise` as slices with strides: this layer computes the
+//! broadcast shape and the operands' strides (an expanded view has stride 0 where it repeats), the
+//! kernels read through them without materialising a copy, and sums over an axis set become sums over
+//! merged runs of axes.
 
 use rigel_kernels::attention::{attention_forward, AttentionShape};
+use rigel_kernels::elementwise::{self, Binary, Strided};
 use rigel_kernels::gemm::{sgemm, Accum, MatMut, MatRef};
-use rigel_kernels::{norm, softmax, Par};
+use rigel_kernels::{norm, pool, softmax, Par};
 
 use super::autograd::{Node, Op};
 use super::{layout, shape_err, IndexTensor, Result, Tensor, TensorError};
 use crate::rng::Rng;
 use std::sync::Arc;
 
-/// Elementwise one-input ops; `derivative` gives dy/dx from the input `x` and output `y`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum UnaryOp {
-    Neg,
-    Exp,
-    Log,
-    Sqrt,
-    Rsqrt,
-    Abs,
-    Sigmoid,
-    Tanh,
-    Relu,
-    /// `x * Phi(x)` with the exact normal CDF.
-    GeluErf,
-    /// `0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3)))`, the form TRELLIS uses.
-    GeluTanh,
-    Silu,
-    Powf(f32),
-    /// Clamp to `[lo, hi]`; the gradient passes where `lo <= x <= hi`.
-    Clamp(f32, f32),
-    /// `mul * x + add`.
-    Affine {
-        mul: f32,
-        add: f32,
-    },
-}
-
-const SQRT_2_OVER_PI: f32 = 0.797_884_6;
-const GELU_CUBIC: f32 = 0.044715;
-
-/// erf in f64: Taylor series below 3, asymptotic erfc series above (absolute error < 1e-8).
-pub(crate) fn erf64(x: f64) -> f64 {
-    let a = x.abs();
-    let value = if a < 3.0 {
-        let (mut term, mut sum, x2) = (a, a, a * a);
-        for n in 1..80 {
-            term *= -x2 / n as f64;
-            let contribution = term / (2 * n + 1) as f64;
-            sum += contribution;
-            if contribution.abs() < 1e-17 {
-                break;
-            }
-        }
-        sum * 2.0 / std::f64::consts::PI.sqrt()
-    } else {
-        let inv = 1.0 / (2.0 * a * a);
-        let series = 1.0 - inv + 3.0 * inv * inv - 15.0 * inv * inv * inv;
-        1.0 - (-a * a).exp() / (a * std::f64::consts::PI.sqrt()) * series
-    };
-    value.copysign(x)
-}
-
-impl UnaryOp {
-    pub fn apply(self, x: f32) -> f32 {
-        match self {
-            UnaryOp::Neg => -x,
-            UnaryOp::Exp => x.exp(),
-            UnaryOp::Log => x.ln(),
-            UnaryOp::Sqrt => x.sqrt(),
-            UnaryOp::Rsqrt => 1.0 / x.sqrt(),
-            UnaryOp::Abs => x.abs(),
-            UnaryOp::Sigmoid => 1.0 / (1.0 + (-x).exp()),
-            UnaryOp::Tanh => x.tanh(),
-            UnaryOp::Relu => x.max(0.0),
-            UnaryOp::GeluErf => (0.5 * x as f64 * (1.0 + erf64(x as f64 / std::f64::consts::SQRT_2))) as f32,
-            UnaryOp::GeluTanh => 0.5 * x * (1.0 + (SQRT_2_OVER_PI * (x + GELU_CUBIC * x * x * x)).tanh()),
-            UnaryOp::Silu => x / (1.0 + (-x).exp()),
-            UnaryOp::Powf(p) => x.powf(p),
-            UnaryOp::Clamp(lo, hi) => x.clamp(lo, hi),
-            UnaryOp::Affine { mul, add } => mul * x + add,
-        }
-    }
-
-    pub fn derivative(self, x: f32, y: f32) -> f32 {
-        match self {
-            UnaryOp::Neg => -1.0,
-            UnaryOp::Exp => y,
-            UnaryOp::Log => 1.0 / x,
-            UnaryOp::Sqrt => 0.5 / y,
-            UnaryOp::Rsqrt => -0.5 * y * y * y,
-            UnaryOp::Abs => {
-                if x > 0.0 {
-                    1.0
-                } else if x < 0.0 {
-                    -1.0
-                } else {
-                    0.0
-                }
-            }
-            UnaryOp::Sigmoid => y * (1.0 - y),
-            UnaryOp::Tanh => 1.0 - y * y,
-            UnaryOp::Relu => (x > 0.0) as u8 as f32,
-            UnaryOp::GeluErf => {
-                let x = x as f64;
-                let cdf = 0.5 * (1.0 + erf64(x / std::f64::consts::SQRT_2));
-                let pdf = (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
-                (cdf + x * pdf) as f32
-            }
-            UnaryOp::GeluTanh => {
-                let t = (SQRT_2_OVER_PI * (x + GELU_CUBIC * x * x * x)).tanh();
-                0.5 * (1.0 + t) + 0.5 * x * (1.0 - t * t) * SQRT_2_OVER_PI * (1.0 + 3.0 * GELU_CUBIC * x * x)
-            }
-            UnaryOp::Silu => {
-                let s = 1.0 / (1.0 + (-x).exp());
-                s * (1.0 + x * (1.0 - s))
-            }
-            UnaryOp::Powf(p) => p * x.powf(p - 1.0),
-            UnaryOp::Clamp(lo, hi) => (lo <= x && x <= hi) as u8 as f32,
-            UnaryOp::Affine { mul, .. } => mul,
-        }
-    }
-}
+/// Elementwise one-input ops: the kernels' enum, whose scalar `reference` and `derivative_reference`
+/// are the plain definitions.
+pub use rigel_kernels::elementwise::Unary as UnaryOp;
 
 /// Geometry of a fused attention call on `q: [Lq, H, D]`, `k: [Lk, H, D]`, `v: [Lk, H, Dv]`.
 /// Offsets (length `segments + 1`, from 0) split tokens into block-diagonal segments; see
@@ -202,6 +99,18 @@ impl Tensor {
         self
     }
 
+    /// The view as the kernels read it.
+    pub(crate) fn strided(&self) -> Strided<'_> {
+        Strided { data: &self.data, offset: self.offset, strides: &self.strides }
+    }
+
+    /// The elements in row-major order as a new vector (a strided, transposing or broadcasting copy).
+    pub(crate) fn gather_contiguous(&self) -> Vec<f32> {
+        let mut out = pool::take(self.numel());
+        elementwise::copy_strided(&self.shape, self.strided(), &mut out, Par::Rayon);
+        out
+    }
+
     fn view(&self, shape: Vec<usize>, strides: Vec<usize>, offset: usize, op: Op) -> Tensor {
         let t = Tensor { data: Arc::clone(&self.data), shape, strides, offset, node: None };
         t.with_node(op, vec![self.clone()])
@@ -217,7 +126,7 @@ impl Tensor {
         let (data, offset) = if self.is_contiguous() {
             (Arc::clone(&self.data), self.offset)
         } else {
-            (Arc::new(self.to_vec()), 0)
+            (Arc::new(super::Storage(self.to_vec())), 0)
         };
         let t = Tensor {
             data,
@@ -326,7 +235,7 @@ impl Tensor {
         if self.is_contiguous() {
             return self.clone();
         }
-        Tensor::record(self.to_vec(), self.shape.clone(), Op::Contiguous, vec![self.clone()])
+        Tensor::record(self.gather_contiguous(), self.shape.clone(), Op::Contiguous, vec![self.clone()])
     }
 
     /// Inserts an axis of size 1 at `axis` (0..=rank).
@@ -359,32 +268,28 @@ impl Tensor {
         Ok((self.expand(&shape)?, other.expand(&shape)?))
     }
 
-    fn binary(
-        &self,
-        other: &Tensor,
-        op: Op,
-        name: &'static str,
-        f: impl Fn(f32, f32) -> f32,
-    ) -> Result<Tensor> {
+    /// `op(self, other)` over the broadcast shape, both read through their (broadcast) strides.
+    fn binary(&self, other: &Tensor, op: Op, kernel: Binary, name: &'static str) -> Result<Tensor> {
         let (a, b) = self.broadcast_pair(other, name)?;
-        let data = a.values().iter().zip(b.values().iter()).map(|(&x, &y)| f(x, y)).collect();
+        let mut data = pool::take(a.numel());
+        elementwise::binary(kernel, &a.shape, a.strided(), b.strided(), &mut data, Par::Rayon);
         Ok(Tensor::record(data, a.shape.clone(), op, vec![a, b]))
     }
 
     pub fn add(&self, other: &Tensor) -> Result<Tensor> {
-        self.binary(other, Op::Add, "add", |x, y| x + y)
+        self.binary(other, Op::Add, Binary::Add, "add")
     }
 
     pub fn sub(&self, other: &Tensor) -> Result<Tensor> {
-        self.binary(other, Op::Sub, "sub", |x, y| x - y)
+        self.binary(other, Op::Sub, Binary::Sub, "sub")
     }
 
     pub fn mul(&self, other: &Tensor) -> Result<Tensor> {
-        self.binary(other, Op::Mul, "mul", |x, y| x * y)
+        self.binary(other, Op::Mul, Binary::Mul, "mul")
     }
 
     pub fn div(&self, other: &Tensor) -> Result<Tensor> {
-        self.binary(other, Op::Div, "div", |x, y| x / y)
+        self.binary(other, Op::Div, Binary::Div, "div")
     }
 
     /// `cond != 0 ? on_true : on_false`, all three broadcast together; `cond` gets no gradient.
@@ -406,9 +311,15 @@ impl Tensor {
         Ok(Tensor::record(data, shape, Op::Where { mask }, vec![a, b]))
     }
 
+    /// `op` elementwise; the node keeps the output when the derivative is read from it (exp, sqrt,
+    /// rsqrt, sigmoid, tanh), so the backward evaluates no transcendental function again.
     pub fn unary(&self, op: UnaryOp) -> Tensor {
-        let data = self.values().iter().map(|&x| op.apply(x)).collect();
-        Tensor::record(data, self.shape.clone(), Op::Unary(op), vec![self.clone()])
+        let x = self.values();
+        let mut data = pool::take(x.len());
+        elementwise::unary(op, &x, &mut data, Par::Rayon);
+        let out = Tensor::from_parts(data, self.shape.clone());
+        let saved = op.backward_uses_output().then(|| out.clone());
+        out.with_node(Op::Unary { op, out: saved }, vec![self.clone()])
     }
 
     pub fn neg(&self) -> Tensor {
@@ -482,21 +393,12 @@ impl Tensor {
         kept.reshape(&shape)
     }
 
-    /// Sum over `axes`, accumulated in f64 in row-major order (deterministic).
+    /// Sum over `axes` (the kernels' blocked order: deterministic whatever the thread count).
     pub fn sum_axes(&self, axes: &[isize], keepdim: bool) -> Result<Tensor> {
         let axes = self.axes(axes)?;
         let mut out_shape = self.shape.clone();
         axes.iter().for_each(|&a| out_shape[a] = 1);
-        let mut out_strides = layout::contiguous_strides(&out_shape);
-        axes.iter().for_each(|&a| out_strides[a] = 0);
-        let mut acc = vec![0f64; out_shape.iter().product()];
-        let values = self.values();
-        let mut k = 0;
-        layout::for_each_offset(&self.shape, &out_strides, 0, |o| {
-            acc[o] += values[k] as f64;
-            k += 1;
-        });
-        let data = acc.into_iter().map(|v| v as f32).collect();
+        let data = sum_over_axes(&self.values(), &self.shape, &axes);
         let kept = Tensor::record(data, out_shape, Op::Sum, vec![self.clone()]);
         self.drop_axes(kept, &axes, keepdim)
     }
@@ -637,15 +539,16 @@ impl Tensor {
     fn softmax_last(&self, log: bool) -> Tensor {
         let cols = *self.shape.last().unwrap_or(&1);
         let x = self.values();
-        let mut out = vec![0.0; x.len()];
+        let mut out = pool::take(x.len());
         if log {
             softmax::log_softmax_rows(&x, &mut out, cols);
         } else {
             softmax::softmax_rows(&x, &mut out, cols);
         }
-        let saved = Tensor::from_parts(out.clone(), self.shape.clone());
+        let out = Tensor::from_parts(out, self.shape.clone());
+        let saved = out.clone();
         let op = if log { Op::LogSoftmax { out: saved } } else { Op::Softmax { out: saved } };
-        Tensor::record(out, self.shape.clone(), op, vec![self.clone()])
+        out.with_node(op, vec![self.clone()])
     }
 
     pub fn softmax(&self, axis: isize) -> Result<Tensor> {
@@ -668,7 +571,7 @@ impl Tensor {
         let rows = self.numel() / cols.max(1);
         let x = self.values();
         let (g, b) = (gamma.map(|g| g.values()), beta.map(|b| b.values()));
-        let (mut y, mut mean, mut rstd) = (vec![0.0; x.len()], vec![0.0; rows], vec![0.0; rows]);
+        let (mut y, mut mean, mut rstd) = (pool::take(x.len()), vec![0.0; rows], vec![0.0; rows]);
         norm::layer_norm_forward(&x, cols, g.as_deref(), b.as_deref(), eps, &mut y, &mut mean, &mut rstd);
         let mut inputs = vec![self.clone()];
         inputs.extend(gamma.cloned());
@@ -908,6 +811,36 @@ impl Tensor {
         let mask: Vec<f32> = (0..self.numel()).map(|_| if rng.uniform() < p { 0.0 } else { keep }).collect();
         self.mul(&Tensor::from_parts(mask, self.shape.clone()))
     }
+}
+
+/// Row-major `x` of `shape` summed over `axes` (row-major result with those axes of size 1): neighbouring
+/// axes of one kind merge into runs, then the innermost summed run is summed away, one
+/// `[outer, run, inner]` kernel call per summed run.
+fn sum_over_axes(x: &[f32], shape: &[usize], axes: &[usize]) -> Vec<f32> {
+    let out_len: usize =
+        shape.iter().enumerate().filter(|(a, _)| !axes.contains(a)).map(|(_, &d)| d).product();
+    if x.is_empty() {
+        return vec![0.0; out_len];
+    }
+    // (size, summed) runs; axes of size 1 belong to neither kind.
+    let mut runs: Vec<(usize, bool)> = Vec::new();
+    for (a, &d) in shape.iter().enumerate().filter(|(_, &d)| d != 1) {
+        let summed = axes.contains(&a);
+        match runs.last_mut() {
+            Some((size, kind)) if *kind == summed => *size *= d,
+            _ => runs.push((d, summed)),
+        }
+    }
+    let mut data = std::borrow::Cow::Borrowed(x);
+    while let Some(k) = runs.iter().rposition(|&(_, summed)| summed) {
+        let outer = runs[..k].iter().map(|r| r.0).product();
+        let inner = runs[k + 1..].iter().map(|r| r.0).product();
+        let mut out = pool::take(outer * inner);
+        elementwise::sum_axis(&data, (outer, runs[k].0, inner), &mut out, Par::Rayon);
+        data = std::borrow::Cow::Owned(out);
+        runs.remove(k);
+    }
+    data.into_owned()
 }
 
 /// Batched strided GEMM over equal batch axes; returns the row-major `[batch.., m, n]` product.

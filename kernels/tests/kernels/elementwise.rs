@@ -91,7 +91,8 @@ fn unary_forward_and_backward_meet_their_bounds_on_every_isa() {
             let (mut y, mut dx) = (vec![0.0; x.len()], vec![0.0; x.len()]);
             unary_with(isa, op, &x, &mut y, Par::Rayon);
             bound.check(&format!("{op:?} {isa:?}"), &x, &want, &y);
-            unary_backward_with(isa, op, &x, Some(&y), &ones, &mut dx, Par::Rayon);
+            let saved = if op.backward_uses_output() { &y } else { &x };
+            unary_backward_with(isa, op, saved, &ones, &mut dx, Par::Rayon);
             // The derivative from saved outputs carries the output's error, scaled by at most a few (and
             // `1 - y^2` near |y| = 1 is a few ulp of 1).
             let grad_bound =
@@ -116,7 +117,8 @@ fn unary_tails_and_threads_give_the_same_bits() {
                 let run = |par: Par| {
                     let (mut y, mut dx) = (vec![0.0; len], vec![0.0; len]);
                     unary_with(isa, op, &x, &mut y, par);
-                    unary_backward_with(isa, op, &x, Some(&y), &dy, &mut dx, par);
+                    let saved = if op.backward_uses_output() { &y } else { &x };
+                    unary_backward_with(isa, op, saved, &dy, &mut dx, par);
                     (bits(&y), bits(&dx))
                 };
                 let seq = run(Par::Seq);
@@ -137,10 +139,10 @@ fn tanh_backward_reads_the_saved_output_and_gelu_tanh_reads_the_input() {
     assert!(Unary::Tanh.backward_uses_output() && !Unary::GeluTanh.backward_uses_output());
     let (x, dy) = ([0.5f32, -1.0], [1.0f32, 2.0]);
     let mut dx = [0.0; 2];
-    // Tanh's derivative 1 - y^2 comes from `y` given, whatever `x` is.
-    unary_backward(Unary::Tanh, &[9.0, 9.0], Some(&[0.5, 0.0]), &dy, &mut dx, Par::Seq);
+    // Tanh's derivative 1 - y^2 from the output y.
+    unary_backward(Unary::Tanh, &[0.5, 0.0], &dy, &mut dx, Par::Seq);
     assert_eq!(dx, [0.75, 2.0]);
-    unary_backward(Unary::GeluTanh, &x, None, &dy, &mut dx, Par::Seq);
+    unary_backward(Unary::GeluTanh, &x, &dy, &mut dx, Par::Seq);
     let (_, d0) = exact(Unary::GeluTanh, 0.5);
     assert!((dx[0] as f64 - d0).abs() < 1e-6, "{dx:?}");
 }

@@ -8,6 +8,7 @@ mod gathered;
 mod gemm;
 mod norm;
 mod peak;
+mod pool;
 mod raster;
 mod shade;
 mod softmax;
