@@ -14,18 +14,102 @@
 # Each attention round also times `rigel bench fma-peak` (register-only FMA chains on every thread) per thread
 # count: the host's arithmetic ceiling then, which its slow phases (cache pressure from neighbours) leave
 # intact; attention's rates are then reported as fractions of it, with the fraction 1.5x torch would need.
-# Usage: [RIGEL_TORCH_PYTHON=...] [RIGEL_BIN=...] benches/vs_reference.sh [ROUNDS]   (default 3)
+# Elementwise ops of a training step ([16384, 1024]: add_bias, gelu, softmax, layer_norm, transpose, sum_last,
+# forward and backward as `rigel bench elementwise` defines them) vs the same torch ops, interleaved likewise;
+# RIGEL_VS=elementwise runs only that comparison (it needs torch, not numpy).
+# Usage: [RIGEL_TORCH_PYTHON=...] [RIGEL_BIN=...] [RIGEL_VS=elementwise] benches/vs_reference.sh [ROUNDS]   (default 3)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS="${1:-3}"
+# RIGEL_BIN=path times another rigel build instead (e.g. a baseline commit's), without building.
+RIGEL="${RIGEL_BIN:-target/release/rigel}"
+if [ -z "${RIGEL_BIN:-}" ]; then cargo build --release --quiet --bin rigel; fi
+median() { tr ' ' '\n' | grep -v '^$' | sort -g | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
+spread() { tr ' ' '\n' | grep -v '^$' | sort -g | awk 'NR == 1 {lo = $1} {hi = $1} END {printf "%.2f-%.2f", lo, hi}'; }
+
+# The torch twin of `rigel bench elementwise`: per op "name forward_ms backward_ms", medians of 7 timed runs
+# after warm-up, on as many threads as Rigel's pool (all cores). Backward = the op's own backward kernel,
+# as Rigel's node runs it: bias gradient g.sum(0), gelu_backward (tanh), _softmax_backward_data,
+# native_layer_norm_backward (dx, dgamma, dbeta), the transposing copy of g, g broadcast over rows.
+TORCH_ELEMENTWISE='
+import sys, time
+import torch
+import torch.nn.functional as F
+torch.set_num_threads(int(sys.argv[1]))
+rows, cols = 16384, 1024
+x, g = torch.rand(rows, cols) * 2 - 1, torch.rand(rows, cols) * 2 - 1
+b, w = torch.rand(cols), torch.rand(cols)
+y = torch.softmax(x, -1)
+_, mean, rstd = torch.ops.aten.native_layer_norm(x, [cols], w, b, 1e-5)
+gt, gs = torch.rand(cols, rows), torch.rand(rows, 1)
+ops = {
+    "add_bias": (lambda: x + b, lambda: g.sum(0)),
+    "gelu": (lambda: F.gelu(x, approximate="tanh"),
+             lambda: torch.ops.aten.gelu_backward(g, x, approximate="tanh")),
+    "softmax": (lambda: torch.softmax(x, -1), lambda: torch._softmax_backward_data(g, y, -1, torch.float32)),
+    "layer_norm": (lambda: F.layer_norm(x, [cols], w, b, 1e-5),
+                   lambda: torch.ops.aten.native_layer_norm_backward(g, x, [cols], mean, rstd, w, b, [True, True, True])),
+    "transpose": (lambda: x.t().contiguous(), lambda: gt.t().contiguous()),
+    "sum_last": (lambda: x.sum(-1, keepdim=True), lambda: gs.expand(rows, cols).contiguous()),
+}
+def ms(f):
+    start = time.perf_counter()
+    while time.perf_counter() - start < 0.2:
+        f()
+    times = []
+    for _ in range(7):
+        s = time.perf_counter(); f(); times.append(time.perf_counter() - s)
+    return sorted(times)[3] * 1e3
+with torch.no_grad():
+    for name, (forward, backward) in ops.items():
+        print(name, ms(forward), ms(backward))
+'
+
+elementwise_vs_torch() {
+    local torch_py=
+    for candidate in ${RIGEL_TORCH_PYTHON:+"$RIGEL_TORCH_PYTHON"} python3; do
+        if "$candidate" -c 'import torch' 2>/dev/null; then torch_py=$candidate; break; fi
+    done
+    echo
+    echo "elementwise ops [16384, 1024], $(nproc) threads (ms, median of $ROUNDS rounds; torch/rigel: median of per-round ratios)"
+    if [ -z "$torch_py" ]; then echo "torch not importable: skipped"; return; fi
+    local threads; threads=$(nproc)
+    declare -A RF RB TF TB QF QB
+    local round name f b rigel torch
+    for round in $(seq 1 "$ROUNDS"); do
+        rigel_run() { rigel=$($RIGEL --threads "$threads" bench elementwise --json | "$torch_py" -c '
+import json, sys
+for line in sys.stdin:
+    r = json.loads(line)
+    print(r["shape"].split(":")[0], r["median_ms"], r["backward_ms"])'); }
+        torch_run() { torch=$("$torch_py" -c "$TORCH_ELEMENTWISE" "$threads"); }
+        if (( round % 2 )); then rigel_run; torch_run; else torch_run; rigel_run; fi
+        while read -r name f b; do RF[$name]+=" $f"; RB[$name]+=" $b"; done <<< "$rigel"
+        while read -r name f b; do
+            TF[$name]+=" $f"; TB[$name]+=" $b"
+            QF[$name]+=" $(echo "$f / $(echo "${RF[$name]}" | awk '{print $NF}')" | bc -l)"
+            QB[$name]+=" $(echo "$b / $(echo "${RB[$name]}" | awk '{print $NF}')" | bc -l)"
+        done <<< "$torch"
+    done
+    printf '%-11s %9s %9s %12s   %9s %9s %12s\n' op rigel torch torch/rigel "rigel bwd" "torch bwd" torch/rigel
+    for name in add_bias gelu softmax layer_norm transpose sum_last; do
+        printf '%-11s %9.2f %9.2f %5.2fx %-6s   %9.2f %9.2f %5.2fx %s\n' "$name" \
+            "$(echo "${RF[$name]}" | median)" "$(echo "${TF[$name]}" | median)" "$(echo "${QF[$name]}" | median)" \
+            "($(echo "${QF[$name]}" | spread))" "$(echo "${RB[$name]}" | median)" "$(echo "${TB[$name]}" | median)" \
+            "$(echo "${QB[$name]}" | median)" "($(echo "${QB[$name]}" | spread))"
+    done
+}
+if [ "${RIGEL_VS:-all}" = elementwise ]; then
+    echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores (shared, noisy)"
+    elementwise_vs_torch
+    exit
+fi
+
 VENV=target/bench-venv
 if [ ! -x "$VENV/bin/python" ]; then
     python3 -m venv "$VENV"
     "$VENV/bin/pip" install --quiet numpy threadpoolctl
 fi
-# RIGEL_BIN=path times another rigel build instead (e.g. a baseline commit's), without building.
-RIGEL="${RIGEL_BIN:-target/release/rigel}"
-if [ -z "${RIGEL_BIN:-}" ]; then cargo build --release --quiet --bin rigel; fi
 PY="env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE $VENV/bin/python"
 
 # One numpy measurement: args n threads -> "wall-clock GFLOP/s  GFLOP per CPU-second" (medians of 7 after
@@ -89,8 +173,6 @@ echo "rigel: $($RIGEL info | tr '\n' ' ')"
 rigel_field() { # kernel size threads field
     $RIGEL --threads "$3" bench "$1" --size "$2" --json | "$VENV/bin/python" -c "import json,sys; print(json.loads(sys.stdin.readline())['$4'])"
 }
-median() { tr ' ' '\n' | grep -v '^$' | sort -g | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
-spread() { tr ' ' '\n' | grep -v '^$' | sort -g | awk 'NR == 1 {lo = $1} {hi = $1} END {printf "%.2f-%.2f", lo, hi}'; }
 
 # The host's speed drifts within seconds, so each round times the two sides back to back, in alternating
 # order (odd rounds Rigel first, even rounds the competitor first), and the ratios reported are medians of
@@ -221,3 +303,5 @@ for t in 1 2; do
         printf 'threads %s: rigel %.1f ms (torch not importable: comparison skipped)\n' "$t" "$ms"
     fi
 done
+
+elementwise_vs_torch
