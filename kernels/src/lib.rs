@@ -5,6 +5,7 @@
 //! The instruction set is chosen once at run time ([`isa::active`]) and can be forced with the
 //! environment variable `RIGEL_ISA=scalar|avx2|avx512` so tests reach each path on one machine.
 
+pub mod adamw;
 pub mod attention;
 pub mod elementwise;
 pub mod gathered;

@@ -10,6 +10,8 @@ pub mod checkpoint;
 
 use std::collections::BTreeMap;
 
+use rigel_kernels::adamw::{adamw_step, AdamWHyper, AdamWTensor};
+use rigel_kernels::Par;
 use serde::{Deserialize, Serialize};
 
 use crate::nn::{Module, Param};
@@ -51,30 +53,42 @@ impl AdamW {
         AdamW { config, state: BTreeMap::new() }
     }
 
-    /// One update of every parameter of `model` that has a gradient, at learning rate `lr`.
+    /// One update of every parameter of `model` that has a gradient, at learning rate `lr`: all of them
+    /// in one multi-tensor kernel pass (`rigel_kernels::adamw`, the scalar formula's bits).
     pub fn step(&mut self, model: &dyn Module, lr: f32) {
         let AdamWConfig { beta1, beta2, eps, weight_decay } = self.config;
+        let mut updates = Vec::new();
         for (name, param) in model.named_params() {
             let Some(grad) = param.grad() else { continue };
-            let g = grad.values();
-            let mut p = param.get().to_vec();
-            let n = p.len();
-            let st = self.state.entry(name).or_insert_with(|| AdamState {
+            let n = param.get().numel();
+            let st = self.state.entry(name.clone()).or_insert_with(|| AdamState {
                 step: 0,
                 m: vec![0.0; n],
                 v: vec![0.0; n],
             });
             st.step += 1;
-            let bias1 = 1.0 - beta1.powi(st.step as i32);
-            let bias2 = 1.0 - beta2.powi(st.step as i32);
-            for i in 0..n {
-                st.m[i] = beta1 * st.m[i] + (1.0 - beta1) * g[i];
-                st.v[i] = beta2 * st.v[i] + (1.0 - beta2) * g[i] * g[i];
-                let m_hat = st.m[i] / bias1;
-                let v_hat = st.v[i] / bias2;
-                p[i] *= 1.0 - lr * weight_decay;
-                p[i] -= lr * m_hat / (v_hat.sqrt() + eps);
+            updates.push((name, param.get().to_vec(), grad.to_vec(), param));
+        }
+        // The moments of the updated parameters, found in the state map's (name) order.
+        let index: BTreeMap<&str, usize> =
+            updates.iter().enumerate().map(|(i, u)| (u.0.as_str(), i)).collect();
+        let mut moments: Vec<Option<&mut AdamState>> = (0..updates.len()).map(|_| None).collect();
+        for (name, st) in self.state.iter_mut() {
+            if let Some(&i) = index.get(name.as_str()) {
+                moments[i] = Some(st);
             }
+        }
+        let mut tensors: Vec<AdamWTensor> = updates
+            .iter_mut()
+            .zip(moments)
+            .map(|((_, p, g, _), st)| {
+                let st = st.expect("every updated parameter has a state");
+                AdamWTensor { param: p, grad: g, m: &mut st.m, v: &mut st.v, step: st.step }
+            })
+            .collect();
+        adamw_step(AdamWHyper { lr, beta1, beta2, eps, weight_decay }, &mut tensors, Par::Rayon);
+        drop(tensors);
+        for (_, p, _, param) in updates {
             param.set(p).expect("same shape as the parameter");
         }
     }

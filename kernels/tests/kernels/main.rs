@@ -2,6 +2,7 @@
 
 mod support;
 
+mod adamw;
 mod attention;
 mod elementwise;
 mod gathered;

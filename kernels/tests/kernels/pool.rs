@@ -19,7 +19,8 @@ fn returned_buffers_are_reused_at_the_asked_length_and_small_ones_are_not_kept()
     assert_eq!(whole.as_ptr(), address);
     // Far smaller requests do not tie up a large buffer; small buffers are never pooled.
     give(whole);
-    assert_ne!(take(MIN_POOLED).as_ptr(), address);
+    let small = take(MIN_POOLED);
+    assert_ne!(small.as_ptr(), address);
     let before = pooled_bytes();
     give(vec![0.0; MIN_POOLED / 2]);
     assert_eq!(pooled_bytes(), before);
