@@ -201,7 +201,7 @@ pub fn unary(op: Unary, x: &[f32], out: &mut [f32], par: Par) {
 pub fn unary_with(isa: Isa, op: Unary, x: &[f32], out: &mut [f32], par: Par) {
     assert_eq!(x.len(), out.len(), "{op:?}: input and output lengths differ");
     for_each_chunk(par, out, CHUNK, |start, out| {
-        dispatch(isa, UnaryMap { op, x: &x[start..start + out.len()], dy: None, out })
+        dispatch(isa, UnaryMap { op, x: &x[start..start + out.len()], bias: None, dy: None, out })
     })
 }
 
@@ -216,14 +216,79 @@ pub fn unary_backward_with(isa: Isa, op: Unary, saved: &[f32], dy: &[f32], dx: &
     assert!(saved.len() == dx.len() && dy.len() == dx.len(), "{op:?} backward: lengths differ");
     for_each_chunk(par, dx, CHUNK, |start, dx| {
         let range = start..start + dx.len();
-        dispatch(isa, UnaryMap { op, x: &saved[range.clone()], dy: Some(&dy[range]), out: dx })
+        dispatch(isa, UnaryMap { op, x: &saved[range.clone()], bias: None, dy: Some(&dy[range]), out: dx })
     })
 }
 
-/// `out = op(x)`, or with `dy`: `out = dy op'(x)` from the saved values `x` the derivative reads.
+/// `out = op(x + bias)`, `x` rows of `bias.len()` (a layer's bias and activation in one pass over its
+/// product): the bits of [`binary`]'s add followed by [`unary`], without the intermediate array.
+pub fn bias_unary(op: Unary, x: &[f32], bias: &[f32], out: &mut [f32], par: Par) {
+    bias_unary_with(isa::active(), op, x, bias, out, par)
+}
+
+/// [`bias_unary`] on an explicit instruction set.
+pub fn bias_unary_with(isa: Isa, op: Unary, x: &[f32], bias: &[f32], out: &mut [f32], par: Par) {
+    assert_eq!(x.len(), out.len(), "{op:?}: input and output lengths differ");
+    assert!(
+        bias.len() > 0 && x.len() % bias.len() == 0,
+        "{op:?}: {} values in rows of {}",
+        x.len(),
+        bias.len()
+    );
+    for_each_chunk(par, out, whole_rows(bias.len()), |start, out| {
+        dispatch(isa, UnaryMap { op, x: &x[start..start + out.len()], bias: Some(bias), dy: None, out })
+    })
+}
+
+/// The backward of [`bias_unary`]: `dz = dy op'(x + bias)`, from the output `y` where
+/// [`Unary::backward_uses_output`] (then `x` and `bias` are not read), else from `x + bias` formed again
+/// in registers. `dz` is the gradient of `x`; the bias's is its sum over rows.
+pub fn bias_unary_backward(
+    op: Unary,
+    x: &[f32],
+    bias: &[f32],
+    y: &[f32],
+    dy: &[f32],
+    dz: &mut [f32],
+    par: Par,
+) {
+    bias_unary_backward_with(isa::active(), op, x, bias, y, dy, dz, par)
+}
+
+/// [`bias_unary_backward`] on an explicit instruction set.
+#[allow(clippy::too_many_arguments)]
+pub fn bias_unary_backward_with(
+    isa: Isa,
+    op: Unary,
+    x: &[f32],
+    bias: &[f32],
+    y: &[f32],
+    dy: &[f32],
+    dz: &mut [f32],
+    par: Par,
+) {
+    if op.backward_uses_output() {
+        return unary_backward_with(isa, op, y, dy, dz, par);
+    }
+    assert!(x.len() == dz.len() && dy.len() == dz.len(), "{op:?} backward: lengths differ");
+    assert!(
+        bias.len() > 0 && x.len() % bias.len() == 0,
+        "{op:?}: {} values in rows of {}",
+        x.len(),
+        bias.len()
+    );
+    for_each_chunk(par, dz, whole_rows(bias.len()), |start, dz| {
+        let range = start..start + dz.len();
+        dispatch(isa, UnaryMap { op, x: &x[range.clone()], bias: Some(bias), dy: Some(&dy[range]), out: dz })
+    })
+}
+
+/// `out = op(x [+ bias])`, or with `dy`: `out = dy op'(x [+ bias])` from the saved values `x` the
+/// derivative reads; with a bias, `x` is rows of `bias.len()`.
 struct UnaryMap<'a> {
     op: Unary,
     x: &'a [f32],
+    bias: Option<&'a [f32]>,
     dy: Option<&'a [f32]>,
     out: &'a mut [f32],
 }
@@ -234,15 +299,21 @@ impl SimdOp for UnaryMap<'_> {
     #[inline(always)]
     unsafe fn run<S: Simd>(self) {
         let (n, x, out) = (self.x.len(), self.x.as_ptr(), self.out.as_mut_ptr());
-        for i in (0..n).step_by(S::LANES) {
-            let lanes = S::LANES.min(n - i);
-            // Tails padded with 1: in range of every function (log, sqrt and powers included).
-            let v = S::load_n(x.add(i), lanes, 1.0);
-            let result = match self.dy {
-                None => self.op.forward_v::<S>(v),
-                Some(dy) => self.op.backward_v::<S>(v, S::load_n(dy.as_ptr().add(i), lanes, 0.0)),
-            };
-            S::store_n(out.add(i), lanes, result);
+        let cols = self.bias.map_or(n, <[f32]>::len).max(1);
+        for row in (0..n).step_by(cols) {
+            for i in (0..cols).step_by(S::LANES) {
+                let (at, lanes) = (row + i, S::LANES.min(cols - i));
+                // Tails padded with 1 (0 for the bias): in range of every function.
+                let mut v = S::load_n(x.add(at), lanes, 1.0);
+                if let Some(bias) = self.bias {
+                    v = S::add(v, S::load_n(bias.as_ptr().add(i), lanes, 0.0));
+                }
+                let result = match self.dy {
+                    None => self.op.forward_v::<S>(v),
+                    Some(dy) => self.op.backward_v::<S>(v, S::load_n(dy.as_ptr().add(at), lanes, 0.0)),
+                };
+                S::store_n(out.add(at), lanes, result);
+            }
         }
     }
 }
@@ -250,6 +321,13 @@ impl SimdOp for UnaryMap<'_> {
 /// Plain twin of [`unary`].
 pub fn unary_reference(op: Unary, x: &[f32], out: &mut [f32]) {
     out.iter_mut().zip(x).for_each(|(o, &v)| *o = op.reference(v));
+}
+
+/// Plain twin of [`bias_unary`].
+pub fn bias_unary_reference(op: Unary, x: &[f32], bias: &[f32], out: &mut [f32]) {
+    for (row, out) in x.chunks(bias.len()).zip(out.chunks_mut(bias.len())) {
+        out.iter_mut().zip(row.iter().zip(bias)).for_each(|(o, (&v, &b))| *o = op.reference(v + b));
+    }
 }
 
 /// Plain twin of [`unary_backward`], recomputing the output from `x`.
@@ -348,6 +426,12 @@ pub(crate) fn row_chunk(n: usize) -> usize {
     } else {
         n * (CHUNK / n)
     }
+}
+
+/// Output chunk length of whole rows of `n`: as many as add up to about [`CHUNK`], at least one (for
+/// kernels that need every row in one piece: row softmax and norms, a bias row).
+pub(crate) fn whole_rows(n: usize) -> usize {
+    n * (CHUNK / n.max(1)).max(1)
 }
 
 /// Calls `f(row, first column, output segment)` for the row pieces of `out[start..start + len]`, rows of
@@ -555,6 +639,13 @@ struct SharedOut(*mut f32);
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 
+impl SharedOut {
+    /// The pointer (a method, so closures capture the whole `Sync` wrapper, not the bare pointer).
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
 /// [`copy_strided`] of a view whose axis `axis` has source stride 1 and whose last axis does not: for
 /// each index of the other axes, the `[dims[axis], n]` plane is a transpose of a source matrix.
 #[allow(clippy::too_many_arguments)]
@@ -585,7 +676,6 @@ fn transposing_copy(
         }
         let first = block * TRANSPOSE_TASK_ROWS;
         let count = TRANSPOSE_TASK_ROWS.min(rows - first);
-        let dst = dst;
         // SAFETY: `check` bounded every source element; task (plane, block) writes output rows
         // `first..first + count` of its plane only, so no two tasks write the same element.
         dispatch(
@@ -593,7 +683,7 @@ fn transposing_copy(
             Transpose {
                 src: unsafe { src.data.as_ptr().add(from + first) },
                 src_stride: strides[rank - 1],
-                dst: unsafe { dst.0.add(to + first * out_strides[axis]) },
+                dst: unsafe { dst.get().add(to + first * out_strides[axis]) },
                 dst_stride: out_strides[axis],
                 rows: count,
                 cols: n,

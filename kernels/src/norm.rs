@@ -11,7 +11,7 @@
 
 use rayon::prelude::*;
 
-use crate::elementwise::{row_chunk, CHUNK, SUM_BLOCK_ROWS};
+use crate::elementwise::{whole_rows, CHUNK, SUM_BLOCK_ROWS};
 use crate::isa::{self, Isa};
 use crate::par::for_each_chunk;
 use crate::simd::{dispatch, Simd, SimdOp};
@@ -53,7 +53,7 @@ pub fn layer_norm_forward_with(
     if cols == 0 {
         return dispatch(isa, Forward { x, cols, gamma, beta, eps, y, mean, rstd });
     }
-    let rows = row_chunk(cols) / cols;
+    let rows = whole_rows(cols) / cols;
     y.par_chunks_mut(rows * cols)
         .zip(mean.par_chunks_mut(rows))
         .zip(rstd.par_chunks_mut(rows))

@@ -4,14 +4,14 @@
 //! only summed for log-softmax), then the normalisation. `exp` is [`crate::vecmath`]'s (<= 2 ulp).
 //! The backward passes take the saved output `y` and make two: the row's `sum(dy y)` (softmax) or
 //! `sum(dy)` (log-softmax), then `dx`. Rows split over the rayon pool in fixed groups
-//! ([`crate::elementwise::row_chunk`]); each row is computed whole by one thread, so the bits never depend
+//! ([`crate::elementwise::whole_rows`]); each row is computed whole by one thread, so the bits never depend
 //! on the thread count.
 //!
 //! A row whose entries are all `-inf` (every position masked out) has no defined distribution; rather
 //! than the NaN of `-inf - -inf`, it gets the empty distribution: softmax all zeros, log-softmax all
 //! `-inf` (probability 0 everywhere), in the fast paths and the references alike.
 
-use crate::elementwise::row_chunk;
+use crate::elementwise::whole_rows;
 use crate::isa::{self, Isa};
 use crate::par::for_each_chunk;
 use crate::simd::{dispatch, Simd, SimdOp};
@@ -42,7 +42,7 @@ pub fn log_softmax_rows_with(isa: Isa, x: &[f32], out: &mut [f32], cols: usize) 
 fn rows_with(isa: Isa, x: &[f32], out: &mut [f32], cols: usize, log: bool) {
     assert_eq!(x.len(), out.len());
     if cols > 0 {
-        for_each_chunk(Par::Rayon, out, row_chunk(cols), |start, out| {
+        for_each_chunk(Par::Rayon, out, whole_rows(cols), |start, out| {
             dispatch(isa, SoftmaxRows { x: &x[start..start + out.len()], out, cols, log })
         })
     }
@@ -58,7 +58,7 @@ pub fn softmax_backward_rows(y: &[f32], dy: &[f32], dx: &mut [f32], cols: usize,
 pub fn softmax_backward_rows_with(isa: Isa, y: &[f32], dy: &[f32], dx: &mut [f32], cols: usize, log: bool) {
     assert!(y.len() == dx.len() && dy.len() == dx.len(), "softmax backward: lengths differ");
     if cols > 0 {
-        for_each_chunk(Par::Rayon, dx, row_chunk(cols), |start, dx| {
+        for_each_chunk(Par::Rayon, dx, whole_rows(cols), |start, dx| {
             let rows = start..start + dx.len();
             dispatch(isa, BackwardRows { y: &y[rows.clone()], dy: &dy[rows], dx, cols, log })
         })

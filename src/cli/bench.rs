@@ -25,7 +25,8 @@ pub struct Args {
     /// flexicubes: N (dense N^3) or sparseN; fma-peak: M (millions of iterations); render: PX (the
     /// largest rigged asset) or spherePX (a 50k-triangle sphere), a PX x PX view, optionally :IMAGES, the
     /// images to fill joined by '+' (color, normal, depth, mask, triangle, barycentric; all when absent);
-    /// elementwise: OP or OP:RxC (add_bias, gelu, softmax, layer_norm, transpose, sum_last; 16384x1024).
+    /// elementwise: OP or OP:RxC (add_bias, gelu, softmax, layer_norm, transpose, sum_last, bias_gelu;
+    /// 16384x1024).
     #[arg(long, value_delimiter = ',')]
     size: Vec<String>,
     /// Timed runs per shape (after warm-up); the median is reported.
@@ -117,7 +118,7 @@ const KERNELS: &[BenchKernel] = &[
     },
     BenchKernel {
         name: "elementwise",
-        default_sizes: &["add_bias", "gelu", "softmax", "layer_norm", "transpose", "sum_last"],
+        default_sizes: &["add_bias", "gelu", "softmax", "layer_norm", "transpose", "sum_last", "bias_gelu"],
         prepare: prepare_elementwise,
         rate: ("GB/s", 1.0),
     },
@@ -428,12 +429,13 @@ fn prepare_render(size: &str) -> Result<Prepared, String> {
 /// tensor API (a fresh output each run, as in a step) and, as the `backward` companion, its backward as
 /// the autograd node computes it (add_bias: the bias gradient, a sum over rows; gelu: the tanh form's
 /// derivative from the saved input; softmax: from the saved output; layer_norm: dx, dgamma and dbeta;
-/// transpose: the transposing copy of the gradient back; sum_last: the gradient broadcast over rows).
+/// transpose: the transposing copy of the gradient back; sum_last: the gradient broadcast over rows;
+/// bias_gelu: add_bias then gelu fused in one pass, its backward dz and the bias gradient).
 /// Outputs come from the buffer pool as the tensor layer's do. The work unit is the byte moved (each
 /// input read and each output written once), so rates read GB/s.
 fn prepare_elementwise(size: &str) -> Result<Prepared, String> {
     use rigel::tensor::Tensor;
-    use rigel_kernels::elementwise::{unary_backward, Unary};
+    use rigel_kernels::elementwise::{bias_unary_backward, unary_backward, Unary};
     use rigel_kernels::norm::{layer_norm_backward, layer_norm_forward};
     use rigel_kernels::pool;
     use rigel_kernels::softmax::softmax_backward_rows;
@@ -522,11 +524,27 @@ fn prepare_elementwise(size: &str) -> Result<Prepared, String> {
                 bytes(1),
             )
         }
-        _ => {
-            return Err(format!(
-                "elementwise op {op:?} is not one of add_bias, gelu, softmax, layer_norm, transpose, sum_last"
-            ))
+        "bias_gelu" => {
+            let bias = tensor(&[cols], 23);
+            let bias_values = bias.to_vec();
+            (
+                Box::new(move || {
+                    drop(black_box(x.add_bias_unary(&bias, Unary::GeluTanh).expect("bias of C")))
+                }),
+                Box::new(move || {
+                    let mut dz = pool::take(n);
+                    bias_unary_backward(Unary::GeluTanh, &xv, &bias_values, &[], &gv, &mut dz, Par::Rayon);
+                    let dz = Tensor::from_vec(dz, &[rows, cols]).expect("values fit the shape");
+                    drop(black_box(dz.sum(0, false).expect("axis 0 exists")));
+                }),
+                bytes(2),
+                bytes(4),
+            )
         }
+        _ => return Err(format!(
+            "elementwise op {op:?} is not one of add_bias, gelu, softmax, layer_norm, transpose, sum_last, \
+                 bias_gelu"
+        )),
     };
     Ok(Prepared {
         shape: format!("{op}:{rows}x{cols}"),

@@ -116,6 +116,11 @@ pub(crate) enum Op {
         op: UnaryOp,
         out: Option<Tensor>,
     },
+    /// `op(x + bias)` over rows (inputs: x, bias); `out` as for `Unary`.
+    BiasUnary {
+        op: UnaryOp,
+        out: Option<Tensor>,
+    },
     /// Sum over some axes, kept as size-1 axes (the input shape says which).
     Sum,
     /// Max or min along `axis` (kept); `arg` is the winning index per output element.
@@ -264,6 +269,17 @@ impl Op {
                 let mut dx = pool::take(gv.len());
                 elementwise::unary_backward(*op, &saved, &gv, &mut dx, Par::Rayon);
                 one(Tensor::from_parts(dx, x.shape().to_vec()))
+            }
+            Op::BiasUnary { op, out } => {
+                let (xv, bias, gv) = (x.values(), inputs[1].values(), g.values());
+                let y = out.as_ref().map(Tensor::values);
+                let mut dz = pool::take(gv.len());
+                let y = y.as_deref().unwrap_or(&[]);
+                elementwise::bias_unary_backward(*op, &xv, &bias, y, &gv, &mut dz, Par::Rayon);
+                let dz = Tensor::from_parts(dz, x.shape().to_vec());
+                let rows: Vec<isize> = (0..x.rank() as isize - 1).collect();
+                let dbias = need(1).then(|| dz.sum_axes(&rows, false)).transpose()?;
+                Ok(vec![Some(dz), dbias])
             }
             Op::Sum => one(g.expand(x.shape())?.contiguous()),
             Op::Extremum { axis, arg } => {

@@ -154,6 +154,26 @@ proptest! {
         }
     }
 
+    /// add_bias_unary: bias and activation fused, for the activations a layer uses
+    #[test]
+    fn bias_activation(rows in shape(0, 2), cols in 1usize..6, strided in any::<bool>(), seed in any::<u64>()) {
+        let dims = [rows.as_slice(), &[cols]].concat();
+        let ops = [
+            (UnaryOp::GeluTanh, -3.0, 3.0), (UnaryOp::GeluErf, -3.0, 3.0), (UnaryOp::Silu, -3.0, 3.0),
+            (UnaryOp::Tanh, -2.0, 2.0), (UnaryOp::Sigmoid, -3.0, 3.0), (UnaryOp::Relu, -2.0, 2.0),
+            (UnaryOp::Exp, -2.0, 2.0),
+        ];
+        for (op, lo, hi) in ops {
+            OpCase::new(
+                format!("bias+{op:?}"),
+                vec![InputSpec::new(&dims).range(lo, hi).strided(strided), InputSpec::new(&[cols]).range(-0.5, 0.5)],
+                move |x| x[0].add_bias_unary(&x[1], op),
+                move |x| ref_binary(&x[0], &x[1], |a, b| reference_unary(op, a + b)),
+            )
+            .check(seed);
+        }
+    }
+
     /// add sub mul div with numpy broadcasting either way round
     #[test]
     fn binary_broadcast(dims in shape(1, 3), ones in prop::collection::vec(any::<bool>(), 3), drop in 0usize..3,
@@ -425,6 +445,7 @@ fn gradients_accumulate_until_zeroed_and_no_grad_records_nothing() {
 fn shape_errors_are_reported_not_panicked() {
     let a = Tensor::zeros(&[2, 3]);
     let b = Tensor::zeros(&[4, 5]);
+    assert!(a.add_bias_unary(&Tensor::zeros(&[2]), UnaryOp::Relu).is_err());
     assert!(a.add(&b).unwrap_err().to_string().contains("[2, 3] and [4, 5]"));
     assert!(a.matmul(&b).is_err());
     assert!(a.reshape(&[7]).is_err());

@@ -322,6 +322,25 @@ impl Tensor {
         out.with_node(Op::Unary { op, out: saved }, vec![self.clone()])
     }
 
+    /// `op(self + bias)` for `bias: [C]` along the last axis of `self: [.., C]`: a layer's bias and
+    /// activation in one pass, forward and backward (the pre-activation is formed again in registers,
+    /// never stored); the same values as `self.add(bias)?.unary(op)`.
+    pub fn add_bias_unary(&self, bias: &Tensor, op: UnaryOp) -> Result<Tensor> {
+        let cols = self.shape.last().copied().unwrap_or(0);
+        if cols == 0 || bias.shape != [cols] {
+            return shape_err(
+                "add_bias_unary",
+                format!("bias {:?} for rows of {:?}", bias.shape, self.shape),
+            );
+        }
+        let (x, b) = (self.values(), bias.values());
+        let mut data = pool::take(x.len());
+        elementwise::bias_unary(op, &x, &b, &mut data, Par::Rayon);
+        let out = Tensor::from_parts(data, self.shape.clone());
+        let saved = op.backward_uses_output().then(|| out.clone());
+        Ok(out.with_node(Op::BiasUnary { op, out: saved }, vec![self.clone(), bias.clone()]))
+    }
+
     pub fn neg(&self) -> Tensor {
         self.unary(UnaryOp::Neg)
     }

@@ -147,6 +147,44 @@ fn tanh_backward_reads_the_saved_output_and_gelu_tanh_reads_the_input() {
     assert!((dx[0] as f64 - d0).abs() < 1e-6, "{dx:?}");
 }
 
+#[test]
+fn bias_and_activation_in_one_pass_give_the_bits_of_the_two_passes() {
+    for (op, (lo, hi), _, _) in cases() {
+        for (rows, cols) in [(3, 1), (5, 17), (40, 1000), (3, CHUNK + 3)] {
+            let x: Vec<f32> =
+                values(cols as u64, rows * cols).iter().map(|v| lo + (hi - lo) * (v + 1.0) / 4.0).collect();
+            let bias: Vec<f32> = values(7, cols).iter().map(|v| (hi - lo) * (v + 1.0) / 4.0).collect();
+            let dy = values(8, rows * cols);
+            let mut reference = vec![0.0; x.len()];
+            bias_unary_reference(op, &x, &bias, &mut reference);
+            for isa in isa::supported() {
+                // Unfused: z = x + bias (broadcast), y = op(z), dz = dy op'(saved).
+                let (mut z, mut y, mut dz) = (vec![0.0; x.len()], vec![0.0; x.len()], vec![0.0; x.len()]);
+                let strides = [cols, 1];
+                let a = Strided { data: &x, offset: 0, strides: &strides };
+                let b = Strided { data: &bias, offset: 0, strides: &[0, 1] };
+                binary_with(isa, Binary::Add, &[rows, cols], a, b, &mut z, Par::Seq);
+                unary_with(isa, op, &z, &mut y, Par::Seq);
+                let saved = if op.backward_uses_output() { &y } else { &z };
+                unary_backward_with(isa, op, saved, &dy, &mut dz, Par::Seq);
+                let what = format!("{op:?} [{rows}, {cols}] {isa:?}");
+                let (mut fused, mut fused_dz) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+                with_threads(2, || {
+                    bias_unary_with(isa, op, &x, &bias, &mut fused, Par::Rayon);
+                    bias_unary_backward_with(isa, op, &x, &bias, &fused, &dy, &mut fused_dz, Par::Rayon);
+                });
+                assert_eq!(bits(&fused), bits(&y), "{what}");
+                assert_eq!(bits(&fused_dz), bits(&dz), "{what} backward");
+                // The plain twin agrees with the fast path within the ops' bounds (checked above).
+                assert!(
+                    reference.iter().zip(&y).all(|(r, f)| (r - f).abs() <= 1e-5 * (1.0 + r.abs())),
+                    "{what}"
+                );
+            }
+        }
+    }
+}
+
 /// A view of `shape` over a fresh buffer: `perm` orders the storage axes (a transpose when not the
 /// identity), `broadcast` axes get stride 0, `step` spaces the elements of the last storage axis.
 fn view(

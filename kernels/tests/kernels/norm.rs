@@ -102,7 +102,7 @@ fn check(isa: Isa, rows: usize, cols: usize, affine: bool, seed: u64) {
 #[test]
 fn forward_and_backward_match_reference_on_every_isa() {
     for isa in isa::supported() {
-        for cols in (1..=34).chain([63, 64, 65, 768]) {
+        for cols in (1..=34).chain([63, 64, 65, 768, 16389]) {
             for affine in [false, true] {
                 check(isa, 5, cols, affine, cols as u64);
             }
