@@ -229,15 +229,16 @@ pub fn bias_unary(op: Unary, x: &[f32], bias: &[f32], out: &mut [f32], par: Par)
 /// [`bias_unary`] on an explicit instruction set.
 pub fn bias_unary_with(isa: Isa, op: Unary, x: &[f32], bias: &[f32], out: &mut [f32], par: Par) {
     assert_eq!(x.len(), out.len(), "{op:?}: input and output lengths differ");
-    assert!(
-        bias.len() > 0 && x.len() % bias.len() == 0,
-        "{op:?}: {} values in rows of {}",
-        x.len(),
-        bias.len()
-    );
+    check_bias_rows(op, x, bias);
     for_each_chunk(par, out, whole_rows(bias.len()), |start, out| {
         dispatch(isa, UnaryMap { op, x: &x[start..start + out.len()], bias: Some(bias), dy: None, out })
     })
+}
+
+/// Panics unless `x` is whole rows of a non-empty `bias`.
+fn check_bias_rows(op: Unary, x: &[f32], bias: &[f32]) {
+    let whole = !bias.is_empty() && x.len().is_multiple_of(bias.len());
+    assert!(whole, "{op:?}: {} values in rows of {}", x.len(), bias.len());
 }
 
 /// The backward of [`bias_unary`]: `dz = dy op'(x + bias)`, from the output `y` where
@@ -271,12 +272,7 @@ pub fn bias_unary_backward_with(
         return unary_backward_with(isa, op, y, dy, dz, par);
     }
     assert!(x.len() == dz.len() && dy.len() == dz.len(), "{op:?} backward: lengths differ");
-    assert!(
-        bias.len() > 0 && x.len() % bias.len() == 0,
-        "{op:?}: {} values in rows of {}",
-        x.len(),
-        bias.len()
-    );
+    check_bias_rows(op, x, bias);
     for_each_chunk(par, dz, whole_rows(bias.len()), |start, dz| {
         let range = start..start + dz.len();
         dispatch(isa, UnaryMap { op, x: &x[range.clone()], bias: Some(bias), dy: Some(&dy[range]), out: dz })

@@ -541,10 +541,12 @@ fn prepare_elementwise(size: &str) -> Result<Prepared, String> {
                 bytes(4),
             )
         }
-        _ => return Err(format!(
+        _ => {
+            return Err(format!(
             "elementwise op {op:?} is not one of add_bias, gelu, softmax, layer_norm, transpose, sum_last, \
                  bias_gelu"
-        )),
+        ))
+        }
     };
     Ok(Prepared {
         shape: format!("{op}:{rows}x{cols}"),

@@ -10,8 +10,11 @@ use rigel_kernels::Par;
 
 const EPS: f64 = f32::EPSILON as f64;
 
-/// Each op with its input range, its exact value and derivative in f64, and the bound on both.
-fn cases() -> Vec<(Unary, (f32, f32), fn(Unary, f64) -> (f64, f64), ErrorBound)> {
+/// A shape or a list of axes.
+type Axes = &'static [usize];
+
+/// Each op with its input range and the bound on its error against [`exact`].
+fn cases() -> Vec<(Unary, (f32, f32), ErrorBound)> {
     let close = ErrorBound { abs: 1e-6, rel: 4.0 * EPS };
     let exact_ops = ErrorBound { abs: 0.0, rel: EPS };
     let ops = [
@@ -31,9 +34,7 @@ fn cases() -> Vec<(Unary, (f32, f32), fn(Unary, f64) -> (f64, f64), ErrorBound)>
         (Unary::Clamp(-0.5, 0.7), (-2.0, 2.0), exact_ops),
         (Unary::Affine { mul: -1.5, add: 0.25 }, (-4.0, 4.0), close),
     ];
-    ops.into_iter()
-        .map(|(op, range, bound)| (op, range, exact as fn(Unary, f64) -> (f64, f64), bound))
-        .collect()
+    ops.to_vec()
 }
 
 /// `(f(x), f'(x))` in f64.
@@ -82,7 +83,7 @@ fn sweep((lo, hi): (f32, f32), count: usize) -> Vec<f32> {
 
 #[test]
 fn unary_forward_and_backward_meet_their_bounds_on_every_isa() {
-    for (op, range, exact, bound) in cases() {
+    for (op, range, bound) in cases() {
         // An odd length: many chunks and a masked tail.
         let x = sweep(range, 3 * CHUNK + 7);
         let ones = vec![1.0f32; x.len()];
@@ -108,7 +109,7 @@ fn unary_forward_and_backward_meet_their_bounds_on_every_isa() {
 
 #[test]
 fn unary_tails_and_threads_give_the_same_bits() {
-    for (op, (lo, hi), _, _) in cases() {
+    for (op, (lo, hi), _) in cases() {
         for len in (0..=40).chain([CHUNK - 1, CHUNK + 1]) {
             let x: Vec<f32> =
                 values(len as u64, len).iter().map(|v| lo + (hi - lo) * (v + 1.0) / 2.0).collect();
@@ -149,7 +150,7 @@ fn tanh_backward_reads_the_saved_output_and_gelu_tanh_reads_the_input() {
 
 #[test]
 fn bias_and_activation_in_one_pass_give_the_bits_of_the_two_passes() {
-    for (op, (lo, hi), _, _) in cases() {
+    for (op, (lo, hi), _) in cases() {
         for (rows, cols) in [(3, 1), (5, 17), (40, 1000), (3, CHUNK + 3)] {
             let x: Vec<f32> =
                 values(cols as u64, rows * cols).iter().map(|v| lo + (hi - lo) * (v + 1.0) / 4.0).collect();
@@ -208,7 +209,7 @@ fn view(
 
 #[test]
 fn binary_broadcasts_through_strides_and_matches_its_twin_bit_for_bit() {
-    let shapes: [(&[usize], &[usize], &[usize], &[usize]); 7] = [
+    let shapes: [(Axes, Axes, Axes, Axes); 7] = [
         // shape, b's broadcast axes, a's storage order, b's storage order
         (&[5, 7], &[0], &[0, 1], &[0, 1]),
         (&[37, 1000], &[0], &[0, 1], &[0, 1]),
@@ -243,7 +244,7 @@ fn binary_broadcasts_through_strides_and_matches_its_twin_bit_for_bit() {
 
 #[test]
 fn strided_copies_transpose_broadcast_and_step_like_their_twin() {
-    let cases: [(&[usize], &[usize], &[usize], usize); 9] = [
+    let cases: [(Axes, Axes, Axes, usize); 9] = [
         (&[300, 70], &[1, 0], &[], 1),
         (&[1000, 37], &[1, 0], &[], 1),
         (&[3, 17, 20], &[0, 2, 1], &[], 1),
