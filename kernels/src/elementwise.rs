@@ -573,7 +573,7 @@ const TRANSPOSE_TASK_ROWS: usize = 64;
 
 /// `out` = the elements of `src` over `shape` in row-major order (`contiguous()` of a view). Rows with
 /// unit stride are copied, broadcast rows filled; a view whose unit-stride axis is not the last (a
-/// transpose) is copied by `LANES x LANES` register-tile transposes, [`TRANSPOSE_TASK_ROWS`] rows of
+/// transpose) is copied by `LANES x LANES` register-tile transposes, `TRANSPOSE_TASK_ROWS` (64) rows of
 /// that axis per task.
 pub fn copy_strided(shape: &[usize], src: Strided, out: &mut [f32], par: Par) {
     copy_strided_with(isa::active(), shape, src, out, par)

@@ -4,7 +4,7 @@
 //! only summed for log-softmax), then the normalisation. `exp` is [`crate::vecmath`]'s (<= 2 ulp).
 //! The backward passes take the saved output `y` and make two: the row's `sum(dy y)` (softmax) or
 //! `sum(dy)` (log-softmax), then `dx`. Rows split over the rayon pool in fixed groups
-//! ([`crate::elementwise::whole_rows`]); each row is computed whole by one thread, so the bits never depend
+//! (whole rows adding up to about [`crate::elementwise::CHUNK`] elements); each row is computed whole by one thread, so the bits never depend
 //! on the thread count.
 //!
 //! A row whose entries are all `-inf` (every position masked out) has no defined distribution; rather
