@@ -7,6 +7,7 @@
 
 pub mod adamw;
 pub mod attention;
+pub mod cache;
 pub mod elementwise;
 pub mod gathered;
 pub mod gemm;

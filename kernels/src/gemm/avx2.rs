@@ -26,6 +26,7 @@ impl MicroKernel for Avx2Kernel {
     /// The packed A block, 96 x 512 floats = 192 KiB, takes under half of a 512 KiB L2 (Zen 3); 72 measured
     /// 2.5 % slower at n = 512.
     const MC: usize = 96;
+    const TUNED_L2: Option<usize> = Some(512 << 10);
     const NC: usize = 4096;
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {

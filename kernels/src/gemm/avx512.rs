@@ -35,8 +35,9 @@ impl MicroKernel for Avx512Kernel {
     /// store, with power-of-two row strides thrashing a few L1 sets) and fewer (jc, pc) pack-and-barrier
     /// steps: 512 measured 3-5 % faster than 256 at n = 1024, 128 and 192 slower.
     const KC: usize = 512;
-    /// The packed A block, 252 x 512 floats = 504 KiB, takes half the 1 MiB L2.
+    /// The packed A block, 252 x 512 floats = 504 KiB, takes half the 1 MiB L2 (Skylake-SP, Zen 4, Zen 5).
     const MC: usize = 252;
+    const TUNED_L2: Option<usize> = Some(1 << 20);
     const NC: usize = 4096;
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {

@@ -4,6 +4,7 @@
 //! jc: columns of C in steps of NC          B panel (KC x NC) packed once per (jc, pc): lives in L3
 //!  pc: depth in steps of KC
 //!   ic: rows of C in steps of MC  ─┐ tasks  A block (MC x KC) packed by its task just before use: in L2
+//!                                 │        (MC scaled from the kernel's tuned value to the detected L2)
 //!    jr: columns in steps of NR    │        one KC x NR micro-panel of B: in L1 or streamed from L2
 //!     ir: rows in steps of MR     ─┘        micro-kernel: MR x NR of C in registers
 //! ```
@@ -13,7 +14,7 @@
 //! depth loop pc stays sequential and outermost of the reduction, so every C element sums its KC blocks
 //! in the same order whatever the number of threads: results are bit-identical for any pool.
 
-use super::kernel::{CTile, MicroKernel};
+use super::kernel::{mc, CTile, MicroKernel};
 use super::pack::{pack_a_panel, pack_b_panel, MAX_MR};
 use crate::gemm::{Accum, MatMut, MatRef};
 use crate::par::Par;
@@ -244,6 +245,8 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
     let c_ptr = SharedC(c.data.as_mut_ptr());
     let (rs_c, cs_c) = (c.row_stride, c.col_stride);
     let prefetch = m * n * 4 > C_CACHED_BYTES;
+    // Loop 3's block height for this CPU's L2 (the tuned MC where it is not reported).
+    let block_rows = mc::<K>(crate::cache::detected().l2);
     let mut buf_b = PACK_BUFFERS.take();
     let mut prepacked_offset = 0;
 
@@ -281,7 +284,7 @@ pub(crate) fn gemm<K: MicroKernel>(accum: Accum, a: ASource, b: BSource, c: MatM
             // result.
             let wanted_tasks = if threads == 1 { 1 } else { 4 * threads };
             let m_panels = m.div_ceil(K::MR);
-            let row_blocks = m.div_ceil(K::MC).max(wanted_tasks).next_multiple_of(threads).min(m_panels);
+            let row_blocks = m.div_ceil(block_rows).max(wanted_tasks).next_multiple_of(threads).min(m_panels);
             let col_chunks = wanted_tasks.div_ceil(row_blocks).min(b_panels);
             let panels_per_chunk = b_panels.div_ceil(col_chunks);
             let col_chunks = b_panels.div_ceil(panels_per_chunk);

@@ -36,7 +36,11 @@ pub(crate) trait MicroKernel {
     /// past it (each kernel says where its panels really live).
     const KC: usize;
     /// Rows of a packed A block: `MC x KC` floats stay in L2 while the jr loop sweeps B micro-panels.
+    /// The value tuned on a CPU with an L2 of [`MicroKernel::TUNED_L2`]; [`mc`] scales it to the L2 at
+    /// hand.
     const MC: usize;
+    /// The per-core L2 (bytes) `MC` was tuned with; `None`: `MC` is used as it is.
+    const TUNED_L2: Option<usize>;
     /// Columns of a packed B panel: `KC x NC` floats live in L3 across the whole ic loop.
     const NC: usize;
 
@@ -57,6 +61,20 @@ pub(crate) trait MicroKernel {
     }
 }
 
+/// Rows of a packed A block for a per-core L2 of `l2` bytes: the tuned `MC` scaled by `l2 / TUNED_L2`
+/// (the block keeps the share of L2 it was tuned to), in whole MR panels, between one panel and four
+/// times the tuned value; the tuned `MC` when either size is unknown. MC only splits rows of C among
+/// tasks, so it never changes a result.
+pub(crate) fn mc<K: MicroKernel>(l2: Option<usize>) -> usize {
+    match (l2, K::TUNED_L2) {
+        (Some(l2), Some(tuned)) => {
+            let scaled = (K::MC as u128 * l2 as u128 / tuned as u128) as usize;
+            (scaled.min(4 * K::MC) / K::MR * K::MR).max(K::MR)
+        }
+        _ => K::MC,
+    }
+}
+
 /// Writes an `MR x NR` accumulator block held in a row-major array to C, used by the paths whose C is not
 /// unit-column-stride and by the scalar kernel.
 ///
@@ -70,5 +88,27 @@ pub(crate) unsafe fn store_block(acc: &[f32], nr: usize, tile: CTile) {
             let value = acc[i * nr + j];
             *dst = if tile.overwrite { value } else { *dst + value };
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{mc, MicroKernel};
+    use crate::gemm::avx2::Avx2Kernel;
+    use crate::gemm::avx512::Avx512Kernel;
+    use crate::gemm::scalar::ScalarKernel;
+
+    #[test]
+    fn mc_is_the_tuned_value_at_the_tuned_l2_and_follows_other_l2_sizes_in_whole_panels() {
+        assert_eq!(mc::<Avx512Kernel>(Some(1 << 20)), Avx512Kernel::MC);
+        assert_eq!(mc::<Avx2Kernel>(Some(512 << 10)), Avx2Kernel::MC);
+        // Zen 5's 1 MiB L2 on the AVX2 path: twice the block; Zen 3's 512 KiB on AVX-512: half, in MR panels.
+        assert_eq!(mc::<Avx2Kernel>(Some(1 << 20)), 192);
+        assert_eq!(mc::<Avx512Kernel>(Some(512 << 10)), 126);
+        // Unknown sizes keep the tuned value; extremes stay within one panel and four times the tuned value.
+        assert_eq!(mc::<Avx512Kernel>(None), Avx512Kernel::MC);
+        assert_eq!(mc::<Avx512Kernel>(Some(1 << 10)), Avx512Kernel::MR);
+        assert_eq!(mc::<Avx512Kernel>(Some(1 << 30)), 4 * Avx512Kernel::MC);
+        assert_eq!(mc::<ScalarKernel>(Some(1 << 20)), ScalarKernel::MC);
     }
 }

@@ -9,6 +9,7 @@ impl MicroKernel for ScalarKernel {
     const NR: usize = 8;
     const KC: usize = 256;
     const MC: usize = 128;
+    const TUNED_L2: Option<usize> = None;
     const NC: usize = 4096;
 
     unsafe fn run(kc: usize, a: *const f32, b: *const f32, tile: CTile) {

@@ -4,6 +4,7 @@ mod support;
 
 mod adamw;
 mod attention;
+mod cache;
 mod elementwise;
 mod gathered;
 mod gemm;
