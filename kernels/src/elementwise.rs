@@ -767,7 +767,7 @@ fn sum_block_rows(inner: usize) -> usize {
 }
 
 /// `out[i] = sum_m x[m inner + i]` over the rows of one block, in row order (`inner = 1`: four vector
-/// accumulators over the run, added pairwise).
+/// accumulators over the run, added pairwise). `out` may hold anything before.
 struct SumBlock<'a> {
     x: &'a [f32],
     inner: usize,
@@ -796,23 +796,21 @@ impl SimdOp for SumBlock<'_> {
             self.out[0] = S::reduce_add(S::add(S::add(acc[0], acc[1]), S::add(acc[2], acc[3])));
             return;
         }
-        // Four vectors of columns at a time held in registers down all the block's rows.
+        // Row after row into the accumulator row (sequential streams; four rows per pass over it, added
+        // in row order, so the bits are those of one row at a time).
         let out = self.out.as_mut_ptr();
-        for c in (0..inner).step_by(4 * S::LANES) {
-            let lanes = |k: usize| S::LANES.min(inner.saturating_sub(c + k * S::LANES));
-            let mut acc = [S::splat(0.0); 4];
-            for m in 0..rows {
-                let row = x.add(m * inner + c);
-                for (k, a) in acc.iter_mut().enumerate() {
-                    if lanes(k) > 0 {
-                        *a = S::add(*a, S::load_n(row.add(k * S::LANES), lanes(k), 0.0));
-                    }
+        for c in (0..inner).step_by(S::LANES) {
+            S::store_n(out.add(c), S::LANES.min(inner - c), S::splat(0.0));
+        }
+        for first in (0..rows).step_by(4) {
+            let group = (rows - first).min(4);
+            for c in (0..inner).step_by(S::LANES) {
+                let lanes = S::LANES.min(inner - c);
+                let mut acc = S::load_n(out.add(c), lanes, 0.0);
+                for r in first..first + group {
+                    acc = S::add(acc, S::load_n(x.add(r * inner + c), lanes, 0.0));
                 }
-            }
-            for (k, a) in acc.iter().enumerate() {
-                if lanes(k) > 0 {
-                    S::store_n(out.add(c + k * S::LANES), lanes(k), *a);
-                }
+                S::store_n(out.add(c), lanes, acc);
             }
         }
     }
