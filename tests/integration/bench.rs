@@ -41,3 +41,22 @@ fn bench_rejects_unknown_kernels_and_bad_sizes() {
         assert!(String::from_utf8_lossy(&out.stderr).starts_with("error: "), "{args:?}");
     }
 }
+
+#[test]
+fn bench_elementwise_times_each_op_and_its_backward() {
+    let ops = ["add_bias", "gelu", "softmax", "layer_norm", "transpose", "sum_last", "bias_gelu"];
+    let sizes: Vec<String> = ops.iter().map(|op| format!("{op}:33x70")).collect();
+    let lines = bench_json("elementwise", &sizes.join(","), 1);
+    assert_eq!(lines.len(), ops.len());
+    for (line, size) in lines.iter().zip(&sizes) {
+        assert_eq!(line["name"], "elementwise");
+        assert_eq!(line["shape"], size.as_str());
+        assert!(line["median_ms"].as_f64().unwrap() > 0.0 && line["gflops"].as_f64().unwrap() > 0.0);
+        assert!(
+            line["backward_ms"].as_f64().unwrap() > 0.0 && line["backward_gflops"].as_f64().unwrap() > 0.0
+        );
+    }
+    let out = rigel().args(["bench", "elementwise", "--size", "no_such_op"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not one of add_bias"));
+}
