@@ -567,14 +567,16 @@ fn row_major(shape: &[usize]) -> Vec<usize> {
 
 // ---------------------------------------------------------------- strided copy
 
-/// Rows of the source a transposing copy moves per task: 64 destination rows (256 KiB at 1024 columns)
-/// stay in L2 while the register-tile transposes fill them.
-const TRANSPOSE_TASK_ROWS: usize = 64;
+/// A transposing copy's task: a tile of 256 x 256 destination elements, so both the source rows and
+/// the destination rows it touches are runs of 1 KiB (16 cache lines, which the prefetchers follow).
+/// `[16384, 1024]` transposed: 12.4 ms against 14.5-15 ms for tasks of 64 whole destination rows, and
+/// 17.3 ms for 1024 x 64 tiles (one thread's worth of CPU time each, Zen 5, in-process alternation).
+const TRANSPOSE_TILE: (usize, usize) = (256, 256);
 
 /// `out` = the elements of `src` over `shape` in row-major order (`contiguous()` of a view). Rows with
 /// unit stride are copied, broadcast rows filled; a view whose unit-stride axis is not the last (a
-/// transpose) is copied by `LANES x LANES` register-tile transposes, `TRANSPOSE_TASK_ROWS` (64) rows of
-/// that axis per task.
+/// transpose) is copied by `LANES x LANES` register-tile transposes, a tile of 256 x 256 destination
+/// elements per task.
 pub fn copy_strided(shape: &[usize], src: Strided, out: &mut [f32], par: Par) {
     copy_strided_with(isa::active(), shape, src, out, par)
 }
@@ -660,35 +662,39 @@ fn transposing_copy(
     // The other axes (all but `axis` and the last) index the planes.
     let others: Vec<usize> = (0..rank - 1).filter(|&k| k != axis).collect();
     let planes: usize = others.iter().map(|&k| dims[k]).product();
-    let blocks = rows.div_ceil(TRANSPOSE_TASK_ROWS);
+    let (tile_rows, tile_cols) = TRANSPOSE_TILE;
+    let (row_tiles, col_tiles) = (rows.div_ceil(tile_rows), n.div_ceil(tile_cols));
     let dst = SharedOut(out.as_mut_ptr());
     let task = |t: usize| {
-        let (mut plane, block) = (t / blocks, t % blocks);
+        let (mut plane, tile) = (t / (row_tiles * col_tiles), t % (row_tiles * col_tiles));
         let (mut from, mut to) = (src.offset, 0);
         for &k in others.iter().rev() {
             from += (plane % dims[k]) * strides[k];
             to += (plane % dims[k]) * out_strides[k];
             plane /= dims[k];
         }
-        let first = block * TRANSPOSE_TASK_ROWS;
-        let count = TRANSPOSE_TASK_ROWS.min(rows - first);
-        // SAFETY: `check` bounded every source element; task (plane, block) writes output rows
-        // `first..first + count` of its plane only, so no two tasks write the same element.
+        let (first_row, first_col) = (tile / col_tiles * tile_rows, tile % col_tiles * tile_cols);
+        let (count, cols) = (tile_rows.min(rows - first_row), tile_cols.min(n - first_col));
+        let from = from + first_row + first_col * strides[rank - 1];
+        let to = to + first_row * out_strides[axis] + first_col;
+        // SAFETY: `check` bounded every source element; task (plane, tile) writes its tile of its plane
+        // only, so no two tasks write the same element.
         dispatch(
             isa,
             Transpose {
-                src: unsafe { src.data.as_ptr().add(from + first) },
+                src: unsafe { src.data.as_ptr().add(from) },
                 src_stride: strides[rank - 1],
-                dst: unsafe { dst.get().add(to + first * out_strides[axis]) },
+                dst: unsafe { dst.get().add(to) },
                 dst_stride: out_strides[axis],
                 rows: count,
-                cols: n,
+                cols,
             },
         )
     };
+    let tasks = planes * row_tiles * col_tiles;
     match par {
-        Par::Seq => (0..planes * blocks).for_each(task),
-        Par::Rayon => (0..planes * blocks).into_par_iter().for_each(task),
+        Par::Seq => (0..tasks).for_each(task),
+        Par::Rayon => (0..tasks).into_par_iter().for_each(task),
     }
 }
 
