@@ -17,7 +17,7 @@ use rayon::prelude::*;
 
 use crate::isa::{self, Isa};
 use crate::par::for_each_chunk;
-use crate::simd::{dispatch, Simd, SimdOp, Transpose};
+use crate::simd::{aligned_head, dispatch, store_fence, store_out, Simd, SimdOp, Transpose};
 use crate::vecmath::{
     erf_f64, exp_v, gelu_grad_v, gelu_tanh_grad_v, gelu_tanh_v, gelu_v, sigmoid_v, silu_grad_v, silu_v,
     tanh_v, GELU_CUBIC, SQRT_2_OVER_PI,
@@ -190,6 +190,15 @@ unsafe fn per_lane<S: Simd>(x: S::V, f: impl Fn(f32) -> f32) -> S::V {
     S::load(lanes.as_ptr())
 }
 
+/// Whether an output of `len` floats is written with non-temporal stores: when it is at least the size
+/// of the last-level cache (detected; 32 MiB where unknown), it cannot stay in cache for its reader, so
+/// writing it past the caches saves reading every line before writing it (one third of the traffic of
+/// a bias add): `[16384, 1024]` bias add 3.28 ms vs 3.51, GELU 4.21 vs 4.51 (medians of 4 alternating
+/// runs, Zen 5, one thread's worth of CPU). The stored bits are the same either way.
+fn streams(len: usize) -> bool {
+    len * 4 >= crate::cache::detected().l3.unwrap_or(32 << 20)
+}
+
 // ---------------------------------------------------------------- unary
 
 /// `out = op(x)` elementwise.
@@ -200,8 +209,10 @@ pub fn unary(op: Unary, x: &[f32], out: &mut [f32], par: Par) {
 /// [`unary`] on an explicit instruction set.
 pub fn unary_with(isa: Isa, op: Unary, x: &[f32], out: &mut [f32], par: Par) {
     assert_eq!(x.len(), out.len(), "{op:?}: input and output lengths differ");
+    let stream = streams(out.len());
     for_each_chunk(par, out, CHUNK, |start, out| {
-        dispatch(isa, UnaryMap { op, x: &x[start..start + out.len()], bias: None, dy: None, out })
+        dispatch(isa, UnaryMap { op, x: &x[start..start + out.len()], bias: None, dy: None, out, stream });
+        store_fence();
     })
 }
 
@@ -214,9 +225,12 @@ pub fn unary_backward(op: Unary, saved: &[f32], dy: &[f32], dx: &mut [f32], par:
 /// [`unary_backward`] on an explicit instruction set.
 pub fn unary_backward_with(isa: Isa, op: Unary, saved: &[f32], dy: &[f32], dx: &mut [f32], par: Par) {
     assert!(saved.len() == dx.len() && dy.len() == dx.len(), "{op:?} backward: lengths differ");
+    let stream = streams(dx.len());
     for_each_chunk(par, dx, CHUNK, |start, dx| {
         let range = start..start + dx.len();
-        dispatch(isa, UnaryMap { op, x: &saved[range.clone()], bias: None, dy: Some(&dy[range]), out: dx })
+        let x = &saved[range.clone()];
+        dispatch(isa, UnaryMap { op, x, bias: None, dy: Some(&dy[range]), out: dx, stream });
+        store_fence();
     })
 }
 
@@ -230,8 +244,11 @@ pub fn bias_unary(op: Unary, x: &[f32], bias: &[f32], out: &mut [f32], par: Par)
 pub fn bias_unary_with(isa: Isa, op: Unary, x: &[f32], bias: &[f32], out: &mut [f32], par: Par) {
     assert_eq!(x.len(), out.len(), "{op:?}: input and output lengths differ");
     check_bias_rows(op, x, bias);
+    let stream = streams(out.len());
     for_each_chunk(par, out, whole_rows(bias.len()), |start, out| {
-        dispatch(isa, UnaryMap { op, x: &x[start..start + out.len()], bias: Some(bias), dy: None, out })
+        let x = &x[start..start + out.len()];
+        dispatch(isa, UnaryMap { op, x, bias: Some(bias), dy: None, out, stream });
+        store_fence();
     })
 }
 
@@ -273,9 +290,12 @@ pub fn bias_unary_backward_with(
     }
     assert!(x.len() == dz.len() && dy.len() == dz.len(), "{op:?} backward: lengths differ");
     check_bias_rows(op, x, bias);
+    let stream = streams(dz.len());
     for_each_chunk(par, dz, whole_rows(bias.len()), |start, dz| {
         let range = start..start + dz.len();
-        dispatch(isa, UnaryMap { op, x: &x[range.clone()], bias: Some(bias), dy: Some(&dy[range]), out: dz })
+        let x = &x[range.clone()];
+        dispatch(isa, UnaryMap { op, x, bias: Some(bias), dy: Some(&dy[range]), out: dz, stream });
+        store_fence();
     })
 }
 
@@ -287,6 +307,8 @@ struct UnaryMap<'a> {
     bias: Option<&'a [f32]>,
     dy: Option<&'a [f32]>,
     out: &'a mut [f32],
+    /// Stream the output past the caches ([`streams`]); the caller fences.
+    stream: bool,
 }
 
 impl SimdOp for UnaryMap<'_> {
@@ -297,8 +319,10 @@ impl SimdOp for UnaryMap<'_> {
         let (n, x, out) = (self.x.len(), self.x.as_ptr(), self.out.as_mut_ptr());
         let cols = self.bias.map_or(n, <[f32]>::len).max(1);
         for row in (0..n).step_by(cols) {
-            for i in (0..cols).step_by(S::LANES) {
-                let (at, lanes) = (row + i, S::LANES.min(cols - i));
+            let head = aligned_head::<S>(out.add(row), cols, self.stream);
+            let mut i = 0;
+            while i < cols {
+                let (at, lanes) = (row + i, if i < head { head } else { S::LANES.min(cols - i) });
                 // Tails padded with 1 (0 for the bias): in range of every function.
                 let mut v = S::load_n(x.add(at), lanes, 1.0);
                 if let Some(bias) = self.bias {
@@ -308,7 +332,8 @@ impl SimdOp for UnaryMap<'_> {
                     None => self.op.forward_v::<S>(v),
                     Some(dy) => self.op.backward_v::<S>(v, S::load_n(dy.as_ptr().add(at), lanes, 0.0)),
                 };
-                S::store_n(out.add(at), lanes, result);
+                store_out::<S>(out.add(at), lanes, result, self.stream);
+                i += lanes;
             }
         }
     }
@@ -494,13 +519,15 @@ pub fn binary_with(isa: Isa, op: Binary, shape: &[usize], a: Strided, b: Strided
     let (dims, [sa, sb]) = coalesce(shape, [a.strides, b.strides]);
     let n = *dims.last().unwrap();
     let (ia, ib) = (*sa.last().unwrap(), *sb.last().unwrap());
+    let stream = streams(out.len());
     for_each_chunk(par, out, row_chunk(n), |start, out| {
         for_each_segment(start, out, n, |row, col, seg| {
             let pa = a.offset + row_offset(&dims, &sa, row) + col * ia;
             let pb = b.offset + row_offset(&dims, &sb, row) + col * ib;
             // SAFETY of the reads inside: `check` bounded every element of both views.
-            dispatch(isa, BinaryRow { op, a: (a.data, pa, ia), b: (b.data, pb, ib), out: seg })
-        })
+            dispatch(isa, BinaryRow { op, a: (a.data, pa, ia), b: (b.data, pb, ib), out: seg, stream })
+        });
+        store_fence();
     })
 }
 
@@ -510,6 +537,8 @@ struct BinaryRow<'a> {
     a: (&'a [f32], usize, usize),
     b: (&'a [f32], usize, usize),
     out: &'a mut [f32],
+    /// Stream the output past the caches ([`streams`]); the caller fences.
+    stream: bool,
 }
 
 impl SimdOp for BinaryRow<'_> {
@@ -517,26 +546,17 @@ impl SimdOp for BinaryRow<'_> {
 
     #[inline(always)]
     unsafe fn run<S: Simd>(self) {
-        let (op, n, out) = (self.op, self.out.len(), self.out.as_mut_ptr());
+        let (op, n, out, stream) = (self.op, self.out.len(), self.out.as_mut_ptr(), self.stream);
         let (pa, pb) = (self.a.0.as_ptr().add(self.a.1), self.b.0.as_ptr().add(self.b.1));
-        let lanes = |i: usize| S::LANES.min(n - i);
         match (self.a.2, self.b.2) {
-            (1, 1) => {
-                for i in (0..n).step_by(S::LANES) {
-                    let (va, vb) = (S::load_n(pa.add(i), lanes(i), 1.0), S::load_n(pb.add(i), lanes(i), 1.0));
-                    S::store_n(out.add(i), lanes(i), op.vector::<S>(va, vb));
-                }
-            }
-            (1, 0) => {
-                let vb = S::splat(*pb);
-                for i in (0..n).step_by(S::LANES) {
-                    S::store_n(out.add(i), lanes(i), op.vector::<S>(S::load_n(pa.add(i), lanes(i), 1.0), vb));
-                }
-            }
-            (0, 1) => {
-                let va = S::splat(*pa);
-                for i in (0..n).step_by(S::LANES) {
-                    S::store_n(out.add(i), lanes(i), op.vector::<S>(va, S::load_n(pb.add(i), lanes(i), 1.0)));
+            (sa @ (0 | 1), sb @ (0 | 1)) => {
+                let head = aligned_head::<S>(out, n, stream);
+                let mut i = 0;
+                while i < n {
+                    let lanes = if i < head { head } else { S::LANES.min(n - i) };
+                    let v = op.vector::<S>(operand::<S>(pa, sa, i, lanes), operand::<S>(pb, sb, i, lanes));
+                    store_out::<S>(out.add(i), lanes, v, stream);
+                    i += lanes;
                 }
             }
             (sa, sb) => {
@@ -545,6 +565,16 @@ impl SimdOp for BinaryRow<'_> {
                 }
             }
         }
+    }
+}
+
+/// `lanes` elements of an operand from element `i`: loaded at unit stride, broadcast at stride 0.
+#[inline(always)]
+unsafe fn operand<S: Simd>(p: *const f32, step: usize, i: usize, lanes: usize) -> S::V {
+    if step == 1 {
+        S::load_n(p.add(i), lanes, 1.0)
+    } else {
+        S::splat(*p)
     }
 }
 

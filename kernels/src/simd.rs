@@ -61,6 +61,14 @@ pub(crate) trait Simd: Copy {
     unsafe fn reduce_add(v: Self::V) -> f32;
     unsafe fn reduce_max(v: Self::V) -> f32;
 
+    /// Stores a whole vector past the caches (non-temporal: no read for ownership of the line), for outputs
+    /// too large to stay in cache. `ptr` is aligned to the vector's size; a plain store where the ISA has
+    /// no such store. Writers end with [`store_fence`] before others read what they wrote.
+    #[inline(always)]
+    unsafe fn store_stream(ptr: *mut f32, v: Self::V) {
+        Self::store(ptr, v)
+    }
+
     /// Loads `n <= LANES` floats (a full vector or a masked tail whose other lanes are `fill`).
     #[inline(always)]
     unsafe fn load_n(ptr: *const f32, n: usize, fill: f32) -> Self::V {
@@ -242,6 +250,42 @@ impl SimdOp for Transpose {
     #[inline(always)]
     unsafe fn run<S: Simd>(self) {
         transpose::<S>(self.src, self.src_stride, self.dst, self.dst_stride, (self.rows, self.cols))
+    }
+}
+
+/// Orders this thread's earlier non-temporal stores ([`Simd::store_stream`], weakly ordered) before its
+/// later stores, so a task that streamed its output ends with it before other threads read the output.
+#[inline(always)]
+pub(crate) fn store_fence() {
+    // SAFETY: SSE is baseline on x86-64; the fence only orders stores.
+    #[cfg(target_arch = "x86_64")]
+    unsafe {
+        _mm_sfence()
+    }
+}
+
+/// The length of the first vector of an output run of `n` floats at `out`: with `aligned`, the partial
+/// vector up to the vector's alignment (so every whole vector after it may be stored with
+/// [`Simd::store_stream`]; 0 when already aligned), else 0. Loops take `lanes = if i < head { head }
+/// else { LANES.min(n - i) }` (no closure: a closure body would not inherit the ISA's target features).
+#[inline(always)]
+pub(crate) fn aligned_head<S: Simd>(out: *const f32, n: usize, aligned: bool) -> usize {
+    let bytes = S::LANES * 4;
+    if aligned {
+        ((bytes - out as usize % bytes) % bytes / 4).min(n)
+    } else {
+        0
+    }
+}
+
+/// Stores `lanes` of `v` at `ptr`: a streamed whole vector when `stream` (the address then aligned by
+/// [`aligned_head`]), else a plain or masked store.
+#[inline(always)]
+pub(crate) unsafe fn store_out<S: Simd>(ptr: *mut f32, lanes: usize, v: S::V, stream: bool) {
+    if stream && lanes == S::LANES {
+        S::store_stream(ptr, v)
+    } else {
+        S::store_n(ptr, lanes, v)
     }
 }
 
@@ -536,6 +580,10 @@ impl Simd for Avx2 {
         _mm256_storeu_ps(ptr, v)
     }
     #[inline(always)]
+    unsafe fn store_stream(ptr: *mut f32, v: __m256) {
+        _mm256_stream_ps(ptr, v)
+    }
+    #[inline(always)]
     unsafe fn add(a: __m256, b: __m256) -> __m256 {
         _mm256_add_ps(a, b)
     }
@@ -704,6 +752,10 @@ impl Simd for Avx512 {
     #[inline(always)]
     unsafe fn store(ptr: *mut f32, v: __m512) {
         _mm512_storeu_ps(ptr, v)
+    }
+    #[inline(always)]
+    unsafe fn store_stream(ptr: *mut f32, v: __m512) {
+        _mm512_stream_ps(ptr, v)
     }
     #[inline(always)]
     unsafe fn add(a: __m512, b: __m512) -> __m512 {

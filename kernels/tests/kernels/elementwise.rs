@@ -321,3 +321,34 @@ fn sums_over_any_middle_axis_match_f64_and_ignore_the_thread_count() {
         }
     }
 }
+
+#[test]
+fn outputs_larger_than_the_last_cache_are_streamed_with_the_same_bits() {
+    // Just past the size from which outputs are stored past the caches, and misaligned by 3 floats.
+    let l3 = rigel_kernels::cache::detected().l3.unwrap_or(32 << 20);
+    let cols = 1000;
+    let rows = (l3 / 4).div_ceil(cols) + 1;
+    let n = rows * cols;
+    let x = values(3, n);
+    let bias = values(4, cols);
+    let piece = 64 * cols;
+    for isa in isa::supported() {
+        let mut buffer = vec![0.0; n + 3];
+        unary_with(isa, Unary::GeluTanh, &x, &mut buffer[3..], Par::Rayon);
+        // Pieces far below the threshold take the plain stores.
+        let mut pieces = vec![0.0; n];
+        for (x, out) in x.chunks(piece).zip(pieces.chunks_mut(piece)) {
+            unary_with(isa, Unary::GeluTanh, x, out, Par::Seq);
+        }
+        assert_eq!(bits(&buffer[3..]), bits(&pieces), "unary {isa:?}");
+        let (strides, bias_strides) = ([cols, 1], [0, 1]);
+        let a = Strided { data: &x, offset: 0, strides: &strides };
+        let b = Strided { data: &bias, offset: 0, strides: &bias_strides };
+        binary_with(isa, Binary::Add, &[rows, cols], a, b, &mut buffer[3..], Par::Rayon);
+        for (k, out) in pieces.chunks_mut(piece).enumerate() {
+            let a = Strided { data: &x, offset: k * piece, strides: &strides };
+            binary_with(isa, Binary::Add, &[out.len() / cols, cols], a, b, out, Par::Seq);
+        }
+        assert_eq!(bits(&buffer[3..]), bits(&pieces), "bias add {isa:?}");
+    }
+}
