@@ -8,6 +8,10 @@
 //! work, axes of size 1 are dropped and neighbouring axes that every operand steps through as one are
 //! merged, so a same-shape op is one long row and a bias add `[N, C] + [C]` is `N` rows of `C`.
 //!
+//! Memory: maps and broadcasts write outputs of at least the last-level cache's size with non-temporal
+//! stores (no read of each output line before it is written); every kernel reads and writes each
+//! element once, except sums, which add fixed blocks of rows into partial rows.
+//!
 //! Parallelism: outputs split at fixed boundaries ([`CHUNK`] elements, or whole rows), and sums add fixed
 //! blocks of rows ([`SUM_BLOCK_ROWS`] or `CHUNK` elements) whose partial sums are then added in block
 //! order, so `Par::Seq` and `Par::Rayon` give the same bits on any thread count. Results differ between
