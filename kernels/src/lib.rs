@@ -6,13 +6,17 @@
 //! The instruction set is chosen once at run time ([`isa::active`]) and can be forced with the
 //! environment variable `RIGEL_ISA=scalar|avx2|avx512` so tests reach each path on one machine.
 
+pub mod adamw;
 pub mod attention;
+pub mod cache;
+pub mod elementwise;
 pub mod gathered;
 pub mod gemm;
 pub mod isa;
 pub mod norm;
 pub mod par;
 pub mod peak;
+pub mod pool;
 pub mod raster;
 pub mod shade;
 pub mod signal;

@@ -12,6 +12,8 @@ pub mod groups;
 
 use std::collections::BTreeMap;
 
+use rigel_kernels::adamw::{adamw_step, AdamWHyper, AdamWTensor};
+use rigel_kernels::Par;
 use serde::{Deserialize, Serialize};
 
 pub use groups::{GroupOptions, GroupRule, ParamGroups};
@@ -131,31 +133,53 @@ impl AdamW {
 }
 
 impl Optimizer for AdamW {
+    /// All parameters with a gradient in multi-tensor kernel passes (`rigel_kernels::adamw`, the scalar
+    /// formula's bits), one pass per distinct (learning rate, decay) of their groups.
     fn step(&mut self, groups: &ParamGroups) {
         let AdamWConfig { beta1, beta2, eps, .. } = self.config;
+        let mut updates = Vec::new();
         for (name, param, options) in groups.trainable_params() {
-            let lr = self.lr * options.lr_scale;
-            let weight_decay = options.weight_decay.unwrap_or(self.config.weight_decay);
             let Some(grad) = param.grad() else { continue };
-            let g = grad.values();
-            let mut p = param.get().to_vec();
-            let n = p.len();
+            let n = param.get().numel();
             let st = self.state.entry(name.to_string()).or_insert_with(|| AdamState {
                 step: 0,
                 m: vec![0.0; n],
                 v: vec![0.0; n],
             });
             st.step += 1;
-            let bias1 = 1.0 - beta1.powi(st.step as i32);
-            let bias2 = 1.0 - beta2.powi(st.step as i32);
-            for i in 0..n {
-                st.m[i] = beta1 * st.m[i] + (1.0 - beta1) * g[i];
-                st.v[i] = beta2 * st.v[i] + (1.0 - beta2) * g[i] * g[i];
-                let m_hat = st.m[i] / bias1;
-                let v_hat = st.v[i] / bias2;
-                p[i] *= 1.0 - lr * weight_decay;
-                p[i] -= lr * m_hat / (v_hat.sqrt() + eps);
+            let hyper = AdamWHyper {
+                lr: self.lr * options.lr_scale,
+                beta1,
+                beta2,
+                eps,
+                weight_decay: options.weight_decay.unwrap_or(self.config.weight_decay),
+            };
+            updates.push((name.to_string(), param.get().to_vec(), grad.to_vec(), param.clone(), hyper));
+        }
+        // The moments of the updated parameters, found in the state map's (name) order.
+        let index: BTreeMap<&str, usize> =
+            updates.iter().enumerate().map(|(i, u)| (u.0.as_str(), i)).collect();
+        let mut moments: Vec<Option<&mut AdamState>> = (0..updates.len()).map(|_| None).collect();
+        for (name, st) in self.state.iter_mut() {
+            if let Some(&i) = index.get(name.as_str()) {
+                moments[i] = Some(st);
             }
+        }
+        let mut pending: Vec<(AdamWHyper, AdamWTensor)> = updates
+            .iter_mut()
+            .zip(moments)
+            .map(|((_, p, g, _, hyper), st)| {
+                let st = st.expect("every updated parameter has a state");
+                (*hyper, AdamWTensor { param: p, grad: g, m: &mut st.m, v: &mut st.v, step: st.step })
+            })
+            .collect();
+        while let Some(&(hyper, _)) = pending.first() {
+            let (same, rest): (Vec<_>, Vec<_>) = pending.into_iter().partition(|(h, _)| *h == hyper);
+            let mut tensors: Vec<AdamWTensor> = same.into_iter().map(|(_, t)| t).collect();
+            adamw_step(hyper, &mut tensors, Par::Rayon);
+            pending = rest;
+        }
+        for (_, p, _, param, _) in updates {
             param.set(p).expect("same shape as the parameter");
         }
     }

@@ -2,11 +2,15 @@
 
 mod support;
 
+mod adamw;
 mod attention;
+mod cache;
+mod elementwise;
 mod gathered;
 mod gemm;
 mod norm;
 mod peak;
+mod pool;
 mod raster;
 mod shade;
 mod signal;
