@@ -1,5 +1,5 @@
-//! Rigged glTF 2.0 export (GLB, or glTF JSON with the buffer as a data URI), following the glTF skinning
-//! rules (shared/spec/rigging.md section 4):
+//! Rigged glTF 2.0 export (GLB, or glTF JSON with its buffer in a content-named `.bin` beside it),
+//! following the glTF skinning rules (shared/spec/rigging.md section 4):
 //! - node 0 holds the mesh and skin with an identity transform, at the scene root;
 //! - joints are nodes 1..=J with local translation and rotation (rest rotations where the asset has them,
 //!   identity otherwise), under one root: the single root joint, or a `VirtualRoot` node (not a joint)

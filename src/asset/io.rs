@@ -19,7 +19,8 @@ const MAX_RIG_MESH_BYTES: u64 = 1 << 30;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Format {
     Glb,
-    /// glTF JSON; Rigel writes it with the buffer embedded as a data URI.
+    /// glTF JSON; Rigel writes its buffer beside it as `NAME.HASH.bin` (content-named, so the `.gltf`
+    /// rename commits the pair).
     Gltf,
     Obj,
     /// RigNet rig text (`joints`, `root`, `hier`, `skin` lines) with its mesh in a sibling OBJ.
