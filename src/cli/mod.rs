@@ -16,8 +16,10 @@ mod info;
 mod inspect;
 mod pose;
 mod render;
+mod rig;
 mod skin;
 mod synth;
+mod train;
 
 /// Turns a mesh or an image into an animation-ready rigged 3D asset, on the CPU.
 #[derive(Parser, Debug)]
@@ -36,6 +38,8 @@ enum Command {
     Info(info::Args),
     /// Time a kernel (gemm, attention, gathered-gemm, ...) on representative shapes: median and GFLOP/s.
     Bench(bench::Args),
+    /// Rig a mesh with the learned model (today: skin weights for a given skeleton).
+    Rig(rig::Args),
     /// Bind a mesh to a skeleton with bone-heat skinning weights (skin-only mode).
     Skin(skin::Args),
     /// Compare predicted rigs with reference rigs (skeleton, skinning and mesh metrics).
@@ -52,6 +56,8 @@ enum Command {
     Pose(pose::Args),
     /// Build training records of the rig-aware autoencoder from rigged assets and synthetic creatures.
     Dataset(dataset::Args),
+    /// Train a model on a dataset folder (checkpoints, resume, validation, loss curve).
+    Train(train::Args),
 }
 
 /// Error type of every subcommand: a message for the user.
@@ -68,6 +74,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Info(args) => info::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Rig(args) => rig::run(args),
         Command::Skin(args) => skin::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Synth(args) => synth::run(args),
@@ -76,6 +83,7 @@ pub fn main() -> ExitCode {
         Command::Render(args) => render::run(args),
         Command::Pose(args) => pose::run(args),
         Command::Dataset(args) => dataset::run(args),
+        Command::Train(args) => train::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

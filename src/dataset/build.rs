@@ -323,3 +323,34 @@ fn load(origin: &Origin) -> Result<(RiggedAsset, u64), String> {
         }
     }
 }
+
+/// The manifest rows of a dataset folder (`manifest.jsonl` and any shard manifests), in file order.
+pub fn read_manifests(dir: &Path) -> Result<Vec<serde_json::Value>, BuildError> {
+    let io = |path: &Path, source| BuildError::Io { path: path.to_path_buf(), source };
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            name.starts_with("manifest") && name.ends_with(".jsonl")
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(BuildError::Input {
+            path: dir.to_path_buf(),
+            detail: "no manifest.jsonl: not a dataset folder".into(),
+        });
+    }
+    let mut rows = Vec::new();
+    for file in files {
+        let text = std::fs::read_to_string(&file).map_err(|e| io(&file, e))?;
+        for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            rows.push(serde_json::from_str(line).map_err(|e| BuildError::Input {
+                path: file.clone(),
+                detail: format!("line {}: {e}", n + 1),
+            })?);
+        }
+    }
+    Ok(rows)
+}

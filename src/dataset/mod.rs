@@ -16,7 +16,7 @@
 //!   with their barycentrically interpolated ground-truth weights (rows sum to 1).
 //!
 //! Integer tensors are stored as f32 (exact below 2^24). Metadata: the source id, licence, split,
-//! augmentation index, joint names, the source's content hash and the config hash that decide whether a
+//! augmentation index, the build config (grid side, lifting views and size, ...), joint names, the source's content hash and the config hash that decide whether a
 //! stored record is up to date.
 //!
 //! Bones (our definition, rigel3d.md §2.4 rule 5): every parent-child edge is a segment carrying the
@@ -50,7 +50,7 @@ use crate::tensor::Tensor;
 pub use split::Split;
 
 /// Version of the record layout; a stored record of another version is rebuilt.
-pub const RECORD_VERSION: u32 = 1;
+pub const RECORD_VERSION: u32 = 3;
 
 /// Why a record could not be built or read.
 #[derive(Debug, thiserror::Error)]
@@ -112,12 +112,12 @@ impl RecordConfig {
         fnv1a(format!("v{RECORD_VERSION} {backbone} {text}").into_bytes())
     }
 
-    fn lift_config(&self, rng: &mut Rng) -> LiftConfig {
+    /// The lifting of this config with TRELLIS's per-object view offset (random in training records).
+    pub fn lift_config(&self, view_offset: glam::Vec2) -> LiftConfig {
         LiftConfig {
             views: self.views,
             image_size: self.image_size,
-            // TRELLIS draws a per-object view offset.
-            view_offset: glam::Vec2::new(rng.uniform(), rng.uniform()),
+            view_offset,
             frequencies: self.frequencies,
             visibility_tolerance: 2.0 / self.resolution as f32,
         }
@@ -145,6 +145,9 @@ pub struct Record {
     pub augmentation: usize,
     pub content_hash: u64,
     pub config_hash: u64,
+    /// What the record was built with (grid side, lifting views, ...): a model trained on records
+    /// prepares its inputs the same way at inference.
+    pub config: RecordConfig,
     pub feature_width: usize,
     pub to_frame: Mat4,
     pub surface_coords: Vec<[u32; 3]>,
@@ -207,7 +210,8 @@ pub fn build_record(
     let resolution = config.resolution;
     let surface_coords = voxelize_surface(&mesh.positions, &mesh.triangles, resolution).map_err(geometry)?;
     let centres: Vec<Vec3> = surface_coords.iter().map(|&c| voxel_centre(c, resolution)).collect();
-    let lifter = Lifter { backbone, config: config.lift_config(&mut rng) };
+    let view_offset = glam::Vec2::new(rng.uniform(), rng.uniform());
+    let lifter = Lifter { backbone, config: config.lift_config(view_offset) };
     let width = lifter.width();
     let (mut lifted, lift_timings) = lifter
         .lift(mesh, &[&centres, &mesh.positions])
@@ -244,6 +248,7 @@ pub fn build_record(
         augmentation,
         content_hash: source.content_hash,
         config_hash: config.hash(backbone_name),
+        config: *config,
         feature_width: width,
         to_frame,
         surface_coords,
@@ -431,6 +436,7 @@ impl Record {
             ("augmentation".to_string(), self.augmentation.to_string()),
             ("content_hash".to_string(), format!("{:016x}", self.content_hash)),
             ("config_hash".to_string(), format!("{:016x}", self.config_hash)),
+            ("config".to_string(), serde_json::to_string(&self.config).expect("config serialises")),
             ("joint_names".to_string(), serde_json::to_string(&self.joint_names).expect("names serialise")),
         ]);
         save_tensors(path, &tensors, metadata)?;
@@ -504,6 +510,7 @@ impl Record {
             augmentation: text("augmentation")?.parse().map_err(|e| layout(format!("augmentation: {e}")))?,
             content_hash: hex("content_hash")?,
             config_hash: hex("config_hash")?,
+            config: serde_json::from_str(&text("config")?).map_err(|e| layout(format!("config: {e}")))?,
             feature_width: features_width,
             to_frame: Mat4::from_cols_slice(&to_frame_rows.data).transpose(),
             surface_coords: coords("surface_coords")?,
@@ -550,6 +557,12 @@ impl Record {
             if got != want {
                 return Err(format!("`{name}` has {got} values, expected {want}"));
             }
+        }
+        if [&self.surface_coords, &self.bone_coords]
+            .iter()
+            .any(|c| c.iter().flatten().any(|&x| x >= self.config.resolution))
+        {
+            return Err(format!("a voxel lies outside the {}^3 grid", self.config.resolution));
         }
         if self.triangles.iter().flatten().any(|&i| i as usize >= v) {
             return Err("a triangle index is out of range".into());

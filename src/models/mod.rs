@@ -4,4 +4,5 @@
 //! (the small GPT of `rigel bench train-step`).
 
 pub mod gpt_bench;
+pub mod skin_decoder;
 pub mod trellis;
