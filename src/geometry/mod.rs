@@ -68,6 +68,20 @@ pub fn validate_mesh(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<(), G
     Ok(())
 }
 
+/// Area-weighted vertex normals of the counter-clockwise faces (unit; zero for a vertex of no triangle
+/// with area): the geometric normals surface samples carry, at the vertices.
+pub fn vertex_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut sums = vec![Vec3::ZERO; positions.len()];
+    for &tri in triangles {
+        let [a, b, c] = corners(positions, tri);
+        let area_normal = (b - a).cross(c - a);
+        for i in tri {
+            sums[i as usize] += area_normal;
+        }
+    }
+    sums.into_iter().map(Vec3::normalize_or_zero).collect()
+}
+
 /// The three corners of triangle `tri`.
 #[inline]
 pub(crate) fn corners(positions: &[Vec3], tri: [u32; 3]) -> [Vec3; 3] {

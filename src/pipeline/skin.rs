@@ -8,7 +8,7 @@
 //! clips, so it drives like the skeleton's source. [`SkinReport`] says, per joint, how many vertices it
 //! moves, and which heated joints got no weight.
 
-use crate::asset::{Influence, RiggedAsset, Skin};
+use crate::asset::{Influence, RiggedAsset, Skeleton, Skin};
 use crate::geometry::{Bvh, GeometryError};
 use crate::rig::heat::{bone_heat, HeatError, HeatOptions, HeatReport};
 
@@ -66,23 +66,51 @@ pub fn skin(
     skeleton_source: &RiggedAsset,
     options: &SkinOptions,
 ) -> Result<(RiggedAsset, SkinReport), SkinError> {
-    let skeleton = skeleton_source.skeleton.clone().ok_or(SkinError::NoSkeleton)?;
-    let (heated_skeleton, heated) = if options.all_joints || skeleton_source.skin.is_none() {
+    let (skeleton, heated_skeleton, heated) =
+        skinned_joints(skeleton_source, options.all_joints).ok_or(SkinError::NoSkeleton)?;
+    let bvh = Bvh::build(&mesh.mesh.positions, &mesh.mesh.triangles)?;
+    let (heat_skin, heat) = bone_heat(&mesh.mesh, &heated_skeleton, &bvh, &options.heat)?;
+    let (asset, vertices_per_joint) =
+        bind(mesh, skeleton_source, skeleton, heat_skin, &heated, options.heat.min_weight);
+    Ok((asset, SkinReport { heat, heated, vertices_per_joint }))
+}
+
+/// The skeleton of `skeleton_source`, the part of it that gets weights (its deform skeleton when the
+/// source carries a skin and `all_joints` is false) and that part's joint indices in the whole skeleton;
+/// `None` without a skeleton. Every skinning pipeline chooses its joints by this rule.
+pub(crate) fn skinned_joints(
+    skeleton_source: &RiggedAsset,
+    all_joints: bool,
+) -> Option<(Skeleton, Skeleton, Vec<usize>)> {
+    let skeleton = skeleton_source.skeleton.clone()?;
+    let (part, indices) = if all_joints || skeleton_source.skin.is_none() {
         (skeleton.clone(), (0..skeleton.joints.len()).collect())
     } else {
         (skeleton_source.deform_skeleton().skeleton.unwrap_or_default(), skeleton_source.deform_joints())
     };
-    let bvh = Bvh::build(&mesh.mesh.positions, &mesh.mesh.triangles)?;
-    let (heat_skin, heat) = bone_heat(&mesh.mesh, &heated_skeleton, &bvh, &options.heat)?;
+    Some((skeleton, part, indices))
+}
+
+/// `mesh` with `skeleton` and `part_skin` (weights over the skinned part, whose joint `k` is
+/// `skeleton`'s joint `part[k]`) remapped to it, and the source's clips; with the vertex count each joint
+/// moves by more than `min_weight`.
+pub(crate) fn bind(
+    mesh: &RiggedAsset,
+    skeleton_source: &RiggedAsset,
+    skeleton: Skeleton,
+    part_skin: Skin,
+    part: &[usize],
+    min_weight: f32,
+) -> (RiggedAsset, Vec<usize>) {
     let mut vertices_per_joint = vec![0; skeleton.joints.len()];
-    let influences: Vec<Vec<Influence>> = heat_skin
+    let influences: Vec<Vec<Influence>> = part_skin
         .influences
         .into_iter()
         .map(|row| {
             row.into_iter()
                 .map(|i| {
-                    let joint = heated[i.joint as usize];
-                    if i.weight > options.heat.min_weight {
+                    let joint = part[i.joint as usize];
+                    if i.weight > min_weight {
                         vertices_per_joint[joint] += 1;
                     }
                     Influence { joint: joint as u32, ..i }
@@ -94,5 +122,5 @@ pub fn skin(
     asset.skeleton = Some(skeleton);
     asset.skin = Some(Skin { influences });
     asset.animations = skeleton_source.animations.clone();
-    Ok((asset, SkinReport { heat, heated, vertices_per_joint }))
+    (asset, vertices_per_joint)
 }

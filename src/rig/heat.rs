@@ -88,8 +88,8 @@ pub enum HeatError {
     NonFinite,
 }
 
-/// Per-solve diagnostics.
-#[derive(Debug, Clone, PartialEq)]
+/// Per-solve diagnostics (all zero for weights that did not come from a heat solve).
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct HeatReport {
     /// CG iterations per joint (0 for joints that own no bone vertex at all).
     pub iterations: Vec<usize>,

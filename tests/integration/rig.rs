@@ -362,3 +362,77 @@ fn synth_cli_is_deterministic_and_writes_valid_rigs() {
     let output = rigel().args(["synth", "--family", "dragon", "-o"]).arg(&bad).output().unwrap();
     assert!(!output.status.success() && !bad.exists());
 }
+
+/// `rigel rig MESH --skeleton RIG` (learned skin-only mode, the built-in model): the mesh comes out as it
+/// went in, every vertex weighted by at most four joints summing to 1, validator-clean, with a report.
+#[test]
+fn rig_weights_a_bare_mesh_for_a_skeleton_with_the_built_in_model() {
+    use rigel::asset::{self, ExportOptions, RiggedAsset};
+    let dir = tempfile::tempdir().unwrap();
+    let creature = rigel::synth::generate(
+        rigel::synth::Family::Quadruped,
+        2,
+        &rigel::synth::SynthOptions { resolution: 32 },
+    )
+    .unwrap()
+    .asset;
+    let (mesh, rig, out) =
+        (dir.path().join("mesh.obj"), dir.path().join("rig.glb"), dir.path().join("out.glb"));
+    asset::save(&mesh, &RiggedAsset::from_mesh(creature.mesh.clone()), &ExportOptions::default()).unwrap();
+    asset::save(&rig, &creature, &ExportOptions::default()).unwrap();
+    let (json, preview) = (dir.path().join("report.json"), dir.path().join("preview.png"));
+    let run = crate::cli::rigel()
+        .arg("rig")
+        .arg(&mesh)
+        .arg("--skeleton")
+        .arg(&rig)
+        .arg("-o")
+        .arg(&out)
+        .arg("--json")
+        .arg(&json)
+        .arg("--preview")
+        .arg(&preview)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let input = asset::load(&mesh).unwrap();
+    let rigged = asset::load(&out).unwrap();
+    assert_eq!(rigged.mesh.positions.len(), input.mesh.positions.len());
+    for (a, b) in rigged.mesh.positions.iter().zip(&input.mesh.positions) {
+        assert!((*a - *b).abs().max_element() < 1e-5);
+    }
+    let skin = rigged.skin.as_ref().expect("a skin");
+    for row in &skin.influences {
+        assert!(!row.is_empty() && row.len() <= 4);
+        assert!(row.iter().all(|i| i.weight.is_finite() && i.weight >= 0.0));
+        assert!((row.iter().map(|i| i.weight).sum::<f32>() - 1.0).abs() < 1e-5);
+    }
+    assert_eq!(
+        rigged.skeleton.as_ref().unwrap().joints.len(),
+        creature.skeleton.as_ref().unwrap().joints.len()
+    );
+    crate::assets::assert_valid(std::slice::from_ref(&out));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert!(report["phases_ms"]["rig"].as_f64().unwrap() > 0.0);
+    assert!(std::fs::metadata(&preview).unwrap().len() > 1000);
+
+    // Mesh-only mode does not exist yet: a clear error, no output.
+    let none = dir.path().join("none.glb");
+    let run = crate::cli::rigel().arg("rig").arg(&mesh).arg("-o").arg(&none).output().unwrap();
+    assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("--skeleton"));
+    assert!(!none.exists());
+    // A model file that is not one names itself.
+    let run = crate::cli::rigel()
+        .arg("rig")
+        .arg(&mesh)
+        .arg("--skeleton")
+        .arg(&rig)
+        .arg("-o")
+        .arg(&none)
+        .arg("--model")
+        .arg(&rig)
+        .output()
+        .unwrap();
+    assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("rig.glb"));
+    assert!(!none.exists());
+}
