@@ -14,6 +14,7 @@ mod dataset;
 mod eval;
 mod info;
 mod inspect;
+mod label;
 mod pose;
 mod render;
 mod rig;
@@ -52,6 +53,8 @@ enum Command {
     Convert(convert::Args),
     /// Render a preview PNG: front and side views, skin-weight colours, skeleton on top.
     Render(render::Args),
+    /// Rename a rig's joints to a bone-name vocabulary (rule-based labeler): mixamo, ue4, ue5, unity, vrm, smpl.
+    Label(label::Args),
     /// Pose a rigged asset (preset or random) and write the posed asset.
     Pose(pose::Args),
     /// Build training records of the rig-aware autoencoder from rigged assets and synthetic creatures.
@@ -81,6 +84,7 @@ pub fn main() -> ExitCode {
         Command::Inspect(args) => inspect::run(args),
         Command::Convert(args) => convert::run(args),
         Command::Render(args) => render::run(args),
+        Command::Label(args) => label::run(args),
         Command::Pose(args) => pose::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Train(args) => train::run(args),
