@@ -77,7 +77,8 @@ impl FromStr for Vocabulary {
     }
 }
 
-/// Mixamo's 52 deform bones (§6.1: 22 body, 30 finger), without the `mixamorig:` prefix.
+/// Mixamo's 52 deform bones (§6.1: 22 body, 30 finger), then its 15 end and extra bones (eyes, finger tips,
+/// head and toe ends), without the `mixamorig:` prefix.
 pub const MIXAMO: &[&str] = &[
     "Hips",
     "Spine",
@@ -131,6 +132,22 @@ pub const MIXAMO: &[&str] = &[
     "RightHandPinky1",
     "RightHandPinky2",
     "RightHandPinky3",
+    // End and extra bones.
+    "HeadTop_End",
+    "LeftEye",
+    "RightEye",
+    "LeftHandThumb4",
+    "LeftHandIndex4",
+    "LeftHandMiddle4",
+    "LeftHandRing4",
+    "LeftHandPinky4",
+    "RightHandThumb4",
+    "RightHandIndex4",
+    "RightHandMiddle4",
+    "RightHandRing4",
+    "RightHandPinky4",
+    "LeftToe_End",
+    "RightToe_End",
 ];
 /// The UE4 mannequin (§6.2): body, fingers, then the auxiliary twist and IK bones.
 pub const UE4: &[&str] = &[
@@ -980,9 +997,9 @@ mod tests {
 
     #[test]
     fn vocabularies_have_the_spec_counts_and_no_duplicates() {
-        // §6.1: 22 body + 30 finger; §6.2 lists 7 + 8 + 8 body, 30 finger and 15 auxiliary UE4 bones, UE5
+        // §6.1: 22 body + 30 finger + 15 end and extra; §6.2 lists 7 + 8 + 8 body, 30 finger and 15 auxiliary UE4 bones, UE5
         // adds 3 spine/neck, 8 metacarpals and 8 twist_02; §6.3 and §6.4: 55 each; §6.6: 24.
-        let expected = [52, 68, 87, 55, 55, 24];
+        let expected = [67, 68, 87, 55, 55, 24];
         for (vocab, count) in Vocabulary::ALL.into_iter().zip(expected) {
             let names = vocab.names();
             assert_eq!(names.len(), count, "{vocab}");
