@@ -123,7 +123,7 @@ fn top4(influences: &[asset::Influence]) -> Vec<(u32, f32)> {
 
 /// Asserts `after` is `before` through a GLB round trip: same mesh, joints, names, parents, and top-4
 /// weights, positions within `tolerance` (absolute, in the asset's units).
-fn assert_same_rig(before: &RiggedAsset, after: &RiggedAsset, tolerance: f32, what: &str) {
+pub fn assert_same_rig(before: &RiggedAsset, after: &RiggedAsset, tolerance: f32, what: &str) {
     assert_eq!(before.mesh.triangles, after.mesh.triangles, "{what}: triangles");
     assert_eq!(before.mesh.positions.len(), after.mesh.positions.len(), "{what}: vertex count");
     for (a, b) in before.mesh.positions.iter().zip(&after.mesh.positions) {
