@@ -7,7 +7,7 @@
 //! replace [`canonical_candidates`] and the assignment below stays.
 //!
 //! Matching works on the cleaned PascalCase name's tokens: the side (`Left`/`Right` prefix), the body-part
-//! words (`Upper`+`Arm`, `Thigh`, `Calf`, ...) looked up in [`FAMILIES`], and an order key (the number,
+//! words (`Upper`+`Arm`, `Thigh`, `Calf`, ...) looked up in `FAMILIES`, and an order key (the number,
 //! `Proximal`/`Intermediate`/`Distal`). Chains of one family (the spine, the neck, each finger) take their
 //! canonical joints by rank within the skeleton, so `spine_01..03`, `Spine, Spine1, Spine2` and
 //! `spine, spine1, chest` all become `Spine, Chest, UpperChest`. The assignment of joints to the chosen
@@ -103,7 +103,7 @@ const DICTIONARY: &[(&str, &str)] = &[
 ///    it: `SK_Female_Rig_V1_MainC--SK_Female_Rig_V1_SH_lShoulderJ`) and suffixes (`_Skeleton_\d+`, `_end`,
 ///    a trailing `J`);
 /// 3. detect the side (`.L/.R`, `_L_/_R_`, `Left/Right`, `l`/`r` before a capital) and emit it as a prefix;
-/// 4. PascalCase, digits kept; 5. translate through [`DICTIONARY`];
+/// 4. PascalCase, digits kept; 5. translate through the table `DICTIONARY` (in this file);
 /// 6. flag names matching `^(joint|bone|obj|node)[._]?\d+$` (after rules 1-2) as uninformative.
 ///
 /// A label that would clean to nothing keeps the name rule 1 left.
@@ -418,9 +418,15 @@ struct Candidate {
     family: usize,
     side: Option<Side>,
     score: f64,
-    /// Order within the family's chain: alias order, then number, then phalanx.
-    order: (u8, i64, usize),
+    order: ChainOrder,
 }
+
+/// Order within a family's chain: alias order (`spine` < `chest`), then the number (-1 for none), then the
+/// phalanx.
+type ChainOrder = (u8, i64, usize);
+
+/// (family, side) -> (score, order, joint) of every joint matching that family on that side.
+type Chains = BTreeMap<(usize, Option<Side>), Vec<(f64, ChainOrder, usize)>>;
 
 /// The matcher's view of a cleaned name: side, body-part words (lower case), order key.
 fn candidates(cleaned: &str) -> Vec<Candidate> {
@@ -492,7 +498,7 @@ fn alias_match(words: &[&str], alias: &str, thumb: bool) -> Option<f64> {
 /// resolved by rank among the skeleton's joints matching that family on that side. Deterministic: ties in
 /// the order key go to the lower joint index.
 pub fn canonical_candidates(cleaned: &[String]) -> Vec<Vec<(String, f64)>> {
-    let mut chains: BTreeMap<(usize, Option<Side>), Vec<(f64, (u8, i64, usize), usize)>> = BTreeMap::new();
+    let mut chains = Chains::new();
     for (joint, name) in cleaned.iter().enumerate() {
         for c in candidates(name) {
             chains.entry((c.family, c.side)).or_default().push((c.score, c.order, joint));
