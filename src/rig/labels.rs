@@ -741,5 +741,19 @@ mod tests {
         assert_eq!(renamed(&["Head", "head"], Vocabulary::Ue4), ["head", "Head"]);
         assert_eq!(renamed(&["head", "head"], Vocabulary::Ue4), ["head", "Head"]);
         assert_eq!(renamed(&["head", "Head", "Head"], Vocabulary::Mixamo), ["Head", "Head_2", "Head_3"]);
+        assert!(relabel(&Skeleton::default(), Vocabulary::Vrm).is_empty());
+        // More joints than names (SMPL has 24): the assignment still gives each name at most once.
+        let many: Vec<String> =
+            (0..40).map(|i| if i % 2 == 0 { "hand_l".into() } else { format!("spine_{i}") }).collect();
+        let many: Vec<&str> = many.iter().map(String::as_str).collect();
+        let names = renamed(&many, Vocabulary::Smpl);
+        assert_eq!(names.iter().collect::<HashSet<_>>().len(), 40);
+        assert_eq!(
+            names
+                .iter()
+                .filter(|n| ["left_wrist", "spine1", "spine2", "spine3"].contains(&n.as_str()))
+                .count(),
+            4
+        );
     }
 }

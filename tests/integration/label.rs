@@ -120,6 +120,13 @@ fn label_refuses_outputs_without_a_rig_and_the_input_itself() {
     }
     assert!(!obj.exists());
     assert_eq!(std::fs::read(&input).unwrap(), before);
+    // A mesh without a skeleton has nothing to label.
+    assert!(rigel().arg("convert").arg(&input).arg("-o").arg(&obj).status().unwrap().success());
+    let unrigged = dir.path().join("unrigged.glb");
+    let out = rigel().arg("label").arg(&obj).arg("-o").arg(&unrigged).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("biped.obj has no skeleton"), "{stderr}");
+    assert!(!unrigged.exists());
     let out = rigel().arg("label").arg(&input).arg("-o").arg(&input).arg("--force").output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(names(&asset::load(&input).unwrap())[0], "Hips");
