@@ -599,6 +599,7 @@ mod tests {
     use super::*;
     use crate::asset::Joint;
     use glam::Vec3;
+    use proptest::prelude::*;
 
     fn cleaned(raw: &str) -> String {
         clean_label(raw).name
@@ -755,5 +756,22 @@ mod tests {
                 .count(),
             4
         );
+    }
+
+    proptest! {
+        /// Any names (separators, digits, side letters, non-ASCII) clean without panicking, and relabelling
+        /// gives every joint a distinct non-empty name.
+        #[test]
+        fn any_names_clean_and_relabel_to_distinct_names(
+            names in proptest::collection::vec("[a-zA-Z0-9_.:\\- éß]{0,12}(--[LRlr_.A-Za-z0-9]{0,8})?", 0..12),
+        ) {
+            let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+            for vocabulary in Vocabulary::ALL {
+                let labels = relabel(&chain(&refs), vocabulary);
+                let distinct: HashSet<&str> = labels.iter().map(|l| l.name.as_str()).collect();
+                prop_assert_eq!(distinct.len(), names.len());
+                prop_assert!(labels.iter().all(|l| !l.name.is_empty()));
+            }
+        }
     }
 }
