@@ -10,7 +10,11 @@
 //! Shapes, as glTF samplers store them: `times` [K] seconds, finite and strictly increasing; `values`
 //! [K * width] (width 3 for translation and scale, 4 for an x, y, z, w rotation quaternion) or, for
 //! CUBICSPLINE, [K * 3 * width] (in-tangent, value, out-tangent per key).
+//!
+//! Sampling ([`Channel::sample`], [`Animation::local_transforms`]) follows glTF 2.0 section 3.11: values are
+//! clamped to the first and last key, LINEAR rotations slerp, every sampled rotation is normalised.
 
+use super::Skeleton;
 use glam::{Mat4, Quat, Vec3};
 
 /// One named clip.
@@ -156,6 +160,46 @@ impl Channel {
         }
     }
 
+    /// The channel's value at time `t`: `width` floats in a 4-array (x, y, z, w for a rotation, unit).
+    pub fn sample(&self, t: f32) -> [f32; 4] {
+        let width = self.property.width();
+        let per_key = self.interpolation.elements_per_key();
+        let element = |k: usize, e: usize| &self.values[(k * per_key + e) * width..][..width];
+        let value = |k: usize| element(k, per_key / 2);
+        let last = self.times.len() - 1;
+        let mut out = [0.0; 4];
+        if t <= self.times[0] || t >= self.times[last] {
+            out[..width].copy_from_slice(value(if t <= self.times[0] { 0 } else { last }));
+        } else {
+            let k = self.times.partition_point(|&x| x <= t) - 1;
+            let (t0, t1) = (self.times[k], self.times[k + 1]);
+            let s = (t - t0) / (t1 - t0);
+            let (a, b) = (value(k), value(k + 1));
+            match self.interpolation {
+                Interpolation::Step => out[..width].copy_from_slice(a),
+                Interpolation::Linear if self.property == Property::Rotation => {
+                    out = Quat::from_slice(a).slerp(Quat::from_slice(b), s).to_array();
+                }
+                Interpolation::Linear => (0..width).for_each(|i| out[i] = a[i] * (1.0 - s) + b[i] * s),
+                Interpolation::CubicSpline => {
+                    // Hermite basis; tangents are per second, hence the key interval d.
+                    let (s2, s3, d) = (s * s, s * s * s, t1 - t0);
+                    let (out_tangent, in_tangent) = (element(k, 2), element(k + 1, 0));
+                    for i in 0..width {
+                        out[i] = (2.0 * s3 - 3.0 * s2 + 1.0) * a[i]
+                            + (s3 - 2.0 * s2 + s) * d * out_tangent[i]
+                            + (-2.0 * s3 + 3.0 * s2) * b[i]
+                            + (s3 - s2) * d * in_tangent[i];
+                    }
+                }
+            }
+        }
+        if self.property == Property::Rotation {
+            out = Quat::from_array(out).normalize().to_array();
+        }
+        out
+    }
+
     /// Why the channel's arrays do not form valid keys, if they do not (for `joints` joints).
     pub fn invalid_reason(&self, joints: usize) -> Option<String> {
         let keys = self.times.len();
@@ -179,6 +223,40 @@ impl Channel {
 }
 
 impl Animation {
+    /// Every key time of the clip's channels, ascending, each once: the frames a clip is evaluated at.
+    pub fn key_times(&self) -> Vec<f32> {
+        let mut times: Vec<f32> = self.channels.iter().flat_map(|c| c.times.iter().copied()).collect();
+        times.sort_by(f32::total_cmp);
+        times.dedup();
+        times
+    }
+
+    /// Every joint's local transform (relative to its parent's animated frame, model space for a root) at
+    /// time `t`: the rest local transform with the properties the clip drives replaced by their samples.
+    pub fn local_transforms(&self, skeleton: &Skeleton, t: f32) -> Vec<Mat4> {
+        let joints = &skeleton.joints;
+        let mut trs: Vec<(Vec3, Quat, Vec3)> = joints
+            .iter()
+            .map(|joint| {
+                let rest = joint.rest_frame();
+                let parent = joint.parent.and_then(|p| joints.get(p));
+                let local = parent.map_or(rest, |p| p.rest_frame().inverse() * rest);
+                let (scale, rotation, translation) = local.to_scale_rotation_translation();
+                (translation, rotation, scale)
+            })
+            .collect();
+        for channel in &self.channels {
+            let Some((translation, rotation, scale)) = trs.get_mut(channel.joint) else { continue };
+            let v = channel.sample(t);
+            match channel.property {
+                Property::Translation => *translation = Vec3::from_slice(&v),
+                Property::Rotation => *rotation = Quat::from_array(v),
+                Property::Scale => *scale = Vec3::from_slice(&v),
+            }
+        }
+        trs.into_iter().map(|(t, r, s)| Mat4::from_scale_rotation_translation(s, r, t)).collect()
+    }
+
     /// Renumbers channel joints by `new_index` (old joint -> new joint, `None`: dropped) and returns the
     /// names, from `names` (old indices), of joints whose channels were dropped.
     pub fn remap_joints(&mut self, new_index: &[Option<usize>], names: &[String]) -> Vec<String> {

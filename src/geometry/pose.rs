@@ -6,11 +6,15 @@
 //! S_j = S_parent(j) * (T(p_j) D_j T(-p_j)), computed parents first. Vertices move by
 //! v' = v + sum_j w_j (S_j v - v): an identity rotation contributes an exactly identity transform, so
 //! the identity pose reproduces the rest mesh bit for bit. Skin weights are untouched.
+//!
+//! Clips ([`crate::asset::Animation`]) pose by the glTF rules instead: S_j = G_j(t) * rest_frame_j^-1, with
+//! G_j(t) = G_parent(j)(t) * local_j(t) from the clip's sampled local transforms ([`clip_transforms`]); the
+//! same blend ([`skin_points`]) moves the vertices.
 
 use super::GeometryError;
-use crate::asset::{RiggedAsset, Skeleton};
+use crate::asset::{Animation, Influence, RiggedAsset, Skeleton, Skin};
 use crate::rng::Rng;
-use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
+use glam::{Affine3A, Mat3A, Mat4, Quat, Vec3, Vec3A};
 
 /// Per-joint local rotations (index = joint index).
 #[derive(Clone, Debug, PartialEq)]
@@ -149,37 +153,78 @@ pub fn skinning_transforms(
     Ok((transforms, deltas))
 }
 
-/// A posed copy of `asset`: mesh positions and normals by LBS, joints moved by forward kinematics
-/// (heads, tails, orientations). An asset without skeleton or skin is returned unchanged.
-pub fn pose_asset(asset: &RiggedAsset, pose: &Pose) -> Result<RiggedAsset, GeometryError> {
-    let (Some(skeleton), Some(skin)) = (&asset.skeleton, &asset.skin) else { return Ok(asset.clone()) };
-    let mesh = &asset.mesh;
-    if skin.influences.len() != mesh.positions.len() {
-        return Err(GeometryError::SkinSizeMismatch {
-            skin: skin.influences.len(),
-            mesh: mesh.positions.len(),
-        });
+/// Model-space skinning transforms S_j of every joint at time `t` of `clip` (module docs).
+pub fn clip_transforms(
+    skeleton: &Skeleton,
+    clip: &Animation,
+    t: f32,
+) -> Result<Vec<Affine3A>, GeometryError> {
+    let local = clip.local_transforms(skeleton, t);
+    let mut global = vec![Mat4::IDENTITY; local.len()];
+    for j in parents_first(skeleton)? {
+        global[j] = skeleton.joints[j].parent.map_or(Mat4::IDENTITY, |p| global[p]) * local[j];
     }
-    let joints = skeleton.joints.len();
+    Ok(skeleton
+        .joints
+        .iter()
+        .zip(global)
+        .map(|(joint, g)| Affine3A::from_mat4(g * joint.rest_frame().inverse()))
+        .collect())
+}
+
+/// v + sum_j w_j (apply(S_j, v) - v): unweighted and identity-transformed parts leave `v` as it is.
+fn blend(
+    v: Vec3,
+    influences: &[Influence],
+    transforms: &[Affine3A],
+    apply: fn(&Affine3A, Vec3) -> Vec3,
+) -> Vec3 {
+    let mut moved = v;
+    for inf in influences {
+        moved += inf.weight * (apply(&transforms[inf.joint as usize], v) - v);
+    }
+    moved
+}
+
+/// Errors unless `skin` has one entry per position and weights only joints below `joints`.
+fn check_skin(skin: &Skin, positions: usize, joints: usize) -> Result<(), GeometryError> {
+    if skin.influences.len() != positions {
+        return Err(GeometryError::SkinSizeMismatch { skin: skin.influences.len(), mesh: positions });
+    }
     for (vertex, influences) in skin.influences.iter().enumerate() {
         if let Some(inf) = influences.iter().find(|i| i.joint as usize >= joints) {
             return Err(GeometryError::JointOutOfRange { vertex, joint: inf.joint, joints });
         }
     }
+    Ok(())
+}
+
+/// Positions moved by linear blend skinning with the per-joint `transforms`.
+pub fn skin_points(
+    positions: &[Vec3],
+    skin: &Skin,
+    transforms: &[Affine3A],
+) -> Result<Vec<Vec3>, GeometryError> {
+    check_skin(skin, positions.len(), transforms.len())?;
+    Ok(positions
+        .iter()
+        .zip(&skin.influences)
+        .map(|(&p, influences)| blend(p, influences, transforms, Affine3A::transform_point3))
+        .collect())
+}
+
+/// A posed copy of `asset`: mesh positions and normals by LBS, joints moved by forward kinematics
+/// (heads, tails, orientations). An asset without skeleton or skin is returned unchanged.
+pub fn pose_asset(asset: &RiggedAsset, pose: &Pose) -> Result<RiggedAsset, GeometryError> {
+    let (Some(skeleton), Some(skin)) = (&asset.skeleton, &asset.skin) else { return Ok(asset.clone()) };
+    let mesh = &asset.mesh;
+    check_skin(skin, mesh.positions.len(), skeleton.joints.len())?;
     let (transforms, orientations) = skinning_transforms(skeleton, pose)?;
     let mut posed = asset.clone();
+    posed.mesh.positions = skin_points(&mesh.positions, skin, &transforms)?;
     for (v, influences) in skin.influences.iter().enumerate() {
-        let p = mesh.positions[v];
-        let mut moved = p;
-        for inf in influences {
-            moved += inf.weight * (transforms[inf.joint as usize].transform_point3(p) - p);
-        }
-        posed.mesh.positions[v] = moved;
         if let Some(&n) = mesh.normals.get(v) {
-            let mut turned = n;
-            for inf in influences {
-                turned += inf.weight * (transforms[inf.joint as usize].transform_vector3(n) - n);
-            }
+            let turned = blend(n, influences, &transforms, Affine3A::transform_vector3);
             posed.mesh.normals[v] = if turned == n { n } else { turned.normalize_or_zero() };
         }
     }

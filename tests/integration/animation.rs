@@ -4,19 +4,21 @@
 //! `../shared/data/motion` (skipped with a notice when absent).
 //!
 //! "Moves as the file does" is checked on skinning matrices: per joint, global(t) * inverse bind in the
-//! file (glTF rules, node channels sampled here) against global(t) * rest frame^-1 in Rigel's data model.
+//! file (glTF rules, node channels sampled here) against global(t) * rest frame^-1 in Rigel's data model
+//! (the library's `clip_transforms`).
 
 use crate::assets::assert_valid;
 use crate::cli::rigel;
 use glam::{Mat4, Quat, Vec3};
 use rigel::asset::{self, Channel, ExportOptions, ImportOptions, Interpolation, Property, RiggedAsset};
+use rigel::geometry::pose::clip_transforms;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 const CLIP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/clip.gltf");
 
 /// The shared motion clips, or `None` with a visible notice.
-fn motion_dir() -> Option<PathBuf> {
+pub fn motion_dir() -> Option<PathBuf> {
     let dir = crate::rigged_data_dir().join("../motion");
     if dir.join("manifest.jsonl").is_file() {
         Some(dir)
@@ -37,7 +39,8 @@ fn motion_files(dir: &Path) -> Vec<(PathBuf, serde_json::Value)> {
         .collect()
 }
 
-/// A channel's value at time `t` by the glTF interpolation rules (clamped outside the keys).
+/// A channel's value at time `t` by the glTF interpolation rules (clamped outside the keys): the file
+/// side's sampler, written apart from `Channel::sample` so that the library's is checked against it.
 fn sample(c: &Channel, t: f32) -> Vec<f32> {
     let width = c.property.width();
     let per_key = c.interpolation.elements_per_key();
@@ -177,34 +180,12 @@ impl Source {
     }
 }
 
-/// Rigel's skinning matrix of each joint (by name) at time `t` of its clip `clip`.
+/// Rigel's skinning matrix of each joint (by name) at time `t` of its clip `clip`: the library's sampler
+/// and forward kinematics (`Channel::sample`, `clip_transforms`), checked against the file's glTF rules.
 fn skinning(asset: &RiggedAsset, clip: usize, t: f32) -> HashMap<String, Mat4> {
-    let joints = &asset.skeleton.as_ref().unwrap().joints;
-    let rest: Vec<Mat4> = joints.iter().map(|j| j.rest_frame()).collect();
-    let mut global: Vec<Option<Mat4>> = vec![None; joints.len()];
-    fn resolve(
-        j: usize,
-        asset: &RiggedAsset,
-        clip: usize,
-        t: f32,
-        rest: &[Mat4],
-        global: &mut [Option<Mat4>],
-    ) -> Mat4 {
-        if let Some(m) = global[j] {
-            return m;
-        }
-        let joint = &asset.skeleton.as_ref().unwrap().joints[j];
-        let parent = joint.parent.map(|p| resolve(p, asset, clip, t, rest, global));
-        let local_rest = joint.parent.map_or(rest[j], |p| rest[p].inverse() * rest[j]);
-        let (s, r, tr) = local_rest.to_scale_rotation_translation();
-        let mine: Vec<&Channel> = asset.animations[clip].channels.iter().filter(|c| c.joint == j).collect();
-        let m = parent.unwrap_or(Mat4::IDENTITY) * animated((tr, r, s), &mine, t);
-        global[j] = Some(m);
-        m
-    }
-    (0..joints.len())
-        .map(|j| (joints[j].name.clone(), resolve(j, asset, clip, t, &rest, &mut global) * rest[j].inverse()))
-        .collect()
+    let skeleton = asset.skeleton.as_ref().unwrap();
+    let transforms = clip_transforms(skeleton, &asset.animations[clip], t).unwrap();
+    skeleton.joints.iter().zip(transforms).map(|(j, s)| (j.name.clone(), Mat4::from(s))).collect()
 }
 
 /// Every joint of `ours` moves as in the file, at `times` of each clip (matched by name).
