@@ -1,8 +1,13 @@
 //! `rigel eval --pred DIR [--pred DIR ...] --gt DIR [--json FILE] [--markdown FILE]`: every rig metric of
 //! each prediction directory against the reference directory (protocol in `rigel::rig::evaluate`).
+//! `rigel eval --pred DIR [--pred DIR ...] --motion DIR ...` instead poses each reference of the motion
+//! directory through its own clips with the predicted and the reference weights and reports the vertex
+//! error per clip, per asset and overall (protocol in `rigel::rig::motion`); a motion file
+//! `<rigged id>__<roles>.glb` pairs with the prediction of its rigged asset `<rigged id>`.
 //!
 //! A prediction pairs with a reference by its path relative to the directory without the extension (then
-//! by bare file stem), as `.glb` or `.gltf`, so either format stands for the other. Categories come from
+//! by that path with `/` as `__`, as `tools/skin_only_eval.sh` names files, then by bare file stem), as
+//! `.glb` or `.gltf`, so either format stands for the other. Categories come from
 //! `manifest.jsonl` in the reference directory (`path` and `category` per line), else the first folder.
 //!
 //! Coverage is part of the result: a prediction that is missing, unreadable or unrigged (no skeleton or
@@ -22,6 +27,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use rigel::asset::{load, write_atomic};
 use rigel::rig::evaluate::{evaluate_asset, AssetMetrics, SkinAlignment};
+use rigel::rig::motion::{motion_errors, rigged_id};
 use serde_json::{json, Map, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -32,8 +38,11 @@ pub struct Args {
     #[arg(long, required = true)]
     pred: Vec<PathBuf>,
     /// Directory of reference assets.
+    #[arg(long, required_unless_present = "motion", conflicts_with = "motion")]
+    gt: Option<PathBuf>,
+    /// Directory of animated references (e.g. ../shared/data/motion): score skinning under their clips.
     #[arg(long)]
-    gt: PathBuf,
+    motion: Option<PathBuf>,
     /// Write the JSON report here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -90,7 +99,8 @@ fn categories(gt: &Path) -> BTreeMap<String, String> {
 /// The prediction paired with reference `relative` (see the module docs), if there is one.
 fn prediction_for(dir: &Path, relative: &Path) -> Option<PathBuf> {
     let bare = PathBuf::from(relative.file_name()?);
-    [relative.to_path_buf(), bare]
+    let flat = PathBuf::from(relative.to_string_lossy().replace(['/', '\\'], "__"));
+    [relative.to_path_buf(), flat, bare]
         .iter()
         .flat_map(|base| PREDICTION_EXTENSIONS.map(|ext| dir.join(base.with_extension(ext))))
         .find(|path| path.is_file())
@@ -155,30 +165,199 @@ fn cell(value: &Value) -> String {
     value.as_f64().map_or("-".to_string(), |v| format!("{v:.4}"))
 }
 
-pub fn run(args: Args) -> CliResult {
-    let mut files = Vec::new();
-    asset_files(&args.gt, &args.gt, &mut files)
-        .map_err(|e| format!("cannot list {}: {e}", args.gt.display()))?;
-    if files.is_empty() {
-        return Err(format!("no .glb or .gltf files under {}", args.gt.display()).into());
+/// Fails when predictions are missing or unusable, unless allowed; then warns about each.
+fn check_missing(missing_lines: &[String], allow_missing: bool) -> CliResult {
+    if !missing_lines.is_empty() && !allow_missing {
+        return Err(format!(
+            "{} predictions missing or unusable, so the means would not cover every reference (nothing \
+             written; --allow-missing reports them with their coverage):\n  {}",
+            missing_lines.len(),
+            missing_lines.join("\n  ")
+        )
+        .into());
     }
-    for dir in &args.pred {
+    for line in missing_lines {
+        errln!("warning: not scored: {line}");
+    }
+    Ok(())
+}
+
+/// The reference files under `root` (relative), and the prediction name each pairs by; errors when there
+/// are none, or when a prediction directory is missing or pairs with none of them.
+fn references(
+    root: &Path,
+    preds: &[PathBuf],
+    key: fn(&Path) -> PathBuf,
+) -> Result<Vec<(PathBuf, PathBuf)>, Box<dyn std::error::Error>> {
+    let mut files = Vec::new();
+    asset_files(root, root, &mut files).map_err(|e| format!("cannot list {}: {e}", root.display()))?;
+    if files.is_empty() {
+        return Err(format!("no .glb or .gltf files under {}", root.display()).into());
+    }
+    let files: Vec<(PathBuf, PathBuf)> = files.into_iter().map(|f| (key(&f), f)).collect();
+    for dir in preds {
         if !dir.is_dir() {
             return Err(format!("{} is not a directory", dir.display()).into());
         }
-        if !files.iter().any(|relative| prediction_for(dir, relative).is_some()) {
+        if !files.iter().any(|(name, _)| prediction_for(dir, name).is_some()) {
             return Err(format!(
-                "no file in {} pairs with a reference in {}: a prediction pairs by its relative path or \
-                 file name without the extension, as .glb or .gltf (e.g. {} for {})",
+                "no file in {} pairs with a reference in {}: a prediction pairs by its relative path (or \
+                 that path with / as __, or its file name) without the extension, as .glb or .gltf (e.g. {} \
+                 for {})",
                 dir.display(),
-                args.gt.display(),
-                dir.join(files[0].with_extension("glb")).display(),
-                args.gt.join(&files[0]).display()
+                root.display(),
+                dir.join(files[0].0.with_extension("glb")).display(),
+                root.join(&files[0].1).display()
             )
             .into());
         }
     }
-    let category_of = categories(&args.gt);
+    Ok(files)
+}
+
+/// The x100 error figures of the motion report, in table order.
+const MOTION_KEYS: [&str; 3] = ["mean", "p95", "max"];
+
+/// One motion reference's row for one method: its errors, or why the prediction could not be scored.
+fn motion_row(reference: &Path, pred_dir: &Path, id: &Path) -> Result<Map<String, Value>, String> {
+    let reference = load(reference).map_err(|e| format!("reference unreadable: {e}"))?;
+    let Some(pred_path) = prediction_for(pred_dir, id) else {
+        return Err(format!("no prediction: none of {}.{{glb,gltf}} exists", pred_dir.join(id).display()));
+    };
+    let pred = load(&pred_path).map_err(|e| format!("prediction unreadable: {e}"))?;
+    let errors = motion_errors(&pred, &reference).map_err(|e| format!("{}: {e}", pred_path.display()))?;
+    let Ok(Value::Object(mut row)) = serde_json::to_value(errors) else {
+        return Err("the errors do not serialise".into());
+    };
+    row.insert("pred_file".into(), json!(pred_path.display().to_string()));
+    Ok(row)
+}
+
+fn motion_cells(row: &Value) -> String {
+    MOTION_KEYS.map(|k| cell(&row[k])).join(" | ")
+}
+
+/// `--motion DIR`: see the module docs.
+fn run_motion(args: &Args, motion: &Path) -> CliResult {
+    let files = references(motion, &args.pred, rigged_id)?;
+    let keys: Vec<String> = MOTION_KEYS.map(str::to_string).to_vec();
+    let mut methods = Vec::new();
+    let mut missing_lines = Vec::new();
+    for pred_dir in &args.pred {
+        let rows: Vec<Map<String, Value>> = files
+            .par_iter()
+            .map(|(id, relative)| {
+                let mut row = Map::new();
+                row.insert("asset".into(), json!(id.to_string_lossy().replace('\\', "/")));
+                row.insert("motion_file".into(), json!(relative.to_string_lossy().replace('\\', "/")));
+                match motion_row(&motion.join(relative), pred_dir, id) {
+                    Ok(errors) => row.extend(errors),
+                    Err(e) => {
+                        row.insert("error".into(), json!(e));
+                    }
+                }
+                row
+            })
+            .collect();
+        let all: Vec<&Map<String, Value>> = rows.iter().collect();
+        let summary = summarise(&all, &keys);
+        let missing: Vec<Value> = rows
+            .iter()
+            .filter(|r| r.contains_key("error"))
+            .map(|r| json!({ "asset": r["asset"], "reason": r["error"] }))
+            .collect();
+        for m in &missing {
+            let (asset, reason) = (m["asset"].as_str().unwrap_or(""), m["reason"].as_str().unwrap_or(""));
+            missing_lines.push(format!("{}: {asset}: {reason}", pred_dir.display()));
+        }
+        let frames: u64 = rows.iter().filter_map(|r| r.get("frames").and_then(Value::as_u64)).sum();
+        methods.push(json!({
+            "pred": pred_dir.display().to_string(),
+            "assets": rows.len(),
+            "scored": rows.len() - missing.len(),
+            "coverage": coverage(&all),
+            "missing": missing,
+            "frames": frames,
+            "mean": summary.mean,
+            "failures": summary.failures,
+            "per_asset": rows,
+        }));
+    }
+    check_missing(&missing_lines, args.allow_missing)?;
+
+    let frames_rule = "every key time of each clip (the union over its channels)";
+    let mut markdown = format!(
+        "Vertex error x100 of the reference's longest side, predicted vs reference weights posed through \
+         every clip; frames: {frames_rule}; p95: nearest rank over frames x vertices.\n\n## Mean over \
+         scored assets\n\n| method | coverage | frames | mean | p95 | max |\n|---|---|---|---|---|---|\n"
+    );
+    for m in &methods {
+        let (name, cover) = (m["pred"].as_str().unwrap_or(""), cell(&m["coverage"]));
+        markdown.push_str(&format!(
+            "| {name} | {cover} | {} | {} |\n",
+            m["frames"],
+            motion_cells(&m["mean"])
+        ));
+    }
+    let mut per_asset = String::from("\n## Per asset\n\n| asset | method | frames | mean | p95 | max |\n");
+    let mut per_clip =
+        String::from("\n## Per clip\n\n| asset | clip | method | frames | mean | p95 | max |\n");
+    per_asset.push_str("|---|---|---|---|---|---|\n");
+    per_clip.push_str("|---|---|---|---|---|---|---|\n");
+    for (k, (id, _)) in files.iter().enumerate() {
+        for m in &methods {
+            let (row, name) = (&m["per_asset"][k], m["pred"].as_str().unwrap_or(""));
+            let frames = row.get("frames").map_or("-".to_string(), Value::to_string);
+            per_asset.push_str(&format!(
+                "| {} | {name} | {frames} | {} |\n",
+                id.display(),
+                motion_cells(row)
+            ));
+        }
+        let clips = methods[0]["per_asset"][k]["clips"].as_array().map_or(0, Vec::len);
+        for c in 0..clips {
+            for m in &methods {
+                let (clip, name) = (&m["per_asset"][k]["clips"][c], m["pred"].as_str().unwrap_or(""));
+                let title = clip["clip"].as_str().unwrap_or("-");
+                let frames = clip.get("frames").map_or("-".to_string(), Value::to_string);
+                per_clip.push_str(&format!(
+                    "| {} | {title} | {name} | {frames} | {} |\n",
+                    id.display(),
+                    motion_cells(clip)
+                ));
+            }
+        }
+    }
+    markdown.push_str(&per_asset);
+    markdown.push_str(&per_clip);
+    if !missing_lines.is_empty() {
+        markdown.push_str("\n## Not scored\n\n");
+        missing_lines.iter().for_each(|line| markdown.push_str(&format!("- {line}\n")));
+    }
+    let report = json!({ "motion": motion.display().to_string(), "frames": frames_rule, "methods": methods });
+    if let Some(path) = &args.json {
+        write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    }
+    if let Some(path) = &args.markdown {
+        write_atomic(path, markdown.as_bytes())?;
+    }
+    outln!("{:<40} {:>9} {:>7} {:>9} {:>9} {:>9}", "method", "coverage", "frames", "mean", "p95", "max")?;
+    for m in &methods {
+        let cells: String = MOTION_KEYS.map(|k| format!(" {:>9}", cell(&m["mean"][k]))).concat();
+        let name = m["pred"].as_str().unwrap_or("");
+        outln!("{name:<40} {:>9} {:>7}{cells}", cell(&m["coverage"]), m["frames"])?;
+    }
+    Ok(())
+}
+
+pub fn run(args: Args) -> CliResult {
+    if let Some(motion) = &args.motion {
+        return run_motion(&args, motion);
+    }
+    let Some(gt) = &args.gt else { return Err("give --gt DIR or --motion DIR".into()) };
+    let files: Vec<PathBuf> =
+        references(gt, &args.pred, |f| f.to_path_buf())?.into_iter().map(|(_, f)| f).collect();
+    let category_of = categories(gt);
     let progress = ProgressBar::new((files.len() * args.pred.len()) as u64);
     progress.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} {msg}").unwrap_or(ProgressStyle::default_bar()),
@@ -212,7 +391,7 @@ pub fn run(args: Args) -> CliResult {
                 let mut row = Map::new();
                 row.insert("asset".into(), json!(name));
                 row.insert("category".into(), json!(category));
-                match evaluate_row(&args.gt.join(relative), pred_dir, relative) {
+                match evaluate_row(&gt.join(relative), pred_dir, relative) {
                     Ok(metrics) => row.extend(metrics),
                     Err(e) => {
                         row.insert("error".into(), json!(e));
@@ -278,18 +457,7 @@ pub fn run(args: Args) -> CliResult {
         }));
     }
     progress.finish_and_clear();
-    if !missing_lines.is_empty() && !args.allow_missing {
-        return Err(format!(
-            "{} predictions missing or unusable, so the means would not cover every reference (nothing \
-             written; --allow-missing reports them with their coverage):\n  {}",
-            missing_lines.len(),
-            missing_lines.join("\n  ")
-        )
-        .into());
-    }
-    for line in &missing_lines {
-        errln!("warning: not scored: {line}");
-    }
+    check_missing(&missing_lines, args.allow_missing)?;
 
     let header = format!(
         "| method | coverage | {} |\n|---|---|{}\n",
@@ -359,7 +527,7 @@ pub fn run(args: Args) -> CliResult {
         markdown.push_str(&notes.concat());
     }
 
-    let report = json!({ "gt": args.gt.display().to_string(), "methods": methods });
+    let report = json!({ "gt": gt.display().to_string(), "methods": methods });
     if let Some(path) = &args.json {
         write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }

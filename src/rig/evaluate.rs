@@ -106,7 +106,7 @@ pub struct AssetMetrics {
     pub mesh_fscore: Option<f64>,
 }
 
-fn same_positions(a: &[Vec3], b: &[Vec3]) -> bool {
+pub(crate) fn same_positions(a: &[Vec3], b: &[Vec3]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.distance(*q) <= SAME_POSITION_TOLERANCE)
 }
 
@@ -120,7 +120,7 @@ fn centroids(weights: &DenseWeights, joints: &[Vec3]) -> Vec<Vec3> {
 }
 
 /// The first reason `asset` cannot be scored as a rig, if any.
-fn check_rigged(asset: &RiggedAsset, side: Side) -> Result<(), EvalError> {
+pub(crate) fn check_rigged(asset: &RiggedAsset, side: Side) -> Result<(), EvalError> {
     if asset.skeleton.as_ref().is_none_or(|s| s.joints.is_empty()) {
         return Err(EvalError::NoSkeleton(side));
     }

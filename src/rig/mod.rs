@@ -1,5 +1,6 @@
 //! The rig side of Rigel: the skeleton tokenizer the autoregressive decoder is trained on, the rig metrics
-//! training and `rigel eval` report, and bone-heat skinning (the classical baseline and skin-only mode).
+//! training and `rigel eval` report (also skinning under the reference's own clips, [`motion`]), and
+//! bone-heat skinning (the classical baseline and skin-only mode).
 //!
 //! Frame, for everything in this module: glTF's right-handed +Y-up frame with the asset normalised by
 //! [`crate::asset::RiggedAsset::normalize`] into [-0.5, 0.5]^3, longest bounding-box side 1. Axes: +X is the
@@ -10,5 +11,6 @@ pub mod assignment;
 pub mod evaluate;
 pub mod heat;
 pub mod metrics;
+pub mod motion;
 pub mod sparse;
 pub mod tokenizer;

@@ -8,6 +8,7 @@ mod dataset;
 mod engine;
 mod flexicubes;
 mod geometry;
+mod motion;
 mod rig;
 mod sparse;
 mod train;
