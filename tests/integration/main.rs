@@ -9,6 +9,7 @@ mod engine;
 mod flexicubes;
 mod geometry;
 mod label;
+mod motion;
 mod rig;
 mod sparse;
 mod train;
