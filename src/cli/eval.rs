@@ -261,15 +261,7 @@ fn run_motion(args: &Args, motion: &Path) -> CliResult {
             .collect();
         let all: Vec<&Map<String, Value>> = rows.iter().collect();
         let summary = summarise(&all, &keys);
-        let missing: Vec<Value> = rows
-            .iter()
-            .filter(|r| r.contains_key("error"))
-            .map(|r| json!({ "asset": r["asset"], "reason": r["error"] }))
-            .collect();
-        for m in &missing {
-            let (asset, reason) = (m["asset"].as_str().unwrap_or(""), m["reason"].as_str().unwrap_or(""));
-            missing_lines.push(format!("{}: {asset}: {reason}", pred_dir.display()));
-        }
+        let missing = missing_predictions(&rows, pred_dir, &mut missing_lines);
         let frames: u64 = rows.iter().filter_map(|r| r.get("frames").and_then(Value::as_u64)).sum();
         methods.push(json!({
             "pred": pred_dir.display().to_string(),
@@ -402,15 +394,7 @@ pub fn run(args: Args) -> CliResult {
             })
             .collect();
         let scored = rows.iter().filter(|r| !r.contains_key("error")).count();
-        let missing: Vec<Value> = rows
-            .iter()
-            .filter(|r| r.contains_key("error"))
-            .map(|r| json!({ "asset": r["asset"], "reason": r["error"] }))
-            .collect();
-        for m in &missing {
-            let (asset, reason) = (m["asset"].as_str().unwrap_or(""), m["reason"].as_str().unwrap_or(""));
-            missing_lines.push(format!("{}: {asset}: {reason}", pred_dir.display()));
-        }
+        let missing = missing_predictions(&rows, pred_dir, &mut missing_lines);
         let all: Vec<&Map<String, Value>> = rows.iter().collect();
         let summary = summarise(&all, &numeric_keys);
         let cover = coverage(&all);
@@ -540,4 +524,19 @@ pub fn run(args: Args) -> CliResult {
         outln!("{name:<40} {:>9}{cells}", cell(cover))?;
     }
     Ok(())
+}
+
+/// The rows that could not be scored, as `{asset, reason}` for the report; each is also added to
+/// `lines` (what the run prints) with its prediction folder.
+fn missing_predictions(rows: &[Map<String, Value>], pred_dir: &Path, lines: &mut Vec<String>) -> Vec<Value> {
+    let missing: Vec<Value> = rows
+        .iter()
+        .filter(|r| r.contains_key("error"))
+        .map(|r| json!({ "asset": r["asset"], "reason": r["error"] }))
+        .collect();
+    for m in &missing {
+        let (asset, reason) = (m["asset"].as_str().unwrap_or(""), m["reason"].as_str().unwrap_or(""));
+        lines.push(format!("{}: {asset}: {reason}", pred_dir.display()));
+    }
+    missing
 }
