@@ -58,7 +58,8 @@ struct BuildArgs {
     out: PathBuf,
 }
 
-fn parse_shard(text: &str) -> Result<(usize, usize), String> {
+/// `k/n` with `k < n` (shard `k` of `n`, 0-based), the `--shard` argument of every folder command.
+pub fn parse_shard(text: &str) -> Result<(usize, usize), String> {
     let bad = || format!("--shard takes k/n with k < n, got {text:?}");
     let (k, n) = text.split_once('/').ok_or_else(bad)?;
     let (k, n): (usize, usize) = (k.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);

@@ -436,3 +436,84 @@ fn rig_weights_a_bare_mesh_for_a_skeleton_with_the_built_in_model() {
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("rig.glb"));
     assert!(!none.exists());
 }
+
+/// `rigel rig DIR --skeleton SKELDIR -o OUTDIR [--shard k/n]`: each mesh as the single-file command would
+/// rig it (the same bytes), finished outputs skipped, failures listed with a non-zero exit, shards that add
+/// up to the whole folder.
+#[test]
+fn rig_folder_mode_matches_single_files_skips_finished_and_reports_failures() {
+    use rigel::asset::{self, ExportOptions, RiggedAsset};
+    let dir = tempfile::tempdir().unwrap();
+    let (input, skeletons) = (dir.path().join("in"), dir.path().join("skeletons"));
+    std::fs::create_dir_all(&input).unwrap();
+    std::fs::create_dir_all(&skeletons).unwrap();
+    for (name, seed) in [("a", 2), ("b", 3)] {
+        let creature = rigel::synth::generate(
+            rigel::synth::Family::Quadruped,
+            seed,
+            &rigel::synth::SynthOptions { resolution: 24 },
+        )
+        .unwrap()
+        .asset;
+        let bare = RiggedAsset::from_mesh(creature.mesh.clone());
+        asset::save(input.join(format!("{name}.obj")), &bare, &ExportOptions::default()).unwrap();
+        asset::save(skeletons.join(format!("{name}.glb")), &creature, &ExportOptions::default()).unwrap();
+    }
+    std::fs::write(input.join("c.obj"), b"v 0 0 0\n").unwrap();
+    let rig = |args: &[&std::ffi::OsStr]| crate::cli::rigel().arg("rig").args(args).output().unwrap();
+    let out = dir.path().join("out");
+    let run = rig(&[
+        input.as_os_str(),
+        "--skeleton".as_ref(),
+        skeletons.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(!run.status.success(), "one mesh has no skeleton: the run fails");
+    assert!(String::from_utf8_lossy(&run.stdout).starts_with("2 rigged, 0 already there, 1 failed"));
+    let failures: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("failures.json")).unwrap()).unwrap();
+    assert_eq!(failures.as_array().unwrap().len(), 1);
+    assert!(failures[0]["error"].as_str().unwrap().contains("no skeleton for c"));
+    // The same bytes as one file at a time.
+    let single = dir.path().join("single.glb");
+    let run = rig(&[
+        input.join("a.obj").as_os_str(),
+        "--skeleton".as_ref(),
+        skeletons.join("a.glb").as_os_str(),
+        "-o".as_ref(),
+        single.as_os_str(),
+    ]);
+    assert!(run.status.success());
+    assert_eq!(std::fs::read(&single).unwrap(), std::fs::read(out.join("a.glb")).unwrap());
+    // Finished outputs are skipped.
+    let again = rig(&[
+        input.as_os_str(),
+        "--skeleton".as_ref(),
+        skeletons.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(String::from_utf8_lossy(&again.stdout).starts_with("0 rigged, 2 already there, 1 failed"));
+    // Two shards together rig what one run does.
+    let sharded = dir.path().join("sharded");
+    for shard in ["0/2", "1/2"] {
+        rig(&[
+            input.as_os_str(),
+            "--skeleton".as_ref(),
+            skeletons.as_os_str(),
+            "-o".as_ref(),
+            sharded.as_os_str(),
+            "--shard".as_ref(),
+            shard.as_ref(),
+        ]);
+    }
+    for name in ["a.glb", "b.glb"] {
+        assert_eq!(
+            std::fs::read(sharded.join(name)).unwrap(),
+            std::fs::read(out.join(name)).unwrap(),
+            "{name}"
+        );
+    }
+    assert!(sharded.join("failures.0-of-2.json").exists() && sharded.join("failures.1-of-2.json").exists());
+}
