@@ -26,7 +26,7 @@ use crate::features::{GeometricBackbone, Lifter};
 use crate::geometry::voxel::voxel_centre;
 use crate::geometry::{vertex_normals, voxelize_surface, GeometryError};
 use crate::models::skin_decoder::{
-    joint_bones, points_tensor, voronoi_bone_features, SkinDecoder, SkinDecoderConfig, SkinInputs,
+    joint_bones, points_tensor, voronoi_bone_features, SkinContext, SkinDecoder, SkinDecoderConfig,
 };
 use crate::nn::io::{parse_tensors, save_tensors_as, IoError, StorageDtype};
 use crate::nn::{BuildError, Module, ParamStore, VarBuilder};
@@ -139,9 +139,7 @@ pub fn skin_learned(
     let (mut lifted, _) = lifter.lift(&frame.mesh, &[&centres, positions])?;
     let vertex_features = lifted.pop().expect("two point sets");
     let surface_features = lifted.pop().expect("two point sets");
-    let inputs = SkinInputs {
-        points: points_tensor(&[])?,
-        normals: points_tensor(&[])?,
+    let inputs = SkinContext {
         bone_features: Tensor::from_vec(
             voronoi_bone_features(positions, &vertex_features, &heads, &tails, width),
             &[heads.len(), width],

@@ -53,12 +53,10 @@ impl SkinDecoderConfig {
     }
 }
 
-/// One asset's inputs, in the TRELLIS frame.
+/// One asset's bones and surface context, in the TRELLIS frame (the points are weighted separately, in
+/// any chunks: [`SkinDecoder::log_weights`]).
 #[derive(Clone, Debug)]
-pub struct SkinInputs {
-    /// `[N, 3]` each.
-    pub points: Tensor,
-    pub normals: Tensor,
+pub struct SkinContext {
     /// `[B, 3]`, `[B, 3]`, `[B, C]`.
     pub bone_heads: Tensor,
     pub bone_tails: Tensor,
@@ -179,18 +177,18 @@ impl SkinDecoder {
 
     /// The context tokens: surface `[S, D]` and refined bones `[B, D]`; computed once per asset, then
     /// shared by every chunk of points.
-    pub fn encode_context(&self, inputs: &SkinInputs) -> Result<(Tensor, Vec<Tensor>)> {
+    pub fn encode_context(&self, context: &SkinContext) -> Result<(Tensor, Vec<Tensor>)> {
         let surface = self
             .surface_embed
-            .forward(&inputs.surface_features)?
-            .add(&self.gamma(&inputs.surface_positions)?)?;
-        let ends = Tensor::concat(&[inputs.bone_heads.clone(), inputs.bone_tails.clone()], -1)?;
+            .forward(&context.surface_features)?
+            .add(&self.gamma(&context.surface_positions)?)?;
+        let ends = Tensor::concat(&[context.bone_heads.clone(), context.bone_tails.clone()], -1)?;
         let mut bones = self
             .bone_embed
             .forward(&ends)?
-            .add(&self.gamma(&inputs.bone_heads)?)?
-            .add(&self.gamma(&inputs.bone_tails)?)?
-            .add(&self.bone_feature.forward(&inputs.bone_features)?)?;
+            .add(&self.gamma(&context.bone_heads)?)?
+            .add(&self.gamma(&context.bone_tails)?)?
+            .add(&self.bone_feature.forward(&context.bone_features)?)?;
         let mut per_layer = Vec::with_capacity(self.layers.len() + 1);
         for layer in &self.layers {
             bones = layer.bone_self.forward(&bones, None)?;

@@ -32,11 +32,11 @@ fn decoder(feature_width: usize, seed: u64) -> (SkinDecoder, crate::nn::ParamSto
 #[test]
 fn weights_are_distributions_and_do_not_depend_on_the_point_chunking() {
     let ex = example(Family::Quadruped, 2);
-    let (model, _) = decoder(ex.inputs.surface_features.shape()[1], 1);
-    let (surface, bones) = model.encode_context(&ex.inputs).unwrap();
+    let (model, _) = decoder(ex.context.surface_features.shape()[1], 1);
+    let (surface, bones) = model.encode_context(&ex.context).unwrap();
     let all = model.log_weights(&ex.samples, &ex.normals, &surface, &bones).unwrap();
     let (n, b) = (all.shape()[0], all.shape()[1]);
-    assert_eq!(b, ex.inputs.bone_heads.shape()[0]);
+    assert_eq!(b, ex.context.bone_heads.shape()[0]);
     for row in all.exp().to_vec().chunks_exact(b) {
         assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-5 && row.iter().all(|w| *w >= 0.0));
     }
@@ -53,7 +53,7 @@ fn weights_are_distributions_and_do_not_depend_on_the_point_chunking() {
 #[test]
 fn overfits_one_asset_to_a_per_point_l1_below_a_hundredth() {
     let ex = example(Family::Bird, 5);
-    let (model, params) = decoder(ex.inputs.surface_features.shape()[1], 3);
+    let (model, params) = decoder(ex.context.surface_features.shape()[1], 3);
     let task = SkinTask { model, points_per_step: 128 };
     let groups = ParamGroups::new(params.named_params(), &[]).unwrap();
     let l1 = |task: &SkinTask| task.validate(std::slice::from_ref(&ex), &mut Rng::new(0)).unwrap()[1].1;

@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use super::{joint_bones, points_tensor, voronoi_bone_features, SkinDecoder, SkinInputs};
+use super::{joint_bones, points_tensor, voronoi_bone_features, SkinContext, SkinDecoder};
 use crate::dataset::Record;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -14,7 +14,7 @@ use crate::train::{BoxError, LossTerms, Task};
 /// A record's tensors as D_skin reads them, prepared once.
 #[derive(Clone)]
 pub struct SkinExample {
-    pub inputs: SkinInputs,
+    pub context: SkinContext,
     /// `[N, 3]` surface samples and normals, `[N, B]` their ground-truth weights.
     pub samples: Tensor,
     pub normals: Tensor,
@@ -30,9 +30,7 @@ impl SkinExample {
             .iter()
             .map(|&v| crate::geometry::voxel::voxel_centre(v, record.config.resolution))
             .collect();
-        let inputs = SkinInputs {
-            points: points_tensor(&record.sample_points)?,
-            normals: points_tensor(&record.sample_normals)?,
+        let context = SkinContext {
             bone_heads: points_tensor(&heads)?,
             bone_tails: points_tensor(&tails)?,
             bone_features: Tensor::from_vec(
@@ -43,13 +41,13 @@ impl SkinExample {
             surface_features: Tensor::from_vec(record.surface_features.clone(), &[centres.len(), c])?,
         };
         Ok(Arc::new(SkinExample {
-            samples: inputs.points.clone(),
-            normals: inputs.normals.clone(),
+            samples: points_tensor(&record.sample_points)?,
+            normals: points_tensor(&record.sample_normals)?,
             weights: Tensor::from_vec(
                 record.sample_weights.clone(),
                 &[record.sample_points.len(), record.joints()],
             )?,
-            inputs,
+            context,
         }))
     }
 }
@@ -78,7 +76,7 @@ impl Task for SkinTask {
             rng.shuffle(&mut order);
             order.truncate(self.points_per_step.min(n));
             let pick = crate::tensor::IndexTensor::from_slice(&order);
-            let (surface, bones) = self.model.encode_context(&example.inputs)?;
+            let (surface, bones) = self.model.encode_context(&example.context)?;
             let points = example.samples.index_select(0, &pick)?;
             let normals = example.normals.index_select(0, &pick)?;
             let log_w = self.model.log_weights(&points, &normals, &surface, &bones)?;
@@ -95,7 +93,7 @@ impl Task for SkinTask {
     fn validate(&self, examples: &[Self::Example], _rng: &mut Rng) -> Result<Vec<(String, f64)>, BoxError> {
         let (mut ce, mut l1) = (0.0, 0.0);
         for example in examples {
-            let (surface, bones) = self.model.encode_context(&example.inputs)?;
+            let (surface, bones) = self.model.encode_context(&example.context)?;
             let log_w = self.model.log_weights(&example.samples, &example.normals, &surface, &bones)?;
             ce += soft_cross_entropy(&log_w, &example.weights)?.item()? as f64;
             l1 += log_w.exp().sub(&example.weights)?.abs().sum(-1, false)?.mean_all().item()? as f64;
